@@ -407,10 +407,19 @@ def jax_gradient(batch: int, dtype: str, t_final: float, remat: bool,
     vg_s = _time(vg, gains, repeats=repeats)
     _, g = vg(gains)
     finite = bool(all(np.all(np.isfinite(np.asarray(v))) for v in jax.tree.leaves(g)))
+    # Elementwise ops per trajectory-step in the compiled loops (each op once),
+    # summed over the loops of value_and_grad (forward, recompute, backward):
+    # how much more arithmetic the compiled gradient does than the forward pass.
+    ops = {k: step_op_counts(c.as_text(), batch, per_piece=False) for k, c in
+           (("forward", fwd), ("value_and_grad", vg))}
+    arith = {k: sum(n for op, n in c.items() if op in _ARITH) for k, c in ops.items()}
+    transc = {k: sum(n for op, n in c.items() if op in _TRANSCENDENTAL) for k, c in ops.items()}
     return dict(cost=name, dtype=dtype, batch=batch, n_steps=int(round(t_final / 1e-3)),
                 remat=remat, save_every=save_every, forward_s=fwd_s, value_and_grad_s=vg_s,
                 ratio=vg_s / fwd_s, forward_compile_s=fwd_c, value_and_grad_compile_s=vg_c,
-                grad_finite=finite)
+                grad_finite=finite, arith_ops_per_traj_step=arith,
+                transcendental_ops_per_traj_step=transc,
+                arith_ratio=arith["value_and_grad"] / max(arith["forward"], 1.0))
 
 
 def jax_compile_times(dtype: str, t_final: float, tuner_batch: int) -> dict:
@@ -558,9 +567,14 @@ def elementwise_rates(dtype: str, n: int = 4096, loops: int = 256, repeats: int 
     import jax
     import jax.numpy as jnp
 
+    from heli_jax import trig
+
     x = jnp.linspace(0.1, 1.0, n, dtype=jnp.dtype(dtype))
     ops = {"flop": lambda v: v, "exponential": jnp.exp, "log": jnp.log, "sine": jnp.sin,
-           "cosine": jnp.cos, "divide": lambda v: 1.0 / v}
+           "cosine": jnp.cos, "divide": lambda v: 1.0 / v,
+           # pairs (sin x, cos x) per evaluation: XLA's two calls against heli_jax.trig
+           "jnp_sin_cos_pair": lambda v: jnp.sin(v) + jnp.cos(v),
+           "trig_sincos_pair": lambda v: sum(trig.sincos(v))}
     per_eval = {}
     for name, op in ops.items():
         def terms(v, op=op):
@@ -601,10 +615,10 @@ def profile_step(dtype: str, batch: int, t_final: float = 1.0) -> dict:
         return sum(n / rates.get(op, rates["flop"]) for op, n in c.items())
 
     # What the equations themselves need per step (4 RK4 stages), counted from
-    # the code: per stage sin and cos of theta (shared by the TSC and the plant)
-    # and of theta_hat (observer), one log per power law (4), and exp for W of
-    # psi1..psi4 plus W' of psi1 and psi3 (6); the rest as compiled.
-    needed = dict(static, sine=8, cosine=8, log=16, exponential=24)
+    # the code: per stage one log and one exp per power law (4 laws; W' reuses
+    # W's exp), the rest as compiled. sin and cos are heli_jax.trig polynomials,
+    # part of the arithmetic (one pair per stage for theta, one for theta_hat).
+    needed = dict(static, log=16, exponential=16)
     transc = ("exponential", "log", "sine", "cosine")
     return dict(dtype=dtype, batch=batch, ops_per_traj_step=counts,
                 ops_per_traj_step_static=static, ops_per_traj_step_needed=needed,
@@ -936,11 +950,14 @@ def markdown(res: dict) -> str:
                   f"{s['steps_per_s'] / 1e3:.2f} k equivalent steps/s."]
     if res["gradient"]:
         lines += ["", "| gradient (float32) | batch | steps | forward [s] | value_and_grad [s] "
-                  "| ratio | compile fwd / vg [s] |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+                  "| ratio | compiled arithmetic, vg / fwd | compile fwd / vg [s] |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
         for g in res["gradient"]:
+            ar = g.get("arith_ratio")
             lines.append(f"| remat={g['remat']}, save_every={g['save_every']} | {g['batch']} | "
                          f"{g['n_steps']} | {g['forward_s']:.3f} | {g['value_and_grad_s']:.3f} | "
-                         f"{g['ratio']:.2f} | {g['forward_compile_s']:.1f} / "
+                         f"{g['ratio']:.2f} | " + (f"{ar:.1f}" if ar is not None else "-")
+                         + f" | {g['forward_compile_s']:.1f} / "
                          f"{g['value_and_grad_compile_s']:.1f} |")
         lines.append(f"\nCost: {res['gradient'][0]['cost']}.")
     if res["memory"]:

@@ -7,7 +7,8 @@ State Observer for 2-DOF Helicopter System" (equation numbers refer to it).
     import jax, heli_jax as hj
     traj = hj.simulate(hj.paper_gains(), hj.references.sinusoid(), x0=[2., 2., 3., 3.])
 """
-from . import baselines, cost, disturbances, integrators, metrics, monte_carlo, references
+from . import (baselines, cost, disturbances, integrators, metrics, monte_carlo, references,
+               trig)
 from .controller import (control, linear_law, sat, settling_time_bound, synergetic_control,
                          terminal_law)
 from .observer import observer_rhs
@@ -21,6 +22,6 @@ __all__ = [
     "Gains", "PlantParams", "SimConfig", "make_gains", "paper_gains", "PAPER_X0",
     "plant_vf", "control", "synergetic_control", "terminal_law", "linear_law", "sat", "settling_time_bound", "observer_rhs",
     "simulate", "rollout", "Trajectory", "Metrics",
-    "references", "disturbances", "integrators", "baselines", "metrics", "cost", "monte_carlo",
+    "references", "disturbances", "integrators", "baselines", "metrics", "cost", "monte_carlo", "trig",
 ]
 __version__ = "0.1.0"

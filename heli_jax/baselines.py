@@ -65,6 +65,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import trig
 from .controller import control
 from .params import Gains, PlantParams, SimConfig, concrete
 from .plant import drift, plant_vf, solve_voltages
@@ -119,7 +120,7 @@ def sliding_mode_control(smc: SMCGains, y: Any, x_hat: Any, ref: Any, gains: Gai
     de1, de3 = dth - ref_vel[0], dal - ref_vel[1]
     s1 = de1 + lam[0] * e1
     s3 = de3 + lam[1] * e3
-    s, c = (jnp.sin(th), jnp.cos(th)) if sincos is None else sincos
+    s, c = trig.sincos(th) if sincos is None else sincos
     f2, f4, b1 = drift(s, c, dth, dal, params)
     u2 = -f2 + ref_acc[0] - lam[0] * de1 - k[0] * s1 - K[0] * jnp.sign(s1)
     u4 = -f4 + ref_acc[1] - lam[1] * de3 - k[1] * s3 - K[1] * jnp.sign(s3)
@@ -155,7 +156,7 @@ def sliding_mode(lam: Any = 12.5, k: Any = 12.5, K: Any = 2.0) -> jax.tree_util.
 def _feedforward(ref: Any, params: PlantParams):
     """Voltage that makes the nominal, undisturbed plant follow ``ref`` exactly."""
     ref_ang, ref_vel, ref_acc = ref
-    f2, f4, b1 = drift(jnp.sin(ref_ang[0]), jnp.cos(ref_ang[0]), ref_vel[0], ref_vel[1], params)
+    f2, f4, b1 = drift(*trig.sincos(ref_ang[0]), ref_vel[0], ref_vel[1], params)
     return solve_voltages(ref_acc[0] - f2, ref_acc[1] - f4, b1, params)
 
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from . import trig
 from .params import Gains, PlantParams, SimConfig
 from .plant import drift, solve_voltages
 
@@ -47,15 +48,15 @@ def sat(s: Any) -> Any:
 
 
 def terminal_law(psi: Any, T: Any, r: float):
-    """``W(psi; T) = -sign(psi)|psi/T|^r`` and ``W'(psi; T)`` sharing one log (eq. 8).
+    """``W(psi; T) = -sign(psi)|psi/T|^r`` and ``W'(psi; T)`` from one log and one exp (eq. 8).
 
     Returns ``(W, dW/dpsi)``. Both values and all their derivatives are finite
     everywhere, including ``psi == 0`` exactly (where ``W = 0``).
     """
-    log_a = jnp.log(jnp.maximum(jnp.abs(psi) / T, A_FLOOR))
-    w = -jnp.sign(psi) * jnp.exp(r * log_a)
-    dw = -(r / T) * jnp.exp((r - 1.0) * log_a)
-    return w, dw
+    a = jnp.maximum(jnp.abs(psi) / T, A_FLOOR)
+    a_r = jnp.exp(r * jnp.log(a))
+    # a^(r-1) = a^r / a: one division instead of a second exp
+    return -jnp.sign(psi) * a_r, -(r / T) * (a_r / a)
 
 
 def linear_law(psi: Any, T: Any, r: float):
@@ -122,7 +123,7 @@ def _synergetic(y, x_hat, ref, gains, params, config, sincos, law):
     w2, _ = law(psi2, T[1], r)
     w4, _ = law(psi4, T[3], r)
 
-    s, c = (jnp.sin(th), jnp.cos(th)) if sincos is None else sincos
+    s, c = trig.sincos(th) if sincos is None else sincos
     f2, f4, b1 = drift(s, c, dth, dal, params)
     u2 = w2 - f2 + phi2_dot - psi1 - D[0] * sat(psi2 / config.eps_c)
     u4 = w4 - f4 + phi4_dot - psi3 - D[1] * sat(psi4 / config.eps_c)

@@ -19,6 +19,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from . import trig
 from .params import PlantParams
 
 __all__ = ["plant_vf", "drift", "input_accel", "solve_voltages"]
@@ -75,7 +76,7 @@ def plant_vf(x: Any, V: Any, d: Any, params: PlantParams, sincos: Any = None) ->
     Returns:
       ``xdot``, shape (4, ...).
     """
-    s, c = (jnp.sin(x[0]), jnp.cos(x[0])) if sincos is None else sincos
+    s, c = trig.sincos(x[0]) if sincos is None else sincos
     f2, f4, b1 = drift(s, c, x[1], x[3], params)
     u2, u4 = input_accel(V, b1, params)
     return jnp.stack([x[1], f2 + u2 + d[0], x[3], f4 + u4 + d[1]])

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import integrators
+from . import integrators, trig
 from .controller import control
 from .disturbances import Disturbance, zero
 from .observer import observer_rhs
@@ -79,7 +79,7 @@ def _closed_loop(gains, reference, params, model, config, controller):
     def vf(t, z, d, V_hold):
         x, x_hat = z
         y = jnp.stack([x[0], x[2]])
-        sincos = (jnp.sin(x[0]), jnp.cos(x[0]))
+        sincos = trig.sincos(x[0])
         if V_hold is None:
             ref = reference(t)
             V_cmd, psi = controller(y, x_hat, ref, gains, model, config,
