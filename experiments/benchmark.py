@@ -624,7 +624,7 @@ def profile_step(dtype: str, batch: int, t_final: float = 1.0) -> dict:
                 ops_per_traj_step_static=static, ops_per_traj_step_needed=needed,
                 transcendentals_per_traj_step=sum(counts.get(o, 0) for o in transc),
                 transcendentals_per_traj_step_static=sum(static.get(o, 0) for o in transc),
-                transcendentals_per_traj_step_needed=sum(needed[o] for o in transc),
+                transcendentals_per_traj_step_needed=sum(needed.get(o, 0) for o in transc),
                 divides_per_traj_step=counts.get("divide", 0),
                 arith_per_traj_step=sum(c for op, c in counts.items() if op in _ARITH),
                 elementwise_rates_per_s=rates,

@@ -17,7 +17,7 @@ run python -m tuning.optimize --case tracking --no-progress
 run python -m tuning.search --run results/tuning/tracking --no-progress
 run python -m tuning.optimize --case tracking --v-max 24 --no-progress
 run python -m tuning.optimize --case regulation --no-progress
-run python -m experiments.monte_carlo --host-devices 2 --no-progress
-run python -m experiments.monte_carlo --case regulation --host-devices 2 --out results/monte_carlo/regulation --no-progress
-run python -m experiments.monte_carlo --n 100000 --chunk 4096 --host-devices 2 --out results/monte_carlo/n100000 --no-progress
+run python -m experiments.monte_carlo --no-progress
+run python -m experiments.monte_carlo --case regulation --out results/monte_carlo/regulation --no-progress
+run python -m experiments.monte_carlo --n 100000 --chunk 4096 --out results/monte_carlo/n100000 --no-progress
 run python -m experiments.benchmark
