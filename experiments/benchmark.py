@@ -735,6 +735,9 @@ def run_worker(task: dict) -> dict:
 def spawn(task: dict, host_devices: int = 1, timeout: float = 1800) -> dict:
     """Run :func:`run_worker` in a fresh Python process and return its result."""
     env = dict(os.environ)
+    # one intra-op thread, as the command-line tools use (heli_jax/runtime.py),
+    # unless the caller chose NPROC
+    env.setdefault("NPROC", "1")
     if host_devices > 1:
         flags = env.get("XLA_FLAGS", "")
         env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={host_devices}"
@@ -788,7 +791,8 @@ def run_benchmark(quick: bool = False, host_devices: int = 2, spawn_fn: Callable
     t_start = time.perf_counter()
     cpu = platform.processor() or platform.machine()
     res["host"] = dict(cpu=_cpu_name() or cpu, cpu_count=os.cpu_count(),
-                       python=platform.python_version(), numpy=np.__version__)
+                       python=platform.python_version(), numpy=np.__version__,
+                       xla_cpu_threads_NPROC=os.environ.get("NPROC", "1"))
     if "forward" in sections:
         for dtype in P["dtypes"]:
             # NumPy runs inside the same worker, interleaved batch by batch with JAX
