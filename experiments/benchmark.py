@@ -738,6 +738,8 @@ def spawn(task: dict, host_devices: int = 1, timeout: float = 1800) -> dict:
     # one intra-op thread, as the command-line tools use (heli_jax/runtime.py),
     # unless the caller chose NPROC
     env.setdefault("NPROC", "1")
+    if task.get("nproc"):
+        env["NPROC"] = str(task["nproc"])
     if host_devices > 1:
         flags = env.get("XLA_FLAGS", "")
         env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={host_devices}"
@@ -808,6 +810,14 @@ def run_benchmark(quick: bool = False, host_devices: int = 2, spawn_fn: Callable
                 task = dict(task, layouts=["sharded"], numpy_steps=0,
                             batches=[b for b in P["batches"] if b % host_devices == 0 and b > 1])
                 res["forward"] += spawn_fn(task, host_devices=host_devices)["forward"]
+            if out["device"]["platform"] == "cpu" and (os.cpu_count() or 1) > 1:
+                # XLA's default intra-op pool (one thread per core) against the one
+                # thread of every other row (heli_jax/runtime.py)
+                pool = dict(task, layouts=["batch_last"], numpy_steps=0,
+                            batches=[max(P["batches"])], nproc=os.cpu_count())
+                for r in spawn_fn(pool)["forward"]:
+                    res["forward"].append(dict(r, impl="jax-batch_last_pool",
+                                               xla_threads=os.cpu_count()))
     elif "numpy" in sections:
         for dtype in P["dtypes"]:
             for b in P["batches"]:
@@ -867,7 +877,7 @@ def _best(rows: list[dict], dtype: str, batch: int, impls: tuple[str, ...]) -> d
 def targets(res: dict) -> dict:
     """The issue's targets, evaluated on the results (printed, never asserted)."""
     out: dict[str, Any] = {}
-    jax_impls = ("jax-batch_last", "jax-sharded", "jax-vmap")
+    jax_impls = ("jax-batch_last", "jax-batch_last_pool", "jax-sharded", "jax-vmap")
     bmax = max((r["batch"] for r in res["forward"]), default=None)
     if bmax is not None and res["numpy"]:
         for dtype in sorted({r["dtype"] for r in res["forward"]}):
@@ -919,8 +929,9 @@ def markdown(res: dict) -> str:
              f"{' (--quick)' if res['quick'] else ''}.", "",
              "Forward throughput, million trajectory-steps/s (RK4, dt = 1e-3; JAX over "
              f"{res['plan']['t_final']:g} s, NumPy over {res['plan']['numpy_steps']} steps):", ""]
-    impls = ["jax-vmap", "jax-batch_last", "jax-sharded", "numpy"]
+    impls = ["jax-vmap", "jax-batch_last", "jax-batch_last_pool", "jax-sharded", "numpy"]
     names = {"jax-vmap": "JAX jit(vmap(simulate))", "jax-batch_last": "JAX rollout, batch-last",
+             "jax-batch_last_pool": "JAX rollout, batch-last, XLA's default thread pool",
              "jax-sharded": "JAX rollout, batch-last, sharded", "numpy": "NumPy, vectorised"}
     rows = res["forward"] + res["numpy"]
     batches = sorted({r["batch"] for r in rows})

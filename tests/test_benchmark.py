@@ -7,6 +7,7 @@ speed comparison would not be apples to apples.
 from __future__ import annotations
 
 import json
+import os
 
 import jax
 import numpy as np
@@ -31,7 +32,8 @@ def test_benchmark_smoke_writes_valid_json(tmp_path):
     bm.write_results(res, str(out))
     data = json.loads(out.read_text())
     assert data["device"]["platform"] == jax.devices()[0].platform
-    assert {r["impl"] for r in data["forward"]} == {"jax-vmap", "jax-batch_last"}
+    pool = {"jax-batch_last_pool"} if (os.cpu_count() or 1) > 1 else set()
+    assert {r["impl"] for r in data["forward"]} == {"jax-vmap", "jax-batch_last"} | pool
     for r in data["forward"] + data["numpy"]:
         assert r["steps_per_s"] > 0 and r["batch"] == 2
     assert data["scipy"]["per_traj_s"] > 0
