@@ -16,10 +16,10 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from . import trig
 from .controller import sat
 from .params import Gains, PlantParams, SimConfig
 from .plant import drift, input_accel
-from .trig import sincos
 
 __all__ = ["observer_rhs"]
 
@@ -42,7 +42,7 @@ def observer_rhs(x_hat: Any, y: Any, V: Any, gains: Gains, params: PlantParams,
     k, l = gains.kappa, gains.l
     s1 = k[0] * sat((y[0] - x_hat[0]) / config.eps_o)
     s3 = k[1] * sat((y[1] - x_hat[2]) / config.eps_o)
-    f2, f4, b1 = drift(*sincos(x_hat[0]), x_hat[1], x_hat[3], params)
+    f2, f4, b1 = drift(*trig.sincos(x_hat[0]), x_hat[1], x_hat[3], params)
     u2, u4 = input_accel(V, b1, params)
     return jnp.stack([x_hat[1] + s1, f2 + u2 + l[0] * s1,
                       x_hat[3] + s3, f4 + u4 + l[1] * s3])

@@ -4,7 +4,7 @@ XLA on CPU evaluates ``jnp.sin`` and ``jnp.cos`` one element at a time (about
 0.7 G/s each here, against 4.5 G/s for ``exp``), and the closed loop needs both
 for theta and theta_hat at every RK4 stage. This module computes the pair with
 one shared argument reduction and two short polynomials, plain elementwise
-``jax.numpy`` that XLA vectorises (measured 4-5x faster than ``jnp.sin`` plus
+``jax.numpy`` that XLA vectorises (measured 5-7x faster than ``jnp.sin`` plus
 ``jnp.cos`` by ``experiments.benchmark``'s profile).
 
 Method (Cephes ``sinf``/``sin``): ``j = round(x 2/pi)``, ``r = x - j pi/2`` with
