@@ -3,9 +3,9 @@
 XLA:CPU runs independent pieces of a loop body on an intra-op thread pool.
 For this closed loop the pieces are small (a few microseconds each at batch
 4096), so handing them between threads costs more than it gains: measured by
-``python -m experiments.benchmark``, one thread runs the float32 loop at about
-15 M trajectory-steps/s, while the default pool (both cores) reaches about 10 M
-steps/s of wall time at 1.6 cores busy. The pool's size comes from the ``NPROC``
+``python -m experiments.benchmark`` (batch 4096, float32), one thread runs the
+loop at 15.2 M trajectory-steps/s, while the default pool (both cores) reaches
+11.0 M steps/s of wall time at 1.6 cores busy. The pool's size comes from the ``NPROC``
 environment variable when the backend starts; :func:`single_threaded_cpu`
 sets it to 1 unless the user already chose.
 

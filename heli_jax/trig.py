@@ -1,11 +1,11 @@
 """``sincos``: sine and cosine of one angle together, as vectorisable polynomials.
 
-XLA on CPU evaluates ``jnp.sin`` and ``jnp.cos`` one element at a time (about
-0.7 G/s each here, against 4.5 G/s for ``exp``), and the closed loop needs both
-for theta and theta_hat at every RK4 stage. This module computes the pair with
-one shared argument reduction and two short polynomials, plain elementwise
-``jax.numpy`` that XLA vectorises (measured 5-7x faster than ``jnp.sin`` plus
-``jnp.cos`` by ``experiments.benchmark``'s profile).
+XLA on CPU evaluates ``jnp.sin`` and ``jnp.cos`` one element at a time, and the
+closed loop needs both for theta and theta_hat at every RK4 stage. This module
+computes the pair with one shared argument reduction and two short polynomials,
+plain elementwise ``jax.numpy`` that XLA vectorises: 1.85 G pairs/s against
+0.25 G for ``jnp.sin`` plus ``jnp.cos`` in float32, 0.72 G against 0.14 G in
+float64 (one thread, ``experiments.benchmark``'s profile).
 
 Method (Cephes ``sinf``/``sin``): ``j = round(x 2/pi)``, ``r = x - j pi/2`` with
 pi/2 split in three parts (Cody-Waite), so ``|r| <= pi/4``; minimax polynomials
