@@ -81,7 +81,7 @@ def _closed_loop(gains, reference, params, model, config, controller):
         y = jnp.stack([x[0], x[2]])
         sincos = trig.sincos(x[0])
         if V_hold is None:
-            ref = reference(t)
+            ref = _as_dtype(reference(t), jnp.result_type(t))  # a closure may hold float64
             V_cmd, psi = controller(y, x_hat, ref, gains, model, config,
                                     sincos=sincos if config.angles == "measured" else None)
             r_ang = ref[0]
@@ -92,6 +92,15 @@ def _closed_loop(gains, reference, params, model, config, controller):
         xh_dot = observer_rhs(x_hat, y, V, gains, model, config)
         return (x_dot, xh_dot), (V_cmd, V, psi, r_ang)
     return vf
+
+
+def _as_dtype(tree: Any, dtype: Any) -> Any:
+    """``tree`` with its floating leaves (Python floats included) cast to ``dtype``."""
+    def cast(v):
+        if isinstance(v, float) or (hasattr(v, "dtype") and jnp.issubdtype(v.dtype, jnp.floating)):
+            return jnp.asarray(v, dtype)
+        return v
+    return jax.tree_util.tree_map(cast, tree)
 
 
 def _bcast(v: Any, like: Any) -> Any:
@@ -107,10 +116,16 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
             model_params: PlantParams | None = None) -> Trajectory:
     """Unvalidated closed-loop rollout; see :func:`simulate` for the arguments.
 
-    Accepts trailing batch axes on any array input (broadcast together).
+    Accepts trailing batch axes on any array input (broadcast together). The
+    loop runs in the floating dtype of ``x0`` and ``x_hat0``; floating gains,
+    parameters, disturbances and arrays held by the reference or the control
+    law are cast to it (gradients flow back in their own dtype).
     """
     controller = jax.tree_util.Partial(control) if controller is None else controller
     model = params if model_params is None else model_params
+    dtype = jnp.result_type(x0, x_hat0, float)
+    gains, params, model, reference, controller = _as_dtype(
+        (gains, params, model, reference, controller), dtype)
     # Table 1 values usually arrive as Python floats. Closed over by an outer jit
     # (``jit(vmap(simulate))`` with the default params) they become literals, and
     # XLA's constant folding then reshapes the fusions of the step into larger
@@ -121,10 +136,10 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     params, model, reference, controller = jax.lax.optimization_barrier(
         (params, model, reference, controller))
     n, dt, every = config.n_steps, config.dt, config.save_every
-    dtype = jnp.result_type(x0, float)
     x0 = jnp.asarray(x0, dtype)
     x_hat0 = jnp.broadcast_to(jnp.asarray(x_hat0, dtype), x0.shape)
     knots, hold_steps = disturbance.table(n, dt)
+    knots = knots.astype(dtype)
     vf = _closed_loop(gains, reference, params, model, config, controller)
     integrator = integrators.get(config.integrator)
     t_metric = config.metric_start
@@ -135,9 +150,8 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         return aux
 
     def step(carry, _):
-        k, x, x_hat, acc, div_at, first = carry
+        k, x, x_hat, acc, div_at, first, d = carry
         t = k.astype(dtype) * dt
-        d = disturbance.at(knots, hold_steps, k)
         if config.control == "zoh":
             V_cmd0, _, psi0, r0 = aux_at(t, x, x_hat, d)
             held = (V_cmd0, psi0, r0)
@@ -162,11 +176,16 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         snap = (t, x, x_hat, V, _bcast(r_ang, x), psi, _bcast(d, x))
         first = jax.tree_util.tree_map(lambda f, s_: jnp.where(k % every == 0, s_, f),
                                        first, snap)
-        return (k + 1, x_new, xh_new, acc, div_at, first), None
+        # The next step's disturbance is looked up here and carried. Looked up at
+        # the top of the step, a per-sample (2, B) slice of the knots was fused
+        # into every stage's loops, and XLA:CPU ran the Monte Carlo loop (one
+        # key per sample) at less than half the speed of a shared disturbance.
+        d_next = disturbance.at(knots, hold_steps, k + 1).astype(dtype)
+        return (k + 1, x_new, xh_new, acc, div_at, first, d_next), None
 
     def block(carry, _):
         carry, _ = jax.lax.scan(step, carry, None, length=every)
-        return carry, carry[-1]
+        return carry, carry[-2]
 
     if config.remat:
         block = jax.checkpoint(block)
@@ -179,9 +198,9 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     first0 = (jnp.zeros((), dtype), x0, x_hat0, Vapp0 + zeros, _bcast(r0, x0), psi0 + zeros,
               _bcast(d0, x0))
     div0 = jnp.full(batch, -1, jnp.int32)
-    carry0 = (jnp.zeros((), jnp.int32), x0, x_hat0, acc0, div0, first0)
+    carry0 = (jnp.zeros((), jnp.int32), x0, x_hat0, acc0, div0, first0, d0.astype(dtype))
     carry, saved = jax.lax.scan(block, carry0, None, length=n // every)
-    k_end, x_end, xh_end, acc, div_at, _ = carry
+    k_end, x_end, xh_end, acc, div_at, _, _ = carry
 
     d_end = disturbance.at(knots, hold_steps, k_end)
     _, V_end, psi_end, r_end = aux_at(k_end.astype(dtype) * dt, x_end, xh_end, d_end)

@@ -132,3 +132,31 @@ def test_new_gain_values_do_not_recompile(count_compiles):
     # The new values were really used.
     assert not np.allclose(np.asarray(first.x), np.asarray(second.x))
     assert not np.allclose(np.asarray(batched.x), np.asarray(batched2.x))
+
+
+def _scaled_sinusoid(amp, t):
+    return jax.tree.map(lambda a: amp * a, hj.references.sinusoid()(t))
+
+
+@jax.enable_x64(True)
+def test_rollout_runs_in_the_state_dtype_whatever_the_other_inputs():
+    """float32 states with float64 gains, params, disturbance and a float64-closing
+    reference (possible only under x64) run in float32 and equal the all-float32 run;
+    gradients come back in the gains' own dtype."""
+    wide = jnp.float64
+    g64 = jax.tree.map(lambda a: jnp.asarray(a, wide), hj.paper_gains())
+    g32 = jax.tree.map(lambda a: a.astype(jnp.float32), g64)
+    ref64 = jax.tree_util.Partial(_scaled_sinusoid, jnp.asarray(1.0, wide))
+    dist = hj.disturbances.bounded_random(jax.random.key(3), 2.0)
+    x0 = jnp.asarray(hj.PAPER_X0, jnp.float32)
+    cfg = hj.SimConfig(t_final=0.05, save_every=50)
+
+    def run(g, ref):
+        return hj.rollout(g, ref, x0, jnp.zeros(4, jnp.float32), dist, hj.PlantParams(), cfg)
+
+    mixed, same = run(g64, ref64), run(g32, hj.references.sinusoid())
+    assert mixed.x.dtype == jnp.float32 and mixed.metrics.ise.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(mixed.x), np.asarray(same.x), rtol=1e-6, atol=1e-6)
+    # tracing the gradient is where mixed dtypes used to fail (scan carry types)
+    grads = jax.eval_shape(jax.grad(lambda g: run(g, ref64).metrics.ise), g64)
+    assert all(leaf.dtype == wide for leaf in jax.tree.leaves(grads))
