@@ -407,12 +407,21 @@ def tracking_cost(batch: int, dtype: str, t_final: float, seed: int = 0, **confi
 
 
 def jax_gradient(batch: int, dtype: str, t_final: float, remat: bool,
-                 save_every: int, repeats: int = 1) -> dict:
-    """``value_and_grad`` time of the tracking cost over its forward time."""
+                 save_every: int, repeats: int = 1, adjoint: str = "autodiff") -> dict:
+    """``value_and_grad`` time of the tracking cost over its forward time.
+
+    ``adjoint`` is :class:`heli_jax.SimConfig`'s: ``"recompute"`` is what the
+    tuner runs (older versions without the option fall back to the default).
+    """
     import jax
 
+    import heli_jax as hj
+
+    extra = (dict(adjoint=adjoint) if "adjoint" in hj.SimConfig.__dataclass_fields__
+             else {})
+    adjoint = extra.get("adjoint", "autodiff")
     cost, gains, name = tracking_cost(batch, dtype, t_final, save_every=save_every,
-                                      remat=remat)
+                                      remat=remat, **extra)
     fwd, fwd_c = _compile(cost, gains)
     vg, vg_c = _compile(jax.value_and_grad(cost), gains)
     fwd_s = _time(fwd, gains, repeats=repeats)
@@ -427,7 +436,7 @@ def jax_gradient(batch: int, dtype: str, t_final: float, remat: bool,
     arith = {k: sum(n for op, n in c.items() if op in _ARITH) for k, c in ops.items()}
     transc = {k: sum(n for op, n in c.items() if op in _TRANSCENDENTAL) for k, c in ops.items()}
     return dict(cost=name, dtype=dtype, batch=batch, n_steps=int(round(t_final / 1e-3)),
-                remat=remat, save_every=save_every, forward_s=fwd_s, value_and_grad_s=vg_s,
+                remat=remat, adjoint=adjoint, save_every=save_every, forward_s=fwd_s, value_and_grad_s=vg_s,
                 ratio=vg_s / fwd_s, forward_compile_s=fwd_c, value_and_grad_compile_s=vg_c,
                 grad_finite=finite, arith_ops_per_traj_step=arith,
                 transcendental_ops_per_traj_step=transc,
@@ -737,8 +746,8 @@ def run_worker(task: dict) -> dict:
         out = dict(forward=rows, numpy=numpy_rows)
     elif kind == "gradient":
         out = dict(gradient=[jax_gradient(task["batch"], task["dtype"], task["t_final"],
-                                          remat, task["save_every"], task["repeats"])
-                             for remat in task["remat"]],
+                                          remat, task["save_every"], task["repeats"], adjoint)
+                             for remat, adjoint in task["variants"]],
                    compile=jax_compile_times(task["dtype"], task["t_final"],
                                              task["tuner_batch"]))
     elif kind == "profile":
@@ -824,14 +833,15 @@ def plan(quick: bool) -> dict:
     """Sizes of the full and the ``--quick`` run."""
     full = dict(batches=DEFAULT_BATCHES, t_final=10.0, repeats=1, numpy_steps=500,
                 scipy_traj=2, scipy_t_final=10.0, grad_batch=256, grad_t_final=10.0,
-                grad_save_every=100, grad_remat=(False, True), tuner_batch=64,
+                grad_save_every=100, tuner_batch=64,
+                grad_variants=((False, "autodiff"), (True, "autodiff"), (True, "recompute")),
                 mem_batch=256, mem_steps=(5000, 20000), mem_remat=(False, True),
                 mem_save_every=100, profile_batch=4096, dtypes=("float32", "float64"))
     if not quick:
         return full
     return dict(full, batches=QUICK_BATCHES, t_final=0.2, repeats=1, numpy_steps=50,
                 scipy_traj=1, scipy_t_final=0.2, grad_batch=16, grad_t_final=0.2,
-                grad_remat=(True,), tuner_batch=16, mem_batch=16, mem_steps=(500, 2000),
+                grad_variants=((True, "recompute"),), tuner_batch=16, mem_batch=16, mem_steps=(500, 2000),
                 mem_remat=(True,), profile_batch=64, dtypes=("float32",))
 
 
@@ -907,7 +917,7 @@ def run_benchmark(quick: bool = False, host_devices: int = 2, spawn_fn: Callable
     if "gradient" in sections:
         out = spawn_fn(dict(kind="gradient", dtype="float32", batch=P["grad_batch"],
                             t_final=P["grad_t_final"], save_every=P["grad_save_every"],
-                            remat=list(P["grad_remat"]),
+                            variants=[list(v) for v in P["grad_variants"]],
                             repeats=P["repeats"], tuner_batch=P["tuner_batch"]))
         res["gradient"], res["compile"] = out["gradient"], out["compile"]
         res.setdefault("device", out["device"])
@@ -988,8 +998,9 @@ def targets(res: dict) -> dict:
                 value=j["steps_per_s"] / res["scipy"]["steps_per_s"], target=1000.0,
                 jax=f"{j['impl']} {j['dtype']} batch {j['batch']}")
     for g in res["gradient"]:
-        out[f"value_and_grad_over_forward_remat_{g['remat']}"] = dict(value=g["ratio"],
-                                                                      target=3.0)
+        adj = g.get("adjoint", "autodiff")
+        out[f"value_and_grad_over_forward_remat_{g['remat']}"
+            + ("" if adj == "autodiff" else f"_{adj}")] = dict(value=g["ratio"], target=3.0)
     mem = [m for m in res["memory"] if m["remat"]]
     if len(mem) >= 2:
         a, b = sorted(mem, key=lambda m: m["n_steps"])[:: len(mem) - 1]
@@ -1063,7 +1074,8 @@ def markdown(res: dict) -> str:
                   "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
         for g in res["gradient"]:
             ar = g.get("arith_ratio")
-            lines.append(f"| remat={g['remat']}, save_every={g['save_every']} | {g['batch']} | "
+            lines.append(f"| remat={g['remat']}, adjoint={g.get('adjoint', 'autodiff')}, "
+                         f"save_every={g['save_every']} | {g['batch']} | "
                          f"{g['n_steps']} | {g['forward_s']:.3f} | {g['value_and_grad_s']:.3f} | "
                          f"{g['ratio']:.2f} | " + (f"{ar:.1f}" if ar is not None else "-")
                          + f" | {g['forward_compile_s']:.1f} / "

@@ -134,6 +134,7 @@ def paper_gains(dtype: Any = None) -> Gains:
 INTEGRATORS = ("rk4", "euler")
 ANGLES = ("measured", "estimated")
 CONTROL_MODES = ("continuous", "zoh")
+ADJOINTS = ("autodiff", "recompute")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,6 +157,11 @@ class SimConfig:
       metric_start: the tracking ISE accumulates from this time on [s].
       remat: checkpoint each saved block of ``save_every`` steps in reverse mode,
         trading recomputation for memory on long horizons.
+      adjoint: how reverse mode runs the time loop. ``"autodiff"`` (default):
+        JAX differentiates the scan; every transformation works. ``"recompute"``:
+        a hand-scheduled reverse pass that recomputes each step from its saved
+        carry (:mod:`heli_jax.adjoint`); the same gradient, faster on CPU, but
+        reverse mode only (``jvp``/``jacfwd`` raise). The tuner uses it.
     """
 
     p: int = 17
@@ -171,6 +177,7 @@ class SimConfig:
     v_max: float | None = None
     metric_start: float = 0.0
     remat: bool = False
+    adjoint: str = "autodiff"
 
     def __post_init__(self) -> None:
         for name in ("p", "q"):
@@ -198,6 +205,8 @@ class SimConfig:
         if self.control not in CONTROL_MODES:
             raise ValueError(f"SimConfig.control must be one of {CONTROL_MODES}, "
                              f"got {self.control!r}")
+        if self.adjoint not in ADJOINTS:
+            raise ValueError(f"SimConfig.adjoint must be one of {ADJOINTS}, got {self.adjoint!r}")
         if (isinstance(self.save_every, bool) or not isinstance(self.save_every, (int, np.integer))
                 or self.save_every < 1):
             raise ValueError(f"SimConfig.save_every must be an integer >= 1, "

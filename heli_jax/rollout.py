@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import integrators, trig
+from . import adjoint, integrators, trig
 from .controller import control
 from .disturbances import Disturbance, zero
 from .observer import observer_rhs
@@ -184,7 +184,10 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         return (k + 1, x_new, xh_new, acc, div_at, first, d_next), None
 
     def block(carry, _):
-        carry, _ = jax.lax.scan(step, carry, None, length=every)
+        if config.adjoint == "recompute":
+            carry = adjoint.scan(lambda c: step(c, None)[0], carry, every)
+        else:
+            carry, _ = jax.lax.scan(step, carry, None, length=every)
         return carry, carry[-2]
 
     if config.remat:

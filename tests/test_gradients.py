@@ -183,3 +183,44 @@ def test_jacfwd_of_simulate_matches_grad():
     fwd, rev = jax.jacfwd(ise)(T), jax.grad(ise)(T)
     assert np.all(np.isfinite(np.asarray(fwd))) and float(jnp.max(jnp.abs(fwd))) > 0.1
     np.testing.assert_allclose(fwd, rev, rtol=1e-3)
+
+
+# --- SimConfig(adjoint="recompute"): the hand-scheduled reverse pass ---------
+
+def test_recompute_adjoint_equals_autodiff_float64():
+    """Same discrete gradient as JAX's own scan derivative, to rounding, with respect
+    to gains, initial state and plant parameters: a random disturbance, saturation
+    active, two checkpointed blocks (as the tuner runs it), and trailing batch axes
+    (per-sample gains)."""
+    with jax.enable_x64(True):
+        B = 3
+        base = hj.SimConfig(t_final=0.2, save_every=100, v_max=24.0, remat=True)
+        dist = hj.monte_carlo.BatchedDisturbance(
+            hj.disturbances.bounded_random(jax.random.split(jax.random.key(5), B), 2.0))
+        x0 = jnp.asarray(np.asarray(X0)[:, None] + np.linspace(-0.3, 0.3, B), jnp.float64)
+        gains = jax.tree.map(lambda v: jnp.broadcast_to(v[:, None], v.shape + (B,)),
+                             hj.paper_gains())
+
+        def loss(g, x0, params, cfg):
+            m = hj.rollout(g, hj.references.sinusoid(), x0, jnp.zeros_like(x0), dist,
+                           params, cfg).metrics
+            return jnp.sum(m.ise + 1e-6 * m.effort + 1e-3 * m.sat_excess)
+
+        args = (gains, x0, hj.PlantParams())
+        want = jax.grad(loss, argnums=(0, 1, 2))(*args, base)
+        got = jax.grad(loss, argnums=(0, 1, 2))(*args, base.replace(adjoint="recompute"))
+    flat_w, flat_g = jax.tree.leaves(want), jax.tree.leaves(got)
+    assert len(flat_w) == len(flat_g) and all(np.any(np.asarray(w) != 0) for w in flat_w[:4])
+    for w, g in zip(flat_w, flat_g):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-9, atol=1e-12)
+
+
+def test_recompute_adjoint_refuses_forward_mode():
+    cfg = hj.SimConfig(t_final=0.01, save_every=10, adjoint="recompute")
+
+    def ise(T):
+        g = hj.paper_gains()._replace(T=T)
+        return hj.simulate(g, hj.references.sinusoid(), hj.PAPER_X0, config=cfg).metrics.ise
+
+    with pytest.raises(TypeError, match="custom_vjp"):
+        jax.jacfwd(ise)(jnp.full(4, 0.08))

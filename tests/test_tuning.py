@@ -186,3 +186,27 @@ def test_float64_run_in_a_subprocess(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["settings"]["precision"] == "float64" and s["iterations_done"] == 2
     assert math.isfinite(s["heldout"]["tuned"]["cost"])
+
+
+def test_per_sample_grads_equal_vmapped_autodiff():
+    """The tuner's per-sample gradients (one batch-last rollout, per-sample copies of
+    the gains, the recomputing adjoint) equal vmap(grad) of each sample's own
+    rollout under JAX's autodiff (float32, 0.3 s)."""
+    prob = _problem()
+    theta = cost.to_log(hj.paper_gains())
+    refs, weights = cost.CostRefs(ise=1.0, msv=1e4, obs_err=1.0), cost.CostWeights()
+    key = jax.random.key(11)
+    got = tp.per_sample_grads(theta, key, refs, weights, prob, 3)
+    batch = tp.sample_batch(key, 3, prob)
+    cfg = prob.train_config.replace(adjoint="autodiff")
+
+    def one(th, x0, k):
+        m = tp._rollout(cost.from_log(th), x0, k, prob, cfg).metrics
+        return cost.sample_cost(m, refs, weights, cfg.t_final, cfg.v_max)
+
+    want = jax.vmap(jax.grad(one), in_axes=(None, 0, 0))(theta, batch.x0, batch.keys)
+    for name in ("T", "kappa", "l"):
+        g, w = np.asarray(getattr(got, name)), np.asarray(getattr(want, name))
+        assert g.shape == (3, w.shape[1]) and np.all(np.isfinite(g)) and np.any(g != 0)
+        np.testing.assert_allclose(g, w, rtol=2e-3, atol=1e-5 * np.max(np.abs(w)), err_msg=name)
+    np.testing.assert_array_equal(np.asarray(got.D), 0.0)   # D is not tuned by default

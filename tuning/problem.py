@@ -19,6 +19,7 @@ import optax
 import heli_jax as hj
 from heli_jax import cost
 from heli_jax import metrics as hm
+from heli_jax import monte_carlo as hm_mc
 
 CASES = ("tracking", "regulation")
 SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 1 rad step)
@@ -62,9 +63,11 @@ class Problem:
         n = int(round(self.horizon / self.dt))
         # Only the online metrics are needed for training: save the endpoints only,
         # and checkpoint blocks of 100 steps so reverse-mode memory stays small.
+        # The tuner only runs reverse mode, so it takes the faster adjoint.
         every = 100 if (self.remat and n % 100 == 0) else n
         return hj.SimConfig(dt=self.dt, t_final=self.horizon, save_every=every,
-                            v_max=self.v_max, remat=self.remat and every < n)
+                            v_max=self.v_max, remat=self.remat and every < n,
+                            adjoint="recompute")
 
     @property
     def eval_config(self) -> hj.SimConfig:
@@ -127,16 +130,32 @@ class StepOut(NamedTuple):
 OPTIMIZER = optax.scale_by_adam()  # Adam's moment estimates; the learning rate is an argument
 
 
-def _sample_cost(theta, x0, key, refs, weights, problem):
+def _batch_costs(theta_b, batch, refs, weights, problem):
+    """Per-sample costs (B,) of one batch-last rollout; ``theta_b`` leaves are (n_i, B)."""
     config = problem.train_config
-    tr = _rollout(cost.from_log(theta), x0, key, problem, config)
-    return cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max)
+    x0 = batch.x0.T                                                   # (4, B)
+    dist = hm_mc.BatchedDisturbance(
+        hj.disturbances.bounded_random(batch.keys, problem.dist_bound))
+    tr = hj.rollout(cost.from_log(theta_b), reference(problem.case), x0, jnp.zeros_like(x0),
+                    dist, hj.PlantParams(), config)
+    c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max)
+    return jnp.sum(c), c
 
 
 def _per_sample_grads(theta, batch, refs, weights, problem):
-    vals, grads = jax.vmap(jax.value_and_grad(_sample_cost), in_axes=(None, 0, 0, None, None, None))(
-        theta, batch.x0, batch.keys, refs, weights, problem)
-    return vals, jax.tree_util.tree_map(lambda g, m: g * m, grads, problem.mask)
+    """Per-sample costs and gradients, ``(vals (B,), grads with leaves (B, n_i))``.
+
+    One batch-last rollout (the fast layout on CPU) with each sample's own copy
+    of the gains: sample ``i``'s cost depends only on column ``i``, so the
+    gradient of the summed cost with respect to the copies is the per-sample
+    gradient, the same numbers ``vmap(grad)`` gives (up to rounding).
+    """
+    n = batch.x0.shape[0]
+    theta_b = jax.tree_util.tree_map(lambda t: jnp.broadcast_to(t[:, None], t.shape + (n,)),
+                                     theta)
+    (_, vals), grads = jax.value_and_grad(_batch_costs, has_aux=True)(
+        theta_b, batch, refs, weights, problem)
+    return vals, jax.tree_util.tree_map(lambda g, m: g.T * m, grads, problem.mask)
 
 
 @functools.lru_cache(maxsize=None)
