@@ -24,6 +24,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
 __all__ = ["scan"]
 
@@ -40,7 +41,7 @@ def scan(step: Callable[[Any], Any], carry: Any, length: int) -> Any:
 def _split(tree: Any):
     """Float leaves, other leaves, and what :func:`_merge` needs to rebuild ``tree``."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
-    is_float = [jnp.issubdtype(jnp.result_type(v), jnp.inexact) for v in leaves]
+    is_float = [_is_float(v) for v in leaves]
     floats = [v for v, f in zip(leaves, is_float) if f]
     others = [v for v, f in zip(leaves, is_float) if not f]
     return floats, others, (treedef, is_float)
@@ -50,6 +51,10 @@ def _merge(floats: list, others: list, how: Any) -> Any:
     treedef, is_float = how
     fi, oi = iter(floats), iter(others)
     return jax.tree_util.tree_unflatten(treedef, [next(fi) if f else next(oi) for f in is_float])
+
+
+def _is_float(v: Any) -> bool:
+    return jnp.issubdtype(jnp.result_type(v), jnp.inexact)
 
 
 def _float0(v: Any) -> Any:
@@ -62,13 +67,26 @@ def _scan(step, length, carry, *consts):
 
 
 def _scan_fwd(step, length, carry, *consts):
-    out, saved = jax.lax.scan(lambda c, _: (step(c, *consts), c), carry, None, length=length)
-    return out, (saved, consts)
+    # symbolic_zeros=True: each argument arrives as a CustomVJPPrimal that says
+    # whether it is being differentiated, so constants that are not (the plant
+    # parameters, the disturbance knots, while tuning gains) get no cotangent
+    # pass at all; a zero-width marker in the residuals carries that to _scan_bwd.
+    carry = jax.tree_util.tree_map(lambda p: p.value, carry,
+                                   is_leaf=lambda p: isinstance(p, CustomVJPPrimal))
+    values = [c.value for c in consts]
+    wanted = tuple(() if c.perturbed else None for c in consts)
+    out, saved = jax.lax.scan(lambda c, _: (step(c, *values), c), carry, None, length=length)
+    return out, (saved, values, wanted)
 
 
 def _scan_bwd(step, length, res, ct_out):
-    saved, consts = res
-    c_float, c_other, c_how = _split(list(consts))
+    saved, consts, wanted = res
+    wanted = [w is not None for w in wanted]
+    diff = [c for c, w in zip(consts, wanted) if w and _is_float(c)]
+
+    def all_consts(d):
+        it = iter(d)
+        return [next(it) if (w and _is_float(c)) else c for c, w in zip(consts, wanted)]
 
     def load(j):
         return jax.tree_util.tree_map(
@@ -76,26 +94,28 @@ def _scan_bwd(step, length, res, ct_out):
 
     last = load(length - 1)
     _, _, how = _split(last)
-    ct_float = [v for v, f in zip(jax.tree_util.tree_leaves(ct_out), how[1]) if f]
+    ct_leaves = jax.tree_util.tree_leaves(ct_out, is_leaf=lambda x: isinstance(x, SymbolicZero))
+    ct0 = [jnp.zeros_like(v) if isinstance(c, SymbolicZero) else c
+           for c, v, f in zip(ct_leaves, jax.tree_util.tree_leaves(last), how[1]) if f]
 
     def body(state, j):
         ct, ct_consts, carry = state
         ahead = load(jnp.maximum(j - 1, 0))   # the carry of the next iteration's step
         floats, others, _ = _split(carry)
 
-        def float_step(fl, cf):
-            out = step(_merge(fl, others, how), *_merge(cf, c_other, c_how))
-            return _split(out)[0]
+        def float_step(fl, d):
+            return _split(step(_merge(fl, others, how), *all_consts(d)))[0]
 
-        _, pull = jax.vjp(float_step, floats, c_float)
+        _, pull = jax.vjp(float_step, floats, diff)
         ct, d_consts = pull(ct)
         return (ct, jax.tree_util.tree_map(jnp.add, ct_consts, d_consts), ahead), None
 
-    init = (ct_float, jax.tree_util.tree_map(jnp.zeros_like, c_float), last)
-    (ct, ct_consts, _), _ = jax.lax.scan(body, init, jnp.arange(length - 1, -1, -1))
+    init = (ct0, jax.tree_util.tree_map(jnp.zeros_like, diff), last)
+    (ct, ct_diff, _), _ = jax.lax.scan(body, init, jnp.arange(length - 1, -1, -1))
     ct_carry = _merge(ct, [_float0(v) for v in _split(last)[1]], how)
-    ct_c = _merge(ct_consts, [_float0(v) for v in c_other], c_how)
-    return (ct_carry, *ct_c)
+    it = iter(ct_diff)
+    ct_consts = [next(it) if (w and _is_float(c)) else None for c, w in zip(consts, wanted)]
+    return (ct_carry, *ct_consts)
 
 
-_scan.defvjp(_scan_fwd, _scan_bwd)
+_scan.defvjp(_scan_fwd, _scan_bwd, symbolic_zeros=True)
