@@ -434,11 +434,12 @@ def jax_gradient(batch: int, dtype: str, t_final: float, remat: bool,
     ops = {k: step_op_counts(c.as_text(), batch, per_piece=False) for k, c in
            (("forward", fwd), ("value_and_grad", vg))}
     arith = {k: sum(n for op, n in c.items() if op in _ARITH) for k, c in ops.items()}
+    fusions = {k: loop_fusions(c.as_text()) for k, c in (("forward", fwd), ("value_and_grad", vg))}
     transc = {k: sum(n for op, n in c.items() if op in _TRANSCENDENTAL) for k, c in ops.items()}
     return dict(cost=name, dtype=dtype, batch=batch, n_steps=int(round(t_final / 1e-3)),
                 remat=remat, adjoint=adjoint, save_every=save_every, forward_s=fwd_s, value_and_grad_s=vg_s,
                 ratio=vg_s / fwd_s, forward_compile_s=fwd_c, value_and_grad_compile_s=vg_c,
-                grad_finite=finite, arith_ops_per_traj_step=arith,
+                grad_finite=finite, arith_ops_per_traj_step=arith, loop_fusions=fusions,
                 transcendental_ops_per_traj_step=transc,
                 arith_ratio=arith["value_and_grad"] / max(arith["forward"], 1.0))
 
@@ -509,6 +510,22 @@ def _parse(lines: list[str]) -> tuple[dict, str | None]:
         if is_root:
             root = name
     return nodes, root
+
+
+def loop_fusions(hlo_text: str) -> list[int]:
+    """Fusions (separately emitted loops) in each innermost loop body, largest first.
+
+    Each is one pass over the batch that writes its outputs to memory; the
+    forward step is a few dozen, and the reverse pass's count is what makes
+    gradients expensive on XLA:CPU.
+    """
+    comps = _hlo_computations(hlo_text)
+    parsed = {name: _parse(lines) for name, lines in comps.items()}
+    bodies = set(re.findall(r"\bwhile\(.*?body=%?([\w.\-]+)", hlo_text))
+    inner = [b for b in bodies if b in parsed
+             and not any(op == "while" for op, *_ in parsed[b][0].values())]
+    return sorted((sum(op == "fusion" for op, *_ in parsed[b][0].values()) for b in inner),
+                  reverse=True)
 
 
 def step_op_counts(hlo_text: str, batch: int, per_piece: bool = True) -> dict:
@@ -1018,6 +1035,14 @@ def targets(res: dict) -> dict:
     return out
 
 
+def _fusion_cell(f: dict | None) -> str:
+    """``fwd / a + b + c``: the per-step loops' fusion counts (loops of 1-step bodies only)."""
+    if not f:
+        return "-"
+    return (" + ".join(map(str, f["forward"][:1])) + " / "
+            + " + ".join(map(str, f["value_and_grad"][:3])))
+
+
 def markdown(res: dict) -> str:
     """The results as markdown tables (forward throughput, then the rest)."""
     dev = res.get("device", {})
@@ -1070,14 +1095,16 @@ def markdown(res: dict) -> str:
                   f"{s['steps_per_s'] / 1e3:.2f} k equivalent steps/s."]
     if res["gradient"]:
         lines += ["", "| gradient (float32) | batch | steps | forward [s] | value_and_grad [s] "
-                  "| ratio | compiled arithmetic, vg / fwd | compile fwd / vg [s] |",
-                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+                  "| ratio | compiled arithmetic, vg / fwd | fusions per step, fwd / vg loops "
+                  "| compile fwd / vg [s] |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
         for g in res["gradient"]:
             ar = g.get("arith_ratio")
             lines.append(f"| remat={g['remat']}, adjoint={g.get('adjoint', 'autodiff')}, "
                          f"save_every={g['save_every']} | {g['batch']} | "
                          f"{g['n_steps']} | {g['forward_s']:.3f} | {g['value_and_grad_s']:.3f} | "
                          f"{g['ratio']:.2f} | " + (f"{ar:.1f}" if ar is not None else "-")
+                         + " | " + _fusion_cell(g.get("loop_fusions"))
                          + f" | {g['forward_compile_s']:.1f} / "
                          f"{g['value_and_grad_compile_s']:.1f} |")
         lines.append(f"\nCost: {res['gradient'][0]['cost']}.")
