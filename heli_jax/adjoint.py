@@ -2,8 +2,9 @@
 
 JAX differentiates ``lax.scan`` by saving, at every step, each intermediate
 that the step's derivative needs, and reading them back in the reverse loop.
-For the closed-loop step that is about 350 arrays per step, and XLA:CPU fuses
-the reads of those stacked arrays into hundreds of small loops.
+For the closed-loop step XLA:CPU compiles that into several hundred small
+loops (fusions) per step, against about 50 for the forward step
+(``experiments.benchmark`` counts them).
 
 :func:`scan` saves only the carry of each step. Its reverse loop recomputes
 one step from its carry and pulls the cotangent back through it with
