@@ -26,7 +26,8 @@ import numpy as np
 
 from .params import concrete
 
-__all__ = ["Disturbance", "zero", "bounded_random", "smooth_random", "from_array"]
+__all__ = ["Disturbance", "BatchedDisturbance", "zero", "bounded_random", "smooth_random",
+           "from_array"]
 
 KINDS = ("zero", "hold", "smooth", "array")
 
@@ -135,3 +136,28 @@ def from_array(values: Any, bound: Any = None) -> Disturbance:
             raise ValueError(f"disturbance array exceeds its bound {cb.tolist()}: "
                              f"max |d| = {np.abs(c).max(axis=0).tolist()}")
     return Disturbance(bound=b, values=v, kind="array")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class BatchedDisturbance:
+    """A :class:`Disturbance` whose key has a batch shape (B,): one realisation per sample.
+
+    ``Disturbance.table`` draws from one key; this adapter draws each sample's
+    knots from its own key and lays the batch last, ``(n_knots, 2, B)``, which
+    is what the batch-last :func:`heli_jax.rollout` indexes. Per-sample knots
+    equal those of ``bounded_random(key_i)`` exactly, so a replay with
+    :func:`heli_jax.simulate` sees the same disturbance.
+    """
+
+    base: Any  # Disturbance with key of shape (B,)
+
+    def table(self, n_steps: int, dt: float):
+        def one(k):
+            return dataclasses.replace(self.base, key=k).table(n_steps, dt)[0]
+        hold_steps = max(1, int(round(self.base.hold / dt)))
+        knots = jax.vmap(one)(self.base.key)
+        return jnp.moveaxis(knots, 0, -1), hold_steps
+
+    def at(self, knots: Any, hold_steps: int, k: Any) -> Any:
+        return self.base.at(knots, hold_steps, k)

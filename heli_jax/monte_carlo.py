@@ -76,7 +76,7 @@ from .controller import control
 from .params import Gains, PlantParams, SimConfig, make_gains
 from .rollout import Trajectory, rollout, simulate
 
-__all__ = ["MCSpec", "Sample", "SampleStats", "Study", "BatchedDisturbance", "sample",
+__all__ = ["MCSpec", "Sample", "SampleStats", "Study", "sample",
            "sample_one", "evaluate", "replay", "trajectories", "sensitivity", "summarize",
            "worst_samples", "envelope_quantiles", "gains_from_json", "gains_to_json",
            "reference_for", "model_for", "make_mesh", "STAT_FIELDS", "PERTURBED_FIELDS"]
@@ -209,31 +209,6 @@ class Sample(NamedTuple):
     params: PlantParams        # fields (B,), g scalar
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class BatchedDisturbance:
-    """A :class:`~heli_jax.disturbances.Disturbance` whose key has a batch shape (B,).
-
-    ``Disturbance.table`` draws from one key; this adapter draws each sample's
-    knots from its own key and lays the batch last, ``(n_knots, 2, B)``, which
-    is what the batch-last :func:`heli_jax.rollout` indexes. Per-sample knots
-    equal those of ``bounded_random(key_i)`` exactly, so a replay with
-    :func:`heli_jax.simulate` sees the same disturbance.
-    """
-
-    base: Any  # Disturbance with key of shape (B,)
-
-    def table(self, n_steps: int, dt: float):
-        def one(k):
-            return dataclasses.replace(self.base, key=k).table(n_steps, dt)[0]
-        hold_steps = max(1, int(round(self.base.hold / dt)))
-        knots = jax.vmap(one)(self.base.key)
-        return jnp.moveaxis(knots, 0, -1), hold_steps
-
-    def at(self, knots: Any, hold_steps: int, k: Any) -> Any:
-        return self.base.at(knots, hold_steps, k)
-
-
 def _sample_keys(seed: Any, index: Any):
     base = jax.random.key(seed)
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(base, i), 3))(index)
@@ -268,7 +243,8 @@ def sample(spec: MCSpec, index: Any, seed: Any = None, dtype: Any = None,
               for j, f in enumerate(PERTURBED_FIELDS)}
     params = PlantParams(**fields, g=jnp.asarray(nominal.g, dtype))
     base = dist_mod.bounded_random(k_dist, spec.disturbance_bound, spec.disturbance_hold)
-    return Sample(index=index, disturbance=BatchedDisturbance(base), x0=x0, params=params)
+    return Sample(index=index, disturbance=dist_mod.BatchedDisturbance(base), x0=x0,
+                  params=params)
 
 
 _sample_jit = jax.jit(sample, static_argnums=0)

@@ -180,7 +180,7 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         # the top of the step, a per-sample (2, B) slice of the knots was fused
         # into every stage's loops, and XLA:CPU ran the Monte Carlo loop (one
         # key per sample) at less than half the speed of a shared disturbance.
-        d_next = disturbance.at(knots, hold_steps, k + 1).astype(dtype)
+        d_next = disturbance.at(knots, hold_steps, k + 1)
         return (k + 1, x_new, xh_new, acc, div_at, first, d_next), None
 
     def block(carry, _):
@@ -201,11 +201,10 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     first0 = (jnp.zeros((), dtype), x0, x_hat0, Vapp0 + zeros, _bcast(r0, x0), psi0 + zeros,
               _bcast(d0, x0))
     div0 = jnp.full(batch, -1, jnp.int32)
-    carry0 = (jnp.zeros((), jnp.int32), x0, x_hat0, acc0, div0, first0, d0.astype(dtype))
+    carry0 = (jnp.zeros((), jnp.int32), x0, x_hat0, acc0, div0, first0, d0)
     carry, saved = jax.lax.scan(block, carry0, None, length=n // every)
-    k_end, x_end, xh_end, acc, div_at, _, _ = carry
+    k_end, x_end, xh_end, acc, div_at, _, d_end = carry
 
-    d_end = disturbance.at(knots, hold_steps, k_end)
     _, V_end, psi_end, r_end = aux_at(k_end.astype(dtype) * dt, x_end, xh_end, d_end)
     last = (k_end.astype(dtype) * dt, x_end, xh_end, V_end, _bcast(r_end, x_end), psi_end,
             _bcast(d_end, x_end))

@@ -19,7 +19,6 @@ import optax
 import heli_jax as hj
 from heli_jax import cost
 from heli_jax import metrics as hm
-from heli_jax import monte_carlo as hm_mc
 
 CASES = ("tracking", "regulation")
 SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 1 rad step)
@@ -134,7 +133,7 @@ def _batch_costs(theta_b, batch, refs, weights, problem):
     """Per-sample costs (B,) of one batch-last rollout; ``theta_b`` leaves are (n_i, B)."""
     config = problem.train_config
     x0 = batch.x0.T                                                   # (4, B)
-    dist = hm_mc.BatchedDisturbance(
+    dist = hj.disturbances.BatchedDisturbance(
         hj.disturbances.bounded_random(batch.keys, problem.dist_bound))
     tr = hj.rollout(cost.from_log(theta_b), reference(problem.case), x0, jnp.zeros_like(x0),
                     dist, hj.PlantParams(), config)
