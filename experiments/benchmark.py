@@ -431,15 +431,17 @@ def jax_gradient(batch: int, dtype: str, t_final: float, remat: bool,
     # Elementwise ops per trajectory-step in the compiled loops (each op once),
     # summed over the loops of value_and_grad (forward, recompute, backward):
     # how much more arithmetic the compiled gradient does than the forward pass.
-    ops = {k: step_op_counts(c.as_text(), batch, per_piece=False) for k, c in
-           (("forward", fwd), ("value_and_grad", vg))}
+    compiled = (("forward", fwd), ("value_and_grad", vg))
+    ops = {k: step_op_counts(c.as_text(), batch, per_piece=False) for k, c in compiled}
     arith = {k: sum(n for op, n in c.items() if op in _ARITH) for k, c in ops.items()}
-    fusions = {k: loop_fusions(c.as_text()) for k, c in (("forward", fwd), ("value_and_grad", vg))}
+    fusions = {k: loop_fusions(c.as_text()) for k, c in compiled}
+    loops = {k: loop_arith(c.as_text(), batch) for k, c in compiled}
     transc = {k: sum(n for op, n in c.items() if op in _TRANSCENDENTAL) for k, c in ops.items()}
     return dict(cost=name, dtype=dtype, batch=batch, n_steps=int(round(t_final / 1e-3)),
                 remat=remat, adjoint=adjoint, save_every=save_every, forward_s=fwd_s, value_and_grad_s=vg_s,
                 ratio=vg_s / fwd_s, forward_compile_s=fwd_c, value_and_grad_compile_s=vg_c,
                 grad_finite=finite, arith_ops_per_traj_step=arith, loop_fusions=fusions,
+                loops=loops,
                 transcendental_ops_per_traj_step=transc,
                 arith_ratio=arith["value_and_grad"] / max(arith["forward"], 1.0))
 
@@ -512,6 +514,16 @@ def _parse(lines: list[str]) -> tuple[dict, str | None]:
     return nodes, root
 
 
+def _inner_loops(hlo_text: str) -> tuple[dict, list[str]]:
+    """Parsed computations, and the innermost loop bodies (bodies without a while)."""
+    comps = _hlo_computations(hlo_text)
+    parsed = {name: _parse(lines) for name, lines in comps.items()}
+    bodies = set(re.findall(r"\bwhile\(.*?body=%?([\w.\-]+)", hlo_text))
+    inner = sorted(b for b in bodies if b in parsed
+                   and not any(op == "while" for op, *_ in parsed[b][0].values()))
+    return parsed, inner
+
+
 def loop_fusions(hlo_text: str) -> list[int]:
     """Fusions (separately emitted loops) in each innermost loop body, largest first.
 
@@ -519,13 +531,28 @@ def loop_fusions(hlo_text: str) -> list[int]:
     forward step is a few dozen, and the reverse pass's count is what makes
     gradients expensive on XLA:CPU.
     """
-    comps = _hlo_computations(hlo_text)
-    parsed = {name: _parse(lines) for name, lines in comps.items()}
-    bodies = set(re.findall(r"\bwhile\(.*?body=%?([\w.\-]+)", hlo_text))
-    inner = [b for b in bodies if b in parsed
-             and not any(op == "while" for op, *_ in parsed[b][0].values())]
+    parsed, inner = _inner_loops(hlo_text)
     return sorted((sum(op == "fusion" for op, *_ in parsed[b][0].values()) for b in inner),
                   reverse=True)
+
+
+def loop_arith(hlo_text: str, batch: int) -> list[dict]:
+    """Fusions and elementwise arithmetic per trajectory-step of each innermost loop.
+
+    Largest fusion count first, as :func:`loop_fusions`. Splits a gradient's
+    arithmetic into its loops: the forward sweep, the recomputed forward of a
+    remat block, and the reverse loop (which, with ``adjoint="recompute"``,
+    holds the step's recomputation and its transposed products).
+    """
+    parsed, inner = _inner_loops(hlo_text)
+    rows = []
+    for b in inner:
+        ops = _body_op_counts(parsed, b, batch, per_piece=False)
+        rows.append(dict(fusions=sum(op == "fusion" for op, *_ in parsed[b][0].values()),
+                         arith_ops=sum(n for op, n in ops.items() if op in _ARITH),
+                         transcendental_ops=sum(n for op, n in ops.items()
+                                                if op in _TRANSCENDENTAL)))
+    return sorted(rows, key=lambda r: -r["fusions"])
 
 
 def step_op_counts(hlo_text: str, batch: int, per_piece: bool = True) -> dict:
@@ -541,12 +568,16 @@ def step_op_counts(hlo_text: str, batch: int, per_piece: bool = True) -> dict:
     a fusion counts once (its static count: what one evaluation per element of
     each op costs, if the code generator shares producers between pieces).
     """
-    comps = _hlo_computations(hlo_text)
-    parsed = {name: _parse(lines) for name, lines in comps.items()}
-    bodies = set(re.findall(r"\bwhile\(.*?body=%?([\w.\-]+)", hlo_text))
-    # the innermost loop: a body that itself contains no while
-    inner = [b for b in bodies if b in parsed
-             and not any(op == "while" for op, *_ in parsed[b][0].values())]
+    parsed, inner = _inner_loops(hlo_text)
+    counts: dict[str, float] = {}
+    for body in inner:
+        for op, n in _body_op_counts(parsed, body, batch, per_piece).items():
+            counts[op] = counts.get(op, 0) + n
+    return counts
+
+
+def _body_op_counts(parsed: dict, body: str, batch: int, per_piece: bool) -> dict:
+    """:func:`step_op_counts` of one loop body."""
     counts: dict[str, float] = {}
 
     def add(op: str, n: float) -> None:
@@ -583,12 +614,11 @@ def step_op_counts(hlo_text: str, batch: int, per_piece: bool = True) -> dict:
                 if batch in vd:
                     add(op, per_traj)
 
-    for body in inner:
-        for op, dims, _, callees in parsed[body][0].values():
-            if op == "fusion" and callees and callees[0] in parsed:
-                fusion(callees[0])
-            elif batch in dims:
-                add(op, math.prod(dims) / batch)
+    for op, dims, _, callees in parsed[body][0].values():
+        if op == "fusion" and callees and callees[0] in parsed:
+            fusion(callees[0])
+        elif batch in dims:
+            add(op, math.prod(dims) / batch)
     return counts
 
 
@@ -850,15 +880,17 @@ def plan(quick: bool) -> dict:
     """Sizes of the full and the ``--quick`` run."""
     full = dict(batches=DEFAULT_BATCHES, t_final=10.0, repeats=1, numpy_steps=500,
                 scipy_traj=2, scipy_t_final=10.0, grad_batch=256, grad_t_final=10.0,
-                grad_save_every=100, tuner_batch=64,
-                grad_variants=((False, "autodiff"), (True, "autodiff"), (True, "recompute")),
+                grad_save_every=100, grad_repeats=3, tuner_batch=64,
+                grad_variants=((False, "autodiff"), (True, "autodiff"), (True, "recompute"),
+                               (False, "recompute")),
                 mem_batch=256, mem_steps=(5000, 20000), mem_remat=(False, True),
                 mem_save_every=100, profile_batch=4096, dtypes=("float32", "float64"))
     if not quick:
         return full
     return dict(full, batches=QUICK_BATCHES, t_final=0.2, repeats=1, numpy_steps=50,
                 scipy_traj=1, scipy_t_final=0.2, grad_batch=16, grad_t_final=0.2,
-                grad_variants=((True, "recompute"),), tuner_batch=16, mem_batch=16, mem_steps=(500, 2000),
+                grad_variants=((True, "recompute"),), grad_repeats=1, tuner_batch=16,
+                mem_batch=16, mem_steps=(500, 2000),
                 mem_remat=(True,), profile_batch=64, dtypes=("float32",))
 
 
@@ -935,7 +967,8 @@ def run_benchmark(quick: bool = False, host_devices: int = 2, spawn_fn: Callable
         out = spawn_fn(dict(kind="gradient", dtype="float32", batch=P["grad_batch"],
                             t_final=P["grad_t_final"], save_every=P["grad_save_every"],
                             variants=[list(v) for v in P["grad_variants"]],
-                            repeats=P["repeats"], tuner_batch=P["tuner_batch"]))
+                            # best of several: a single 0.2 s forward run is noisy
+                            repeats=P["grad_repeats"], tuner_batch=P["tuner_batch"]))
         res["gradient"], res["compile"] = out["gradient"], out["compile"]
         res.setdefault("device", out["device"])
     if "memory" in sections:
@@ -1043,6 +1076,18 @@ def _fusion_cell(f: dict | None) -> str:
             + " + ".join(map(str, f["value_and_grad"][:3])))
 
 
+def _arith_cell(ratio: float | None, loops: dict | None) -> str:
+    """``total (a + b + ...)``: value_and_grad's arithmetic per trajectory-step over the
+    forward's, and that of each of its loops that does arithmetic (over 5 % of the forward's)."""
+    if ratio is None:
+        return "-"
+    if not loops or not loops.get("forward"):
+        return f"{ratio:.1f}"
+    fwd = max(r["arith_ops"] for r in loops["forward"])
+    parts = [r["arith_ops"] / fwd for r in loops["value_and_grad"] if r["arith_ops"] > 0.05 * fwd]
+    return f"{ratio:.2f} (" + " + ".join(f"{v:.2f}" for v in parts) + ")"
+
+
 def markdown(res: dict) -> str:
     """The results as markdown tables (forward throughput, then the rest)."""
     dev = res.get("device", {})
@@ -1095,7 +1140,8 @@ def markdown(res: dict) -> str:
                   f"{s['steps_per_s'] / 1e3:.2f} k equivalent steps/s."]
     if res["gradient"]:
         lines += ["", "| gradient (float32) | batch | steps | forward [s] | value_and_grad [s] "
-                  "| ratio | compiled arithmetic, vg / fwd | fusions per step, fwd / vg loops "
+                  "| ratio | compiled arithmetic / fwd: vg (its step loops) "
+                  "| fusions per step, fwd / vg loops "
                   "| compile fwd / vg [s] |",
                   "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
         for g in res["gradient"]:
@@ -1103,7 +1149,7 @@ def markdown(res: dict) -> str:
             lines.append(f"| remat={g['remat']}, adjoint={g.get('adjoint', 'autodiff')}, "
                          f"save_every={g['save_every']} | {g['batch']} | "
                          f"{g['n_steps']} | {g['forward_s']:.3f} | {g['value_and_grad_s']:.3f} | "
-                         f"{g['ratio']:.2f} | " + (f"{ar:.1f}" if ar is not None else "-")
+                         f"{g['ratio']:.2f} | " + _arith_cell(ar, g.get("loops"))
                          + " | " + _fusion_cell(g.get("loop_fusions"))
                          + f" | {g['forward_compile_s']:.1f} / "
                          f"{g['value_and_grad_compile_s']:.1f} |")

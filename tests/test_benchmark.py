@@ -74,6 +74,8 @@ ENTRY %main () -> f32[8] {
 """
     assert bm.step_op_counts(hlo, 8) == {"exponential": 2, "multiply": 1}
     assert bm.step_op_counts(hlo, 8, per_piece=False) == {"exponential": 1, "multiply": 1}
+    assert bm.loop_fusions(hlo) == [1]
+    assert bm.loop_arith(hlo, 8) == [dict(fusions=1, arith_ops=1, transcendental_ops=1)]
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
