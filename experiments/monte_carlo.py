@@ -1,7 +1,7 @@
 """Monte Carlo robustness study: ``python -m experiments.monte_carlo --help``.
 
 A thin tool over :mod:`heli_jax.monte_carlo`: it parses flags, resolves gain
-sets, runs the sharded chunked study, and writes JSON/CSV/NPZ and PNG figures
+sets, runs the chunked study on every device (one host device per CPU core by default), and writes JSON/CSV/NPZ and PNG figures
 under ``--out`` (default ``results/monte_carlo``):
 
 * ``summary.json``: spec, config, statistics per gain set, worst samples,
@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m experiments.monte_carlo",
                 description="Monte Carlo robustness of the TSC + NSO loop over disturbance "
                             "seeds, initial conditions and plant-parameter uncertainty, "
-                            "chunked and sharded over all JAX devices.")
+                            "chunked and spread over all JAX devices.")
     a = p.add_argument
     a("--n", type=int, default=4096, help="number of samples N (default 4096)")
     a("--chunk", type=int, default=4096,
@@ -104,8 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
       help="re-simulate sample INDEX alone with the same flags, print its metrics, write "
            "replay_INDEX.json/.png, and exit")
     a("--host-devices", type=int, default=None, metavar="K",
-      help="force K host CPU devices (sets XLA_FLAGS=--xla_force_host_platform_device_count"
-           "=K before JAX is imported)")
+      help="K host CPU devices (sets XLA_FLAGS=--xla_force_host_platform_device_count=K "
+           "before JAX is imported); default: one per CPU core, except with --distributed "
+           "or when XLA_FLAGS already sets the count")
     a("--distributed", action="store_true",
       help="call jax.distributed.initialize() first (multi-host: run the same command on "
            "every host; process 0 writes the outputs). Without the three flags below JAX "
@@ -316,9 +317,21 @@ def _replay(args, spec, config, gain_sets, mc, hj):
     return 0
 
 
+def _cpu_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if (args.host_devices is None and not args.distributed
+            and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
+            and "jax" not in sys.modules):
+        # one device per core: each runs its own slice of a chunk, in parallel
+        args.host_devices = _cpu_cores()
     if args.host_devices is not None:
         if args.host_devices < 1:
             parser.error(f"--host-devices must be >= 1, got {args.host_devices}")
@@ -374,6 +387,10 @@ def main(argv=None) -> int:
 
     from tqdm import tqdm
     mesh = mc.make_mesh()
+    # The sensitivity's few samples run on one device per process: each device
+    # compiles the gradient program for itself, which costs more than it saves.
+    sens_mesh = mc.make_mesh([next(d for d in jax.devices() if d.process_index == p)
+                              for p in range(jax.process_count())])
     devices = [str(d) for d in jax.devices()]
     if lead:
         print(f"{spec.n} samples x {len(gain_sets)} gain set(s), horizon {config.t_final} s, "
@@ -405,7 +422,7 @@ def main(argv=None) -> int:
         if args.sens_n > 0:
             t0 = time.perf_counter()
             sens = mc.sensitivity(gains, spec, config, n=args.sens_n, groups=args.sens_groups,
-                                  mesh=mesh)
+                                  mesh=sens_mesh)
             sens["wall_s"] = time.perf_counter() - t0
             s["sensitivity"] = sens
             for f in hj.PlantParams._fields:

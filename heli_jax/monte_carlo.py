@@ -1,4 +1,4 @@
-"""Monte Carlo robustness studies of the TSC + NSO loop, chunked and sharded over devices.
+"""Monte Carlo robustness studies of the TSC + NSO loop, chunked and spread over devices.
 
 A study draws ``N`` samples. Sample ``i`` is a pure function of ``(seed, i)``:
 its key is ``jax.random.fold_in(jax.random.key(seed), i)``, split at once into
@@ -15,8 +15,9 @@ three named subkeys for
   (``MCSpec.model="nominal"``, passed as ``model_params``), so the perturbation
   is a true model error for the TSC and the NSO.
 
-So the numbers do not depend on the chunk size or on the number of devices, and
-any sample can be replayed alone (:func:`replay`).
+So the numbers do not depend on the chunk size or on the number of devices (to
+the last bit or nearly, see Devices below), and any sample can be replayed
+alone (:func:`replay`).
 
 Per-sample quantities (all computed inside the chunk and reduced at once, so
 memory is bounded by the chunk, not by ``N``; the settling time and
@@ -40,14 +41,25 @@ Envelopes of theta(t) and alpha(t) (median, 5 % and 95 %) over *all* samples
 come from per-time-point histograms accumulated chunk by chunk (fixed bins of
 ``env_bin`` rad on ``env_range``), again in bounded memory.
 
-Sharding. Each chunk's sample indices form one global array sharded along a 1-D
-:class:`jax.sharding.Mesh` over ``jax.devices()``; :func:`jax.shard_map` runs
-the batch-last rollout on each device's slice, the histograms are ``psum``-ed.
-The same code serves one CPU, forced host devices
-(``XLA_FLAGS=--xla_force_host_platform_device_count=N``), one GPU and several
-hosts after :func:`jax.distributed.initialize` (inputs are built with
-:func:`jax.make_array_from_callback`, outputs gathered with
-``multihost_utils.process_allgather``).
+Devices. Each chunk is split into equal contiguous slices, one per device of
+the mesh (:func:`make_mesh`: all of ``jax.devices()``). Every process runs
+one plain jitted chunk function on each of its own devices, dispatched
+asynchronously so that the devices run at once, and the per-sample results
+and histograms are gathered on the host (across processes with
+``multihost_utils.process_allgather``). Not one SPMD program: on XLA:CPU
+the closed loop partitioned over two forced host devices runs about 3x
+slower than on one (``experiments.benchmark``'s sharded rows), while
+separate per-device programs run in parallel. The
+same code serves one CPU, forced host devices
+(``XLA_FLAGS=--xla_force_host_platform_device_count=N``), one or several
+GPUs, and several hosts after :func:`jax.distributed.initialize`. Each
+device's slice is a multiple of :data:`LANES` samples, so every sample runs
+through the same loop body: ISE, settling time, steady-state error and peak
+voltage come out bit for bit the same whatever the chunk size or the device
+count, and so does everything where the per-device slice has the same size.
+``v_rms`` and ``obs_err``, sums over state components inside the step, moved
+in the last float32 bits (3.3e-7 relative at most) between slices of 2048
+and 4096 samples.
 
 Sensitivity. :func:`sensitivity` differentiates the batch-mean ISE with respect
 to a log-scale on every :class:`~heli_jax.PlantParams` field (``g`` included),
@@ -57,6 +69,7 @@ how trustworthy the estimate is (pitfall 2 of the design note: heavy tails).
 """
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import json
@@ -67,7 +80,7 @@ from typing import Any, Callable, NamedTuple, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh
 
 from . import disturbances as dist_mod
 from . import metrics as hm
@@ -331,7 +344,7 @@ def _chunk_fn(spec: MCSpec, config: SimConfig, stride: int):
     """
     t_success = spec.success_time(config)
 
-    def body(gains, seed, index, mask, nominal, law, reference):
+    def body(gains, seed, nominal, law, reference, index, mask):
         s = sample(spec, index, seed, nominal=nominal)
         x_hat0 = jnp.zeros_like(s.x0)
         traj = rollout(gains, reference, s.x0, x_hat0, s.disturbance, s.params, config,
@@ -355,38 +368,58 @@ def make_mesh(devices: Sequence[Any] | None = None) -> Mesh:
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled_chunk(spec: MCSpec, config: SimConfig, stride: int, mesh: Mesh):
-    body = _chunk_fn(spec, config, stride)
-
-    def sharded(gains, seed, index, mask, nominal, law, reference):
-        stats, hist = body(gains, seed, index, mask, nominal, law, reference)
-        return stats, jax.lax.psum(hist, "batch")
-
-    # check_vma=False: the core rollout builds its scan carry from fresh zeros,
-    # which shard_map's varying-axis check would reject; every op is per-sample.
-    fn = jax.shard_map(sharded, mesh=mesh,
-                       in_specs=(P(), P(), P("batch"), P("batch"), P(), P(), P()),
-                       out_specs=(P("batch"), P()), check_vma=False)
-    return jax.jit(fn)
+def _compiled_chunk(spec: MCSpec, config: SimConfig, stride: int):
+    return jax.jit(_chunk_fn(spec, config, stride))
 
 
-def _global_array(host: np.ndarray, sharding: NamedSharding) -> jax.Array:
-    """A global array from an array every process knows (works across hosts)."""
-    return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
+def _device_order(mesh: Mesh) -> list:
+    """The mesh's devices grouped by process, so each process owns one contiguous block."""
+    devices = sorted(mesh.devices.flat, key=lambda d: (d.process_index, d.id))
+    per_proc = {}
+    for d in devices:
+        per_proc[d.process_index] = per_proc.get(d.process_index, 0) + 1
+    if len(set(per_proc.values())) > 1:
+        raise ValueError(f"every process needs the same number of devices in the mesh, "
+                         f"got {per_proc}")
+    return devices
 
 
-def _to_host(x: jax.Array) -> np.ndarray:
+def _run_slices(fn: Callable, devices: list, start: int, per: int, n: int, args: tuple) -> list:
+    """``fn(*args, index, mask)`` on each of this process's devices, for its slice.
+
+    Device ``j`` of ``devices`` takes samples ``start + j per`` up to
+    ``start + (j + 1) per``; ``mask`` is ``index < n``. The calls return
+    without waiting for the results, so the devices run at once; the outputs
+    stay on their devices. Returns this process's outputs, in device order.
+    """
+    mine = [(j, d) for j, d in enumerate(devices) if d.process_index == jax.process_index()]
+
+    def call(jd):
+        j, d = jd
+        idx = np.arange(start + j * per, start + (j + 1) * per, dtype=np.uint32)
+        return fn(*jax.device_put((*args, idx, idx < n), d))
+
+    if len(mine) == 1:
+        return [call(mine[0])]
+    # one thread per device: the first call compiles the program for each device,
+    # and the compiles then run at once too
+    with concurrent.futures.ThreadPoolExecutor(len(mine)) as pool:
+        return list(pool.map(call, mine))
+
+
+def _gather(local: np.ndarray) -> np.ndarray:
+    """This process's block of a per-sample array, concatenated over processes in order."""
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
-        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-    return np.asarray(x)
+        return np.asarray(multihost_utils.process_allgather(local, tiled=True))
+    return local
 
 
-def _replicated_to_host(x: jax.Array) -> np.ndarray:
-    """A replicated (``P()``) output as NumPy; on several hosts, read the local copy."""
+def _sum_over_processes(local: np.ndarray) -> np.ndarray:
     if jax.process_count() > 1:
-        return np.asarray(x.addressable_shards[0].data)
-    return np.asarray(x)
+        from jax.experimental import multihost_utils
+        return np.asarray(multihost_utils.process_allgather(local)).sum(axis=0)
+    return local
 
 
 def _saved_config(config: SimConfig, save_dt: float) -> SimConfig:
@@ -411,7 +444,7 @@ class Study(NamedTuple):
 def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chunk: int = 4096,
              controller: Any = None, mesh: Mesh | None = None, save_dt: float = 0.01,
              progress: Callable | None = None) -> Study:
-    """Run the study ``spec`` for ``gains``, chunk by chunk, sharded over ``mesh``.
+    """Run the study ``spec`` for ``gains``, chunk by chunk, spread over ``mesh``'s devices.
 
     Args:
       gains: unbatched :class:`Gains`.
@@ -422,7 +455,7 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
         device count. The last chunk is padded (masked) so that the shapes
         never change.
       controller: optional control law (see :func:`heli_jax.simulate`).
-      mesh: 1-D mesh over the devices (:func:`make_mesh` by default).
+      mesh: the devices to use, as a 1-D mesh (:func:`make_mesh`: all of them).
       save_dt: decimation of the saved trajectory inside a chunk [s].
       progress: optional ``callable(n_done)`` called after each chunk (e.g. a
         tqdm bar's ``update``).
@@ -438,20 +471,19 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk <= 0:
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
     config = _saved_config(SimConfig() if config is None else config, save_dt)
-    mesh = make_mesh() if mesh is None else mesh
-    n_dev = mesh.devices.size
+    devices = _device_order(make_mesh() if mesh is None else mesh)
+    n_dev = len(devices)
     # Every device gets a multiple of LANES samples (padding is masked). XLA then
     # runs each sample through the same vectorised loop body whatever the chunk
     # size or device count, so the numbers come out bit for bit the same.
     unit = LANES * n_dev
     chunk = -(-min(int(chunk), spec.n) // unit) * unit
     stride = max(1, int(round(spec.env_dt / (config.dt * config.save_every))))
-    fn = _compiled_chunk(spec, config, stride, mesh)
-    sharding = NamedSharding(mesh, P("batch"))
+    fn = _compiled_chunk(spec, config, stride)
     gains = Gains(*(jnp.asarray(g) for g in gains))
     seed = jnp.asarray(spec.seed, jnp.uint32)
     law = jax.tree_util.Partial(control) if controller is None else controller
-    args = (_nominal_params(), law, reference_for(spec.case))
+    args = (gains, seed, _nominal_params(), law, reference_for(spec.case))
 
     out = {f: np.empty(spec.n, dtype=bool if f in ("diverged", "success") else np.float64)
            for f in SampleStats._fields}
@@ -460,15 +492,13 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
     t0 = time.perf_counter()
     for start in range(0, spec.n, chunk):
         tc = time.perf_counter()
-        idx = np.arange(start, start + chunk, dtype=np.uint32)
-        mask = idx < spec.n
-        stats, h = fn(gains, seed, _global_array(idx, sharding), _global_array(mask, sharding),
-                      *args)
-        k = int(mask.sum())
-        for f, v in zip(SampleStats._fields, stats):
-            out[f][start:start + k] = _to_host(v)[:k]
-        h = _replicated_to_host(h)
-        hist = h.astype(np.int64) if hist is None else hist + h
+        local = _run_slices(fn, devices, start, chunk // n_dev, spec.n, args)
+        k = min(chunk, spec.n - start)
+        for i, f in enumerate(SampleStats._fields):
+            v = _gather(np.concatenate([np.asarray(st[i]) for st, _ in local]))
+            out[f][start:start + k] = v[:k]
+        h = _sum_over_processes(sum(np.asarray(hh, np.int64) for _, hh in local))
+        hist = h if hist is None else hist + h
         chunk_s.append(time.perf_counter() - tc)
         if progress is not None:
             progress(k)
@@ -564,8 +594,8 @@ def replay(gains: Gains, spec: MCSpec, index: int, config: SimConfig | None = No
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled_sensitivity(spec: MCSpec, config: SimConfig, mesh: Mesh):
-    def local(log_scale, gains, seed, index, mask, nominal, law, reference):
+def _compiled_sensitivity(spec: MCSpec, config: SimConfig):
+    def local(log_scale, gains, seed, nominal, law, reference, index, mask):
         model = model_for(spec, nominal)
 
         def total_ise(ls):
@@ -578,12 +608,9 @@ def _compiled_sensitivity(spec: MCSpec, config: SimConfig, mesh: Mesh):
             return jnp.sum(jnp.where(ok, ise, 0.0)), jnp.sum(ok)
         (tot, cnt), g = jax.value_and_grad(total_ise, has_aux=True)(log_scale)
         g = jax.tree_util.tree_map(lambda x: jnp.where(jnp.isfinite(x), x, jnp.nan), g)
-        return jax.lax.psum((tot, cnt, g), "batch")
+        return tot, cnt, g
 
-    fn = jax.shard_map(local, mesh=mesh,
-                       in_specs=(P(), P(), P(), P("batch"), P("batch"), P(), P(), P()),
-                       out_specs=P(), check_vma=False)
-    return jax.jit(fn)
+    return jax.jit(local)
 
 
 def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, n: int = 256,
@@ -604,13 +631,11 @@ def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, 
     """
     config = SimConfig() if config is None else config
     config = _saved_config(config, 0.1).replace(remat=True)
-    mesh = make_mesh() if mesh is None else mesh
-    n_dev = mesh.devices.size
+    devices = _device_order(make_mesh() if mesh is None else mesh)
+    n_dev = len(devices)
     per = -(-max(1, n // groups) // n_dev) * n_dev
-    fn = _compiled_sensitivity(spec, config, mesh)
+    fn = _compiled_sensitivity(spec, config)
     law = jax.tree_util.Partial(control) if controller is None else controller
-    args = (_nominal_params(), law, reference_for(spec.case))
-    sharding = NamedSharding(mesh, P("batch"))
     gains = Gains(*(jnp.asarray(g) for g in gains))
     seed = jnp.asarray(spec.seed, jnp.uint32)
     log_scale = {} if log_scale is None else dict(log_scale)
@@ -619,17 +644,18 @@ def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, 
         raise ValueError(f"log_scale has unknown PlantParams field(s): {sorted(unknown)}")
     zeros = PlantParams(*(jnp.asarray(log_scale.get(f, 0.0), jnp.result_type(float))
                           for f in PlantParams._fields))
+    args = (zeros, gains, seed, _nominal_params(), law, reference_for(spec.case))
     grads, means, count = [], [], 0
     for gi in range(groups):
-        idx = np.arange(offset + gi * per, offset + (gi + 1) * per, dtype=np.uint32)
-        mask = idx < spec.n
-        tot, cnt, g = jax.tree_util.tree_map(_replicated_to_host, fn(
-            zeros, gains, seed, _global_array(idx, sharding), _global_array(mask, sharding),
-            *args))
-        cnt = float(cnt)
+        local = _run_slices(fn, devices, offset + gi * per, per // n_dev, spec.n, args)
+        # (total ISE, count, one gradient per field) summed over devices and processes
+        sums = _sum_over_processes(np.array(
+            [[float(tot), float(cnt), *(float(v) for v in g)] for tot, cnt, g in local]
+        ).sum(axis=0))
+        tot, cnt, g = sums[0], sums[1], sums[2:]
         count += int(cnt)
         means.append(float(tot) / max(cnt, 1.0))
-        grads.append(np.array([float(v) for v in g]) / max(cnt, 1.0))
+        grads.append(g / max(cnt, 1.0))
     grads = np.stack(grads)
     mean_ise = float(np.mean(means))
     res = {"mean_ise": mean_ise, "n": count, "groups": groups}

@@ -56,14 +56,11 @@ def study(two_devices):
     return mc.evaluate(hj.paper_gains(), SPEC, CONFIG, chunk=32, mesh=ONE)
 
 
-# On one device every sample runs through the same vectorised loop body whatever
-# the chunk (each device's batch is padded to a multiple of mc.LANES), so the
-# per-sample numbers agree to the last bit but for the ss_error time-reduction.
-# Two forced host devices compile an SPMD-partitioned program whose fusion differs
-# (rounding differs at the ulp level); the closed loop amplifies that, most in the
-# peak voltage of the initial transient (measured ~4e-4 relative), least in ISE.
-ONE_DEVICE_RTOL = dict.fromkeys(mc.SampleStats._fields, 0.0) | {"ss_error": 1e-6}
-TWO_DEVICE_RTOL = dict.fromkeys(mc.SampleStats._fields, 1e-4) | {"v_peak": 2e-3}
+# Every sample runs through the same vectorised loop body whatever the chunk or
+# the device count (each device runs the same program on a slice padded to a
+# multiple of mc.LANES), so the per-sample numbers agree to the last bit but for
+# the ss_error time-reduction.
+SAME_RTOL = dict.fromkeys(mc.SampleStats._fields, 0.0) | {"ss_error": 1e-6}
 
 
 def _stats_equal(a, b, rtol):
@@ -88,10 +85,10 @@ def _summaries_close(sa, sb, rtol):
 def test_chunk_size_does_not_change_numbers(study):
     other = mc.evaluate(hj.paper_gains(), SPEC, CONFIG, chunk=64, mesh=ONE)
     assert study.chunk == 32 and len(study.chunk_s) == 2 and len(other.chunk_s) == 1
-    _stats_equal(study.stats, other.stats, ONE_DEVICE_RTOL)
+    _stats_equal(study.stats, other.stats, SAME_RTOL)
     np.testing.assert_array_equal(study.env_counts, other.env_counts)
     assert study.env_counts.sum() == SPEC.n * 2 * len(study.env_t)
-    _summaries_close(mc.summarize(study.stats), mc.summarize(other.stats), ONE_DEVICE_RTOL)
+    _summaries_close(mc.summarize(study.stats), mc.summarize(other.stats), SAME_RTOL)
 
 
 def test_two_host_devices_give_the_same_statistics(study, two_devices):
@@ -101,12 +98,9 @@ def test_two_host_devices_give_the_same_statistics(study, two_devices):
     assert out["n_devices"] == 2 and out["chunk"] == 64
     two = mc.SampleStats(**{f: np.asarray(out["stats"][f], getattr(study.stats, f).dtype)
                             for f in mc.SampleStats._fields})
-    _stats_equal(two, study.stats, TWO_DEVICE_RTOL)
-    _summaries_close(mc.summarize(two), mc.summarize(study.stats), TWO_DEVICE_RTOL)
-    # Envelope histograms: bins of 5 mrad; a state a few ulps off may change bin.
-    counts = np.asarray(out["counts"])
-    assert counts.sum() == study.env_counts.sum()
-    assert np.abs(counts - study.env_counts).sum() <= 0.002 * counts.sum()
+    _stats_equal(two, study.stats, SAME_RTOL)
+    _summaries_close(mc.summarize(two), mc.summarize(study.stats), SAME_RTOL)
+    np.testing.assert_array_equal(np.asarray(out["counts"]), study.env_counts)
     assert 0 < study.stats.success.sum() < SPEC.n   # the comparison covers both outcomes
 
 
