@@ -620,7 +620,8 @@ def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, 
 
     Uses samples ``offset .. offset + n - 1`` of the study, in ``groups`` equal
     groups; ``jax.grad`` of each group's mean ISE (reverse mode through the
-    rollout, checkpointed every saved block). Diverged samples are left out.
+    rollout with the recompute adjoint, checkpointed every saved block).
+    Diverged samples are left out.
     Each sample's plant parameters are multiplied by ``exp(log_scale[field])``
     (zero by default) before differentiating; a nonzero ``log_scale`` serves
     finite-difference checks with the same compiled function.
@@ -630,7 +631,8 @@ def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, 
       "elasticity": grad / mean ISE}}`` plus ``"mean_ise"`` and ``"n"``.
     """
     config = SimConfig() if config is None else config
-    config = _saved_config(config, 0.1).replace(remat=True)
+    # reverse mode only: the recompute adjoint (same gradient, faster; see adjoint.py)
+    config = _saved_config(config, 0.1).replace(remat=True, adjoint="recompute")
     devices = _device_order(make_mesh() if mesh is None else mesh)
     n_dev = len(devices)
     per = -(-max(1, n // groups) // n_dev) * n_dev

@@ -194,7 +194,9 @@ def test_recompute_adjoint_equals_autodiff_float64():
     (per-sample gains)."""
     with jax.enable_x64(True):
         B = 3
-        base = hj.SimConfig(t_final=0.2, save_every=100, v_max=24.0, remat=True)
+        # Euler: the adjoint does not depend on the integrator, and Euler compiles faster
+        base = hj.SimConfig(t_final=0.2, save_every=100, v_max=24.0, remat=True,
+                            integrator="euler")
         dist = hj.disturbances.BatchedDisturbance(
             hj.disturbances.bounded_random(jax.random.split(jax.random.key(5), B), 2.0))
         x0 = jnp.asarray(np.asarray(X0)[:, None] + np.linspace(-0.3, 0.3, B), jnp.float64)
