@@ -42,24 +42,24 @@ come from per-time-point histograms accumulated chunk by chunk (fixed bins of
 ``env_bin`` rad on ``env_range``), again in bounded memory.
 
 Devices. Each chunk is split into equal contiguous slices, one per device of
-the mesh (:func:`make_mesh`: all of ``jax.devices()``). Every process runs
-one plain jitted chunk function on each of its own devices, dispatched
-asynchronously so that the devices run at once, and the per-sample results
-and histograms are gathered on the host (across processes with
-``multihost_utils.process_allgather``). Not one SPMD program: on XLA:CPU
-the closed loop partitioned over two forced host devices runs about 3x
-slower than on one (``experiments.benchmark``'s sharded rows), while
-separate per-device programs run in parallel. The
-same code serves one CPU, forced host devices
-(``XLA_FLAGS=--xla_force_host_platform_device_count=N``), one or several
-GPUs, and several hosts after :func:`jax.distributed.initialize`. Each
-device's slice is a multiple of :data:`LANES` samples, so every sample runs
-through the same loop body: ISE, settling time, steady-state error and peak
-voltage come out bit for bit the same whatever the chunk size or the device
-count, and so does everything where the per-device slice has the same size.
-``v_rms`` and ``obs_err``, sums over state components inside the step, moved
-in the last float32 bits (3.3e-7 relative at most) between slices of 2048
-and 4096 samples.
+the mesh (:func:`make_mesh`: all of ``jax.devices()``). Every process runs one
+plain jitted chunk function on each of its own devices, dispatched without
+waiting so that the devices run at once, and the per-sample results and
+histograms are gathered on the host (across processes with
+``multihost_utils.process_allgather``). Not one SPMD program: on XLA:CPU the
+closed loop partitioned over two forced host devices runs about 3x slower
+than on one (``experiments.benchmark``'s sharded rows), while separate
+per-device programs run in parallel. The same code serves one CPU, forced
+host devices (``XLA_FLAGS=--xla_force_host_platform_device_count=N``), one
+or several GPUs, and several hosts after :func:`jax.distributed.initialize`.
+
+Each device's slice is a multiple of :data:`LANES` samples, so every sample
+runs through the same loop body: ISE, settling time, steady-state error and
+peak voltage come out bit for bit the same whatever the chunk size or the
+device count, and so does everything where the per-device slice has the same
+size. ``v_rms`` and ``obs_err``, sums over state components inside the step,
+moved in the last float32 bits (3.3e-7 relative at most) between slices of
+2048 and 4096 samples.
 
 Sensitivity. :func:`sensitivity` differentiates the batch-mean ISE with respect
 to a log-scale on every :class:`~heli_jax.PlantParams` field (``g`` included),
@@ -69,6 +69,7 @@ how trustworthy the estimate is (pitfall 2 of the design note: heavy tails).
 """
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import dataclasses
 import functools
@@ -375,12 +376,10 @@ def _compiled_chunk(spec: MCSpec, config: SimConfig, stride: int):
 def _device_order(mesh: Mesh) -> list:
     """The mesh's devices grouped by process, so each process owns one contiguous block."""
     devices = sorted(mesh.devices.flat, key=lambda d: (d.process_index, d.id))
-    per_proc = {}
-    for d in devices:
-        per_proc[d.process_index] = per_proc.get(d.process_index, 0) + 1
-    if len(set(per_proc.values())) > 1:
-        raise ValueError(f"every process needs the same number of devices in the mesh, "
-                         f"got {per_proc}")
+    per_process = collections.Counter(d.process_index for d in devices)
+    if set(per_process) != set(range(jax.process_count())) or len(set(per_process.values())) > 1:
+        raise ValueError("every process needs the same number (>= 1) of devices in the mesh, "
+                         f"got {dict(per_process)}")
     return devices
 
 
@@ -402,7 +401,7 @@ def _run_slices(fn: Callable, devices: list, start: int, per: int, n: int, args:
     if len(mine) == 1:
         return [call(mine[0])]
     # one thread per device: the first call compiles the program for each device,
-    # and the compiles then run at once too
+    # and the compiles then overlap in part
     with concurrent.futures.ThreadPoolExecutor(len(mine)) as pool:
         return list(pool.map(call, mine))
 
@@ -475,7 +474,7 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
     n_dev = len(devices)
     # Every device gets a multiple of LANES samples (padding is masked). XLA then
     # runs each sample through the same vectorised loop body whatever the chunk
-    # size or device count, so the numbers come out bit for bit the same.
+    # size or device count (see "Devices" above).
     unit = LANES * n_dev
     chunk = -(-min(int(chunk), spec.n) // unit) * unit
     stride = max(1, int(round(spec.env_dt / (config.dt * config.save_every))))
