@@ -434,8 +434,8 @@ def jax_gradient(batch: int, dtype: str, t_final: float, remat: bool,
     compiled = (("forward", fwd), ("value_and_grad", vg))
     ops = {k: step_op_counts(c.as_text(), batch, per_piece=False) for k, c in compiled}
     arith = {k: sum(n for op, n in c.items() if op in _ARITH) for k, c in ops.items()}
-    fusions = {k: loop_fusions(c.as_text()) for k, c in compiled}
     loops = {k: loop_arith(c.as_text(), batch) for k, c in compiled}
+    fusions = {k: [r["fusions"] for r in v] for k, v in loops.items()}
     transc = {k: sum(n for op, n in c.items() if op in _TRANSCENDENTAL) for k, c in ops.items()}
     return dict(cost=name, dtype=dtype, batch=batch, n_steps=int(round(t_final / 1e-3)),
                 remat=remat, adjoint=adjoint, save_every=save_every, forward_s=fwd_s, value_and_grad_s=vg_s,
@@ -524,23 +524,13 @@ def _inner_loops(hlo_text: str) -> tuple[dict, list[str]]:
     return parsed, inner
 
 
-def loop_fusions(hlo_text: str) -> list[int]:
-    """Fusions (separately emitted loops) in each innermost loop body, largest first.
-
-    Each is one pass over the batch that writes its outputs to memory; the
-    forward step is a few dozen, and the reverse pass's count is what makes
-    gradients expensive on XLA:CPU.
-    """
-    parsed, inner = _inner_loops(hlo_text)
-    return sorted((sum(op == "fusion" for op, *_ in parsed[b][0].values()) for b in inner),
-                  reverse=True)
-
-
 def loop_arith(hlo_text: str, batch: int) -> list[dict]:
     """Fusions and elementwise arithmetic per trajectory-step of each innermost loop.
 
-    Largest fusion count first, as :func:`loop_fusions`. Splits a gradient's
-    arithmetic into its loops: the forward sweep, the recomputed forward of a
+    Largest fusion count first. Each fusion is one pass over the batch that
+    writes its outputs to memory; the forward step is a few dozen, and the
+    reverse pass's count is what makes gradients expensive on XLA:CPU. Splits
+    a gradient's arithmetic into its loops: the forward sweep, the recomputed forward of a
     remat block, and the reverse loop (which, with ``adjoint="recompute"``,
     holds the step's recomputation and its transposed products).
     """

@@ -1,7 +1,8 @@
 """Monte Carlo robustness study: ``python -m experiments.monte_carlo --help``.
 
 A thin tool over :mod:`heli_jax.monte_carlo`: it parses flags, resolves gain
-sets, runs the chunked study on every device (one host device per CPU core by default), and writes JSON/CSV/NPZ and PNG figures
+sets, runs the chunked study on every device (on CPU, one host device per core
+by default), and writes JSON/CSV/NPZ and PNG figures
 under ``--out`` (default ``results/monte_carlo``):
 
 * ``summary.json``: spec, config, statistics per gain set, worst samples,
@@ -317,13 +318,6 @@ def _replay(args, spec, config, gain_sets, mc, hj):
     return 0
 
 
-def _cpu_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
-
-
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -331,7 +325,7 @@ def main(argv=None) -> int:
             and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
             and "jax" not in sys.modules):
         # one device per core: each runs its own slice of a chunk, in parallel
-        args.host_devices = _cpu_cores()
+        args.host_devices = os.cpu_count() or 1
     if args.host_devices is not None:
         if args.host_devices < 1:
             parser.error(f"--host-devices must be >= 1, got {args.host_devices}")

@@ -74,7 +74,6 @@ ENTRY %main () -> f32[8] {
 """
     assert bm.step_op_counts(hlo, 8) == {"exponential": 2, "multiply": 1}
     assert bm.step_op_counts(hlo, 8, per_piece=False) == {"exponential": 1, "multiply": 1}
-    assert bm.loop_fusions(hlo) == [1]
     assert bm.loop_arith(hlo, 8) == [dict(fusions=1, arith_ops=1, transcendental_ops=1)]
 
 

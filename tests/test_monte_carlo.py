@@ -58,8 +58,8 @@ def study(two_devices):
 
 # Every sample runs through the same vectorised loop body whatever the chunk or
 # the device count (each device runs the same program on a slice padded to a
-# multiple of mc.LANES), so the per-sample numbers agree to the last bit but for
-# the ss_error time-reduction.
+# multiple of mc.LANES; here every slice is 32 samples), so the per-sample
+# numbers agree to the last bit but for the ss_error time-reduction.
 SAME_RTOL = dict.fromkeys(mc.SampleStats._fields, 0.0) | {"ss_error": 1e-6}
 
 
