@@ -138,10 +138,10 @@ def _resolve_gains(names, case, v_max, mc, out_lines):
                 out_lines.append(f"note: no tuned gains at {path}; skipping 'tuned' "
                                  f"(run the tuner for case {case!r} first)")
                 continue
-            name, gains = "tuned", mc.gains_from_json(path)
+            name, gains = "tuned", hj.io.load_gains(path)
         else:
             name = os.path.splitext(os.path.basename(entry))[0]
-            gains = mc.gains_from_json(entry)
+            gains = hj.io.load_gains(entry)
         if name in seen:
             continue
         seen.add(name)
@@ -424,7 +424,7 @@ def main(argv=None) -> int:
                                                                 ("grad", "stderr",
                                                                  "elasticity")},
                                   "mean_ise": sens["mean_ise"], "n": sens["n"]})
-        s["gains"] = mc.gains_to_json(gains)
+        s["gains"] = gains.to_dict()
         summary[name] = s
         if lead:
             print(f"[{name}] ISE mean {s['ise']['mean']:.4g} median {s['ise']['median']:.4g} "
@@ -472,7 +472,7 @@ def main(argv=None) -> int:
                "ss_error": "mean |e| over the final 20 % of the horizon, worse channel "
                            "(heli_jax.metrics.steady_state_error)",
                "v_peak": "peak commanded max(|V_p|, |V_y|)",
-               "v_rms": "sqrt(int |V|^2 dt / t_final)",
+               "v_rms": "heli_jax.metrics.rms_voltage: sqrt(int |V|^2 dt / (2 t_final)), RMS per channel [V]",
                "obs_err": "int |x - x_hat|^2 dt",
                "success": "finite and settled by success_time_s",
                "mean": "over finite values; median/p95/worst count non-finite as +inf",

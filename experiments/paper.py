@@ -333,7 +333,7 @@ def main(out: str = "results/paper", seed: int = 0, t_final: float = 10.0,
                                   dpi=50 if quick else paper_figures.DPI)
     res["settings"]["figures"] = figs
     with open(os.path.join(out, "metrics.json"), "w") as f:
-        json.dump(metrics.to_python(res), f, indent=1)
+        json.dump(hj.io.to_jsonable(res), f, indent=1)
     with open(os.path.join(out, "comparison.md"), "w") as f:
         f.write(report(res))
     if progress:

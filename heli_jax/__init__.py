@@ -7,8 +7,8 @@ State Observer for 2-DOF Helicopter System" (equation numbers refer to it).
     import jax, heli_jax as hj
     traj = hj.simulate(hj.paper_gains(), hj.references.sinusoid(), x0=[2., 2., 3., 3.])
 """
-from . import (baselines, cost, disturbances, integrators, metrics, monte_carlo, references,
-               trig)
+from . import (baselines, cost, disturbances, integrators, io, metrics, monte_carlo, references,
+               scenarios, trig)
 from .controller import (control, linear_law, sat, settling_time_bound, synergetic_control,
                          terminal_law)
 from .observer import observer_rhs
@@ -16,12 +16,13 @@ from .params import Gains, PlantParams, SimConfig, make_gains, paper_gains
 from .plant import plant_vf
 from .rollout import Metrics, Trajectory, rollout, simulate
 
-PAPER_X0 = (2.0, 2.0, 3.0, 3.0)  # Section 4's initial state (theta, theta_dot, alpha, alpha_dot)
+from .scenarios import PAPER_X0
 
 __all__ = [
     "Gains", "PlantParams", "SimConfig", "make_gains", "paper_gains", "PAPER_X0",
     "plant_vf", "control", "synergetic_control", "terminal_law", "linear_law", "sat", "settling_time_bound", "observer_rhs",
     "simulate", "rollout", "Trajectory", "Metrics",
-    "references", "disturbances", "integrators", "baselines", "metrics", "cost", "monte_carlo", "trig",
+    "references", "disturbances", "integrators", "baselines", "metrics", "cost", "monte_carlo",
+    "scenarios", "io", "trig",
 ]
 __version__ = "0.1.0"

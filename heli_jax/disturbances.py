@@ -62,8 +62,9 @@ class Disturbance:
             return jnp.asarray(self.values, dtype), 1
         hold_steps = max(1, int(round(self.hold / dt)))
         n_knots = -(-n_steps // hold_steps) + (1 if self.kind == "smooth" else 0)
-        u = jax.random.uniform(self.key, (n_knots, 2), dtype, minval=-1.0, maxval=1.0)
-        return u * jnp.asarray(self.bound, dtype), hold_steps
+        # Drawn in float32 whatever the precision, so a key names one realisation.
+        u = jax.random.uniform(self.key, (n_knots, 2), jnp.float32, minval=-1.0, maxval=1.0)
+        return u.astype(dtype) * jnp.asarray(self.bound, dtype), hold_steps
 
     def at(self, knots: Any, hold_steps: int, k: Any) -> Any:
         """Disturbance held over step ``k`` (an integer array), shape (2,)."""

@@ -1,4 +1,4 @@
-"""Performance metrics of saved trajectories (issue 3).
+"""Performance metrics of saved trajectories, and the one definition of RMS voltage.
 
 Every function takes a time vector ``t`` of shape (n,) and a signal of shape
 (n, ...) with **time as axis 0** and any trailing component/batch axes, and
@@ -19,6 +19,11 @@ Definitions (``e`` a tracking or estimation error, ``v`` a voltage):
 * steady-state error -- the mean of ``|e|`` over the last ``window`` seconds.
 * ISE -- ``int e^2 dt`` over the window; RMS error -- ``sqrt(ISE / duration)``.
 * peak ``|v|`` and RMS ``|v|`` over the window.
+* RMS voltage -- :func:`rms_voltage`: ``sqrt(int V_p^2 + V_y^2 dt / (2 t_f))``,
+  the quadratic mean over time *and* the two channels, i.e. the RMS voltage
+  of one channel, averaged in the square. Every table of the project that says
+  "RMS |V|" uses it; the per-channel values of :func:`trajectory_metrics`
+  (``v_rms``) have it as their quadratic mean.
 * chattering index -- the total variation of ``v`` per second over the window,
   ``sum_k |v_{k+1} - v_k| / duration`` [V/s]. It depends on the sampling: use
   every step (``save_every = 1``) when comparing controllers.
@@ -32,8 +37,10 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["settling_time", "steady_state_error", "ise", "rms", "peak_abs", "rms_abs",
-           "chattering_index", "tracking_error", "estimation_error", "trajectory_metrics",
-           "to_python"]
+           "rms_voltage", "chattering_index", "tracking_error", "estimation_error",
+           "trajectory_metrics"]
+
+N_CHANNELS = 2  # voltages (V_p, V_y)
 
 
 def _xp(*arrays: Any):
@@ -131,6 +138,18 @@ def rms_abs(t: Any, v: Any, t_start: float = 0.0):
     return rms(t, v, t_start)
 
 
+def rms_voltage(effort: Any, t_final: Any):
+    """RMS applied voltage per channel, ``sqrt(effort / (2 t_final))`` [V].
+
+    Args:
+      effort: the online :attr:`heli_jax.Metrics.effort`, ``int V_p^2 + V_y^2 dt``
+        [V^2 s], any shape (one value per trajectory).
+      t_final: the horizon it was accumulated over [s].
+    """
+    xp = _xp(effort)
+    return xp.sqrt(xp.asarray(effort) / (N_CHANNELS * t_final))
+
+
 def chattering_index(t: Any, v: Any, t_start: float = 0.0):
     """Total variation of ``v`` per second over ``[t_start, t_end]`` [units of v / s]."""
     xp, t, v = _asarrays(t, v)
@@ -187,21 +206,3 @@ def trajectory_metrics(traj: Any, *, band: float = 0.02, ss_window: float = 2.0,
         v_peak=peak_abs(t, V), v_rms=rms_abs(t, V),
         chattering=ch, chattering_total=xp.sum(ch, axis=0),
         observer_time=to, observer_time_max=xp.max(to, axis=0))
-
-
-def to_python(tree: Any) -> Any:
-    """Arrays to nested lists/floats for ``json.dump``; non-finite floats become ``None``."""
-    if isinstance(tree, dict):
-        return {k: to_python(v) for k, v in tree.items()}
-    if isinstance(tree, (list, tuple)):
-        return [to_python(v) for v in tree]
-    if isinstance(tree, (str, bool, type(None))):
-        return tree
-    a = np.asarray(tree)
-    if a.dtype.kind in "iub":
-        return a.tolist()
-    a = a.astype(float)
-    if a.ndim == 0:
-        v = float(a)
-        return v if np.isfinite(v) else None
-    return [to_python(v) for v in a]

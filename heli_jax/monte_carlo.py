@@ -32,7 +32,7 @@ steady-state error use :mod:`heli_jax.metrics`):
 * ``ss_error``: mean ``|e|`` over the final ``ss_fraction`` (default 20 %) of
   the horizon, the worse of the two channels [rad];
 * ``v_peak``: peak commanded ``max(|V_p|, |V_y|)`` [V];
-* ``v_rms``: ``sqrt(effort / t_final)``, the RMS of the voltage vector norm [V];
+* ``v_rms``: :func:`heli_jax.metrics.rms_voltage`, the RMS voltage per channel [V];
 * ``obs_err``: ``int |x - x_hat|^2 dt`` (the online metric) [mixed units];
 * ``success``: finite and ``settling_time <= success_by`` (default half the
   horizon, i.e. within the band from 5 s on at the 10 s horizon).
@@ -85,19 +85,16 @@ from jax.sharding import Mesh
 
 from . import disturbances as dist_mod
 from . import metrics as hm
-from . import references
+from . import scenarios
 from .controller import control
 from .params import Gains, PlantParams, SimConfig, make_gains
 from .rollout import Trajectory, rollout, simulate
 
 __all__ = ["MCSpec", "Sample", "SampleStats", "Study", "sample",
            "sample_one", "evaluate", "replay", "trajectories", "sensitivity", "summarize",
-           "worst_samples", "envelope_quantiles", "gains_from_json", "gains_to_json",
-           "reference_for", "model_for", "make_mesh", "STAT_FIELDS", "PERTURBED_FIELDS"]
+           "worst_samples", "envelope_quantiles", "reference_for", "model_for", "make_mesh", "STAT_FIELDS", "PERTURBED_FIELDS"]
 
-PAPER_X0 = (2.0, 2.0, 3.0, 3.0)  # Section 4's x(0), as heli_jax.PAPER_X0
-IC_HALF_WIDTH = 0.5              # default x(0) box: PAPER_X0 +- this [rad, rad/s]
-CASES = ("tracking", "regulation")
+CASES = scenarios.CASES
 MODELS = ("nominal", "true")
 LANES = 32  # per-device batch granularity (>= the widest SIMD loop body XLA emits)
 PERTURBED_FIELDS = tuple(f for f in PlantParams._fields if f != "g")
@@ -142,8 +139,8 @@ class MCSpec:
     seed: int = 0
     case: str = "tracking"
     param_uncertainty: float = 10.0
-    ic_low: tuple = tuple(v - IC_HALF_WIDTH for v in PAPER_X0)
-    ic_high: tuple = tuple(v + IC_HALF_WIDTH for v in PAPER_X0)
+    ic_low: tuple = scenarios.SCENARIOS["tracking"].ic_low
+    ic_high: tuple = scenarios.SCENARIOS["tracking"].ic_high
     disturbance_bound: float = 2.0
     disturbance_hold: float = 0.05
     band: float = 0.05
@@ -205,13 +202,7 @@ class MCSpec:
         return dataclasses.asdict(self)
 
 
-def reference_for(case: str):
-    """The paper's reference for ``case``: Case 2 sinusoid or Case 1 set-point."""
-    if case == "tracking":
-        return references.sinusoid()
-    if case == "regulation":
-        return references.setpoint()
-    raise ValueError(f"case must be one of {CASES}, got {case!r}")
+reference_for = scenarios.reference
 
 
 class Sample(NamedTuple):
@@ -221,12 +212,6 @@ class Sample(NamedTuple):
     disturbance: Any           # Disturbance-like with a (B,) key
     x0: Any                    # (4, B) initial plant state
     params: PlantParams        # fields (B,), g scalar
-
-
-def _sample_keys(seed: Any, index: Any):
-    base = jax.random.key(seed)
-    keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(base, i), 3))(index)
-    return keys[:, 0], keys[:, 1], keys[:, 2]   # disturbance, initial state, plant
 
 
 def sample(spec: MCSpec, index: Any, seed: Any = None, dtype: Any = None,
@@ -244,13 +229,9 @@ def sample(spec: MCSpec, index: Any, seed: Any = None, dtype: Any = None,
     dtype = jnp.result_type(float) if dtype is None else dtype
     index = jnp.asarray(index, jnp.uint32)
     seed = spec.seed if seed is None else seed
-    k_dist, k_ic, k_par = _sample_keys(seed, index)
-    lo = jnp.asarray(spec.ic_low, dtype)[:, None]
-    hi = jnp.asarray(spec.ic_high, dtype)[:, None]
-    u_ic = jax.vmap(lambda k: jax.random.uniform(k, (4,), dtype))(k_ic).T    # (4, B)
-    x0 = lo + (hi - lo) * u_ic
-    u_par = jax.vmap(lambda k: jax.random.uniform(k, (len(PERTURBED_FIELDS),), dtype,
-                                                  -1.0, 1.0))(k_par).T      # (10, B)
+    k_dist, k_ic, k_par = scenarios.sample_keys(jax.random.key(seed), index)
+    x0 = scenarios.initial_states(k_ic, spec.ic_low, spec.ic_high, dtype).T      # (4, B)
+    u_par = scenarios.uniform(k_par, len(PERTURBED_FIELDS), dtype, -1.0, 1.0).T  # (10, B)
     x = spec.param_uncertainty / 100.0
     nominal = PlantParams() if nominal is None else nominal
     fields = {f: jnp.asarray(getattr(nominal, f), dtype) * (1.0 + x * u_par[j])
@@ -356,7 +337,7 @@ def _chunk_fn(spec: MCSpec, config: SimConfig, stride: int):
         finite = ~diverged & jnp.isfinite(m.ise)
         stats = SampleStats(
             ise=m.ise, settling_time=settling, ss_error=ss, v_peak=m.v_peak,
-            v_rms=jnp.sqrt(m.effort / config.t_final), obs_err=m.obs_err,
+            v_rms=hm.rms_voltage(m.effort, config.t_final), obs_err=m.obs_err,
             diverged=~finite, success=finite & (settling <= t_success + 1e-9))
         return stats, _env_hist(traj, spec, stride, mask)
     return body
@@ -666,25 +647,3 @@ def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, 
         res[f] = {"grad": gm, "stderr": se, "elasticity": gm / mean_ise if mean_ise else
                   float("nan"), "per_group": grads[:, j].tolist()}
     return res
-
-
-def gains_from_json(path: str | os.PathLike) -> Gains:
-    """Validated :class:`Gains` from a JSON file with keys ``T``, ``kappa``, ``l``, ``D``.
-
-    Raises:
-      ValueError: on a missing key or an invalid value (naming it).
-      OSError: if the file cannot be read.
-    """
-    with open(path) as fh:
-        data = json.load(fh)
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: gains JSON must be an object with keys T, kappa, l, D")
-    missing = [k for k in ("T", "kappa", "l", "D") if k not in data]
-    if missing:
-        raise ValueError(f"{path}: gains JSON lacks key(s) {missing}")
-    return make_gains(T=data["T"], kappa=data["kappa"], l=data["l"], D=data["D"])
-
-
-def gains_to_json(gains: Gains) -> dict:
-    """A JSON-ready dict of ``gains`` (lists of floats)."""
-    return {f: np.asarray(getattr(gains, f), np.float64).tolist() for f in Gains._fields}

@@ -117,6 +117,37 @@ class Gains(NamedTuple):
         _require("Gains.D", self.D, shape=(2,), nonneg=True)
         return self
 
+    def to_dict(self) -> dict:
+        """``{"T": [...], "kappa": [...], "l": [...], "D": [...]}`` of Python floats (concrete gains)."""
+        return {k: [float(v) for v in np.asarray(getattr(self, k)).reshape(-1)]
+                for k in self._fields}
+
+    @classmethod
+    def from_dict(cls, d: Any, dtype: Any = None) -> "Gains":
+        """Validated gains from a mapping with keys ``T``, ``kappa``, ``l`` (and ``D``).
+
+        Raises:
+          ValueError: naming the missing, unknown or invalid entry.
+        """
+        if not isinstance(d, dict):
+            raise ValueError(f"gains must be a mapping with keys T, kappa, l, D, "
+                             f"got {type(d).__name__}")
+        missing = [k for k in ("T", "kappa", "l") if k not in d]
+        if missing:
+            raise ValueError(f"gains lack {', '.join(missing)}")
+        vals = {}
+        for k in cls._fields:
+            if k not in d:
+                continue
+            v = d[k]
+            ok = isinstance(v, (int, float, list, tuple)) and not isinstance(v, bool)
+            if ok and isinstance(v, (list, tuple)):
+                ok = all(isinstance(e, (int, float)) and not isinstance(e, bool) for e in v)
+            if not ok:
+                raise ValueError(f"Gains.{k} must be a number or a list of numbers, got {v!r}")
+            vals[k] = v
+        return make_gains(**vals, dtype=dtype)
+
 
 def make_gains(T: Any, kappa: Any, l: Any, D: Any = (2.0, 2.0), dtype: Any = None) -> Gains:
     """Validated :class:`Gains` from array-likes (scalars broadcast to the right length)."""

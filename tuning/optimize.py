@@ -108,7 +108,7 @@ def _coerce(name: str, value: Any) -> Any:
 
 def resolve_options(argv: list[str] | None) -> dict:
     """Defaults <- config file <- command-line flags, validated."""
-    from .io import load_config_file
+    from heli_jax.io import load_config_file
 
     ns = vars(build_parser().parse_args(argv))
     opts = dict(DEFAULTS)

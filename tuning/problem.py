@@ -20,18 +20,12 @@ import heli_jax as hj
 from heli_jax import cost
 from heli_jax import metrics as hm
 
-CASES = ("tracking", "regulation")
+CASES = hj.scenarios.CASES
 SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 1 rad step)
 SS_WINDOW = 2.0     # [s] steady-state error: mean |e| over the last 2 s, worse channel
 
 
-def reference(case: str):
-    """The paper's Case 2 (``tracking``: sin t, cos t) or Case 1 (``regulation``: (1, 2))."""
-    if case == "tracking":
-        return hj.references.sinusoid()
-    if case == "regulation":
-        return hj.references.setpoint(1.0, 2.0)
-    raise ValueError(f"unknown case {case!r}; choose from {CASES}")
+reference = hj.scenarios.reference
 
 
 class Batch(NamedTuple):
@@ -87,14 +81,17 @@ class Problem:
 
 
 def sample_batch(key: Any, n: int, problem: Problem) -> Batch:
-    """``n`` samples: perturbed initial states and disturbance keys."""
-    idx = jnp.arange(n)
-    ks = jax.vmap(lambda j: jax.random.fold_in(key, j))(idx)
-    x0_key = jax.vmap(lambda k: jax.random.fold_in(k, 0))(ks)
-    d_key = jax.vmap(lambda k: jax.random.fold_in(k, 1))(ks)
-    u = jax.vmap(lambda k: jax.random.uniform(k, (4,), minval=-1.0, maxval=1.0))(x0_key)
-    x0 = jnp.asarray(hj.PAPER_X0) + problem.ic_spread * u
-    return Batch(x0=x0, keys=d_key)
+    """``n`` samples: perturbed initial states and disturbance keys.
+
+    Drawn by :mod:`heli_jax.scenarios` (sample ``j`` from ``fold_in(key, j)``),
+    the same sampler the Monte Carlo engine uses; x(0) is the case's nominal
+    state ``+ U(-ic_spread, ic_spread)`` per component.
+    """
+    sc = hj.scenarios.get(problem.case)
+    k_dist, k_ic, _ = hj.scenarios.sample_keys(key, jnp.arange(n))
+    lo = jnp.asarray(sc.x0) - problem.ic_spread
+    x0 = hj.scenarios.initial_states(k_ic, lo, lo + 2 * problem.ic_spread)
+    return Batch(x0=x0, keys=k_dist)
 
 
 def _rollout(gains, x0, key, problem: Problem, config: hj.SimConfig):
@@ -227,7 +224,7 @@ def summarize(traj: hj.Trajectory, refs: cost.CostRefs, weights: cost.CostWeight
         "cost": float(np.mean(c)),
         "ise": float(np.mean(m.ise)),
         "ise_median": float(np.median(m.ise)),
-        "rms_voltage": float(np.sqrt(np.mean(np.asarray(m.effort)) / cfg.t_final / 2.0)),
+        "rms_voltage": float(hm.rms_voltage(np.mean(np.asarray(m.effort)), cfg.t_final)),
         "peak_voltage": float(np.mean(np.max(np.abs(V), axis=(1, 2)))),
         "peak_voltage_worst": float(np.max(np.abs(V))),
         "settling_time": float(np.mean(ts[np.isfinite(ts)])) if np.isfinite(ts).any()

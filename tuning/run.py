@@ -9,7 +9,7 @@ from typing import Any
 
 import jax
 
-from .io import atomic_write_bytes, write_csv, write_json
+from heli_jax.io import atomic_write_bytes, write_csv, write_json
 
 HISTORY_FIELDS = ["iteration", "train_cost", "heldout_cost", "grad_norm", "grad_norm_median",
                   "grad_norm_max", "n_finite", "skipped", "lr", "wall_time"]
@@ -24,10 +24,6 @@ def _schedule(opts: dict):
     if opts["schedule"] == "cosine":
         return optax.cosine_decay_schedule(lr, n, alpha=0.1)
     return optax.exponential_decay(lr, transition_steps=n, decay_rate=0.1)
-
-
-def gains_dict(gains: Any) -> dict:
-    return {k: [float(v) for v in getattr(gains, k)] for k in ("T", "kappa", "l", "D")}
 
 
 def _finite_gains(gains: Any) -> bool:
@@ -193,7 +189,7 @@ def run(opts: dict) -> dict:
         "wall_time_s": time.time() - t_start,
         "rollouts": state["iteration"] * opts["batch"],
         "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind} x{len(jax.devices())}",
-        "gains": {"paper": gains_dict(hj.paper_gains()), "tuned": gains_dict(best)},
+        "gains": {"paper": hj.paper_gains().to_dict(), "tuned": best.to_dict()},
         "heldout": {"paper": paper_summary, "tuned": tuned_summary,
                     "ise_reduction": paper_summary["ise"] / tuned_summary["ise"],
                     "rms_voltage_ratio": tuned_summary["rms_voltage"] / paper_summary["rms_voltage"]},
@@ -213,7 +209,7 @@ def run(opts: dict) -> dict:
         "settings": opts,
     }
     if _finite_gains(best):
-        write_json(out / "gains.json", dict(gains_dict(best), case=opts["case"],
+        write_json(out / "gains.json", dict(best.to_dict(), case=opts["case"],
                                             source="tuning.optimize",
                                             heldout_cost=state["best_heldout"]))
     write_csv(out / "history.csv", state["history"], HISTORY_FIELDS)

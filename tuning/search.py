@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     run_summary = json.loads(summary_path.read_text())
     result = search(run_summary, sigma=a.sigma, seed=a.seed, progress=not a.no_progress)
-    from .io import write_json
+    from heli_jax.io import write_json
     write_json(Path(a.run) / "random_search.json", result)
     g, r = run_summary["test"], result["test"]
     print(f"test ISE reduction: gradient {g['ise_reduction']:.2f}x, "
@@ -63,7 +63,6 @@ def search(run_summary: dict, sigma: float = 0.3, seed: int = 1, progress: bool 
     from heli_jax import cost
     from .problem import (Problem, batch_metrics, calibrate, make_evaluate, sample_batch,
                           summarize)
-    from .run import gains_dict
 
     problem = Problem(case=opts["case"], horizon=opts["horizon"],
                       eval_horizon=opts["eval_horizon"], dt=opts["dt"], v_max=opts["v_max"],
@@ -113,7 +112,7 @@ def search(run_summary: dict, sigma: float = 0.3, seed: int = 1, progress: bool 
     out = {"method": "(1+1)-ES, 1/5 success rule, paired comparisons",
            "rollouts": n_iter * 2 * opts["batch"], "iterations": n_iter,
            "success_rate": successes / n_iter, "final_sigma": float(sigma), "wall_time_s": wall,
-           "gains": gains_dict(cost.from_log(theta))}
+           "gains": cost.from_log(theta).to_dict()}
     for name, key, n in (("heldout", k_held, opts["heldout"]), ("test", k_test, opts["test"])):
         batch = sample_batch(key, n, problem)
         brefs = calibrate(batch, problem, problem.eval_config)
