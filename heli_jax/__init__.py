@@ -14,14 +14,14 @@ from .controller import (control, linear_law, sat, settling_time_bound, synerget
 from .observer import observer_rhs
 from .params import Gains, PlantParams, SimConfig, make_gains, paper_gains
 from .plant import plant_vf
-from .rollout import Metrics, Trajectory, rollout, simulate
+from .rollout import Metrics, Trajectory, rollout, simulate, simulate_batch
 
 from .scenarios import PAPER_X0
 
 __all__ = [
     "Gains", "PlantParams", "SimConfig", "make_gains", "paper_gains", "PAPER_X0",
     "plant_vf", "control", "synergetic_control", "terminal_law", "linear_law", "sat", "settling_time_bound", "observer_rhs",
-    "simulate", "rollout", "Trajectory", "Metrics",
+    "simulate", "simulate_batch", "rollout", "Trajectory", "Metrics",
     "references", "disturbances", "integrators", "baselines", "metrics", "cost", "monte_carlo",
     "scenarios", "io", "trig",
 ]

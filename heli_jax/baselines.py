@@ -100,12 +100,12 @@ def _angles(y, x_hat, config):
 
 
 def sliding_mode_control(smc: SMCGains, y: Any, x_hat: Any, ref: Any, gains: Gains,
-                         params: PlantParams, config: SimConfig, sincos: Any = None):
+                         params: PlantParams, config: SimConfig):
     """First-order SMC with ``sign`` (module docstring); the pluggable signature.
 
     Args:
       smc: :class:`SMCGains` (bound by :func:`sliding_mode`).
-      y, x_hat, ref, gains, params, config, sincos: as :func:`heli_jax.control`;
+      y, x_hat, ref, gains, params, config: as :func:`heli_jax.control`;
         ``gains`` is unused (the observer reads its own gains from it).
 
     Returns:
@@ -120,8 +120,7 @@ def sliding_mode_control(smc: SMCGains, y: Any, x_hat: Any, ref: Any, gains: Gai
     de1, de3 = dth - ref_vel[0], dal - ref_vel[1]
     s1 = de1 + lam[0] * e1
     s3 = de3 + lam[1] * e3
-    s, c = trig.sincos(th) if sincos is None else sincos
-    f2, f4, b1 = drift(s, c, dth, dal, params)
+    f2, f4, b1 = drift(*trig.sincos(th), dth, dal, params)
     u2 = -f2 + ref_acc[0] - lam[0] * de1 - k[0] * s1 - K[0] * jnp.sign(s1)
     u4 = -f4 + ref_acc[1] - lam[1] * de3 - k[1] * s3 - K[1] * jnp.sign(s3)
     return solve_voltages(u2, u4, b1, params), jnp.stack([e1, s1, e3, s3])
@@ -161,18 +160,18 @@ def _feedforward(ref: Any, params: PlantParams):
 
 
 def lqr_control(lq: LQRGains, y: Any, x_hat: Any, ref: Any, gains: Gains,
-                params: PlantParams, config: SimConfig, sincos: Any = None):
+                params: PlantParams, config: SimConfig):
     """LQR with reference feedforward (module docstring); the pluggable signature.
 
     Args:
       lq: :class:`LQRGains` (bound by :func:`lqr`).
-      y, x_hat, ref, gains, params, config, sincos: as :func:`heli_jax.control`;
-        ``gains`` and ``sincos`` are unused.
+      y, x_hat, ref, gains, params, config: as :func:`heli_jax.control`;
+        ``gains`` is unused.
 
     Returns:
       ``(V, dx)``: voltages (2, ...) and the feedback error (4, ...).
     """
-    del gains, sincos
+    del gains
     th, al = _angles(y, x_hat, config)
     ref_ang, ref_vel, _ = ref
     dx = jnp.stack([th - ref_ang[0], x_hat[1] - ref_vel[0],
@@ -257,14 +256,14 @@ def lqr(params: PlantParams | None = None, theta: float = 0.0, alpha: float = 0.
 
 
 def _call(law: Any, config: SimConfig, operands: tuple):
-    y, x_hat, ref, gains, params, sincos = operands
-    return law(y, x_hat, ref, gains, params, config, sincos=sincos)
+    y, x_hat, ref, gains, params = operands
+    return law(y, x_hat, ref, gains, params, config)
 
 
 def _switch(index: Any, laws: tuple, y: Any, x_hat: Any, ref: Any, gains: Gains,
-            params: PlantParams, config: SimConfig, sincos: Any = None):
+            params: PlantParams, config: SimConfig):
     branches = [functools.partial(_call, law, config) for law in laws]
-    return jax.lax.switch(index, branches, (y, x_hat, ref, gains, params, sincos))
+    return jax.lax.switch(index, branches, (y, x_hat, ref, gains, params))
 
 
 def switch(index: Any, laws: Any) -> jax.tree_util.Partial:

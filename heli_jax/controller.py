@@ -72,7 +72,7 @@ def linear_law(psi: Any, T: Any, r: float):
 
 
 def control(y: Any, x_hat: Any, ref: Any, gains: Gains, params: PlantParams,
-            config: SimConfig, sincos: Any = None):
+            config: SimConfig):
     """The TSC law with observer rates, eqs. (5)-(13), (32).
 
     Args:
@@ -83,29 +83,26 @@ def control(y: Any, x_hat: Any, ref: Any, gains: Gains, params: PlantParams,
       gains: :class:`Gains` (``T`` and ``D`` are used here).
       params: :class:`PlantParams`.
       config: :class:`SimConfig` (``p``, ``q``, ``eps_c``, ``angles``).
-      sincos: optional precomputed ``(sin, cos)`` of the angle used for theta,
-        so a caller that already has them does not recompute them.
 
     Returns:
       ``(V, psi)``: commanded voltages, shape (2, ...), and macro variables
       ``(psi1, psi2, psi3, psi4)``, shape (4, ...).
     """
-    return _synergetic(y, x_hat, ref, gains, params, config, sincos, terminal_law)
+    return _synergetic(y, x_hat, ref, gains, params, config, terminal_law)
 
 
 def synergetic_control(y: Any, x_hat: Any, ref: Any, gains: Gains, params: PlantParams,
-                       config: SimConfig, sincos: Any = None):
+                       config: SimConfig):
     """Conventional synergetic control: :func:`control` with the linear manifold law.
 
     The same structure as eqs. (5)-(13) with ``T psi_dot + psi = 0`` in place of
     the terminal dynamics (7); a baseline for the paper's claim of faster
-    convergence. Pass it to :func:`heli_jax.simulate` as
-    ``controller=jax.tree_util.Partial(synergetic_control)``.
+    convergence. Pass it to :func:`heli_jax.simulate` as ``controller=synergetic_control``.
     """
-    return _synergetic(y, x_hat, ref, gains, params, config, sincos, linear_law)
+    return _synergetic(y, x_hat, ref, gains, params, config, linear_law)
 
 
-def _synergetic(y, x_hat, ref, gains, params, config, sincos, law):
+def _synergetic(y, x_hat, ref, gains, params, config, law):
     r = config.r
     if config.angles == "measured":
         th, al = y[0], y[1]
@@ -126,8 +123,9 @@ def _synergetic(y, x_hat, ref, gains, params, config, sincos, law):
     w2, _ = law(psi2, T[1], r)
     w4, _ = law(psi4, T[3], r)
 
-    s, c = trig.sincos(th) if sincos is None else sincos
-    f2, f4, b1 = drift(s, c, dth, dal, params)
+    # The plant evaluates sincos(theta) too; XLA merges the two (same HLO), so a
+    # law needs no precomputed argument to be as fast.
+    f2, f4, b1 = drift(*trig.sincos(th), dth, dal, params)
     u2 = w2 - f2 + phi2_dot - psi1 - D[0] * sat(psi2 / config.eps_c)
     u4 = w4 - f4 + phi4_dot - psi3 - D[1] * sat(psi4 / config.eps_c)
     V = solve_voltages(u2, u4, b1, params)

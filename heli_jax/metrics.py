@@ -1,10 +1,14 @@
 """Performance metrics of saved trajectories, and the one definition of RMS voltage.
 
-Every function takes a time vector ``t`` of shape (n,) and a signal of shape
-(n, ...) with **time as axis 0** and any trailing component/batch axes, and
-reduces over time only, so the same call serves one trajectory (``(n, 2)``), a
-batch laid out last (``(n, 2, B)``, as :func:`heli_jax.rollout` returns it) or a
-batch moved there with ``jnp.moveaxis(traj.x, 0, 1)`` after ``vmap``. Given a
+Every function takes saved times ``t`` and a signal, and reduces over time
+only. The batch convention is the user's, a *leading* batch axis: ``t`` of
+shape (n,) with a signal (n, ...) for one trajectory (``simulate``), or ``t``
+of shape (B, n) with a signal (B, n, ...) for a batch (``jax.vmap(simulate)``
+or :func:`heli_jax.simulate_batch`); the axis after ``t``'s is time, and the
+results have the batch axes first, then the components. The trajectories of
+a batch share one time grid (``t[0]`` is used). The internal batch-last layout
+of :func:`heli_jax.rollout`, ``t`` (n,) with a signal (n, 2, B), works too,
+as any trailing axes do. Given a
 JAX array (or a tracer, under ``jit``/``vmap``) they compute in ``jax.numpy``;
 given only NumPy arrays, in NumPy, which spares one-off evaluations the compile
 of small XLA programs. Sums over time use the trapezoidal rule on the saved
@@ -53,6 +57,25 @@ def _asarrays(*arrays: Any):
     return (xp,) + tuple(xp.asarray(a) for a in arrays)
 
 
+def _layout(xp, t: Any, *signals: Any):
+    """Move leading batch axes (those of ``t`` before its time axis) to the end.
+
+    Returns ``(t (n,), signals with time first, back)``, where ``back`` moves
+    the trailing batch axes of a result to the front again.
+    """
+    nb = t.ndim - 1
+    if nb <= 0:
+        return t, signals, lambda r: r
+    lead = tuple(range(nb))
+    moved = tuple(xp.moveaxis(s, lead, tuple(range(s.ndim - nb, s.ndim))) for s in signals)
+
+    def back(r):
+        r = xp.asarray(r)
+        return xp.moveaxis(r, tuple(range(r.ndim - nb, r.ndim)), lead)
+
+    return t[(0,) * nb], moved, back
+
+
 def _tb(t: Any, like: Any):
     """``t`` reshaped to broadcast against ``like`` (time axis 0)."""
     return t.reshape(t.shape + (1,) * (like.ndim - 1))
@@ -94,43 +117,48 @@ def settling_time(t: Any, e: Any, *, band: float = 0.02, scale: Any = None,
       the band, ``inf`` if it is outside at the last sample.
     """
     xp, t, e = _asarrays(t, e)
+    t, (e,), back = _layout(xp, t, e)
     scale = xp.abs(e[0]) if scale is None else _per_component(xp, scale, e)
     tol = band * scale + _per_component(xp, atol, e)
     n = e.shape[0]
     idx = xp.arange(n).reshape((n,) + (1,) * (e.ndim - 1))
     last_out = xp.max(xp.where(xp.abs(e) > tol, idx, -1), axis=0)
     t_after = t[xp.clip(last_out + 1, 0, n - 1)]
-    return xp.where(last_out >= n - 1, xp.inf, t_after)
+    return back(xp.where(last_out >= n - 1, xp.inf, t_after))
 
 
 def steady_state_error(t: Any, e: Any, window: float = 2.0):
     """Mean ``|e|`` over the final ``window`` seconds, shape ``e.shape[1:]``."""
     xp, t, e = _asarrays(t, e)
+    t, (e,), back = _layout(xp, t, e)
     m = _tb(_window(xp, t, t[-1] - window), e)
-    return xp.sum(xp.abs(e) * m, axis=0) / xp.sum(m, axis=0)
+    return back(xp.sum(xp.abs(e) * m, axis=0) / xp.sum(m, axis=0))
 
 
 def ise(t: Any, e: Any, t_start: float = 0.0):
     """Integral of ``e^2`` over ``[t_start, t_end]`` (trapezoidal), shape ``e.shape[1:]``."""
     xp, t, e = _asarrays(t, e)
+    t, (e,), back = _layout(xp, t, e)
     w = _window(xp, t, t_start)
     m = _tb(w[1:] & w[:-1], e)
     dt = _tb(xp.diff(t), e)
     e2 = e ** 2
-    return xp.sum(0.5 * dt * (e2[1:] + e2[:-1]) * m, axis=0)
+    return back(xp.sum(0.5 * dt * (e2[1:] + e2[:-1]) * m, axis=0))
 
 
 def rms(t: Any, e: Any, t_start: float = 0.0):
     """Root mean square ``sqrt(ISE / duration)`` over ``[t_start, t_end]``."""
     xp, t, e = _asarrays(t, e)
-    return xp.sqrt(ise(t, e, t_start) / _duration(xp, t, t_start))
+    t0 = t[(0,) * (t.ndim - 1)]
+    return xp.sqrt(ise(t, e, t_start) / _duration(xp, t0, t_start))
 
 
 def peak_abs(t: Any, v: Any, t_start: float = 0.0):
     """``max |v|`` over ``[t_start, t_end]``, shape ``v.shape[1:]``."""
     xp, t, v = _asarrays(t, v)
+    t, (v,), back = _layout(xp, t, v)
     m = _tb(_window(xp, t, t_start), v)
-    return xp.max(xp.where(m, xp.abs(v), 0.0), axis=0)
+    return back(xp.max(xp.where(m, xp.abs(v), 0.0), axis=0))
 
 
 def rms_abs(t: Any, v: Any, t_start: float = 0.0):
@@ -153,20 +181,25 @@ def rms_voltage(effort: Any, t_final: Any):
 def chattering_index(t: Any, v: Any, t_start: float = 0.0):
     """Total variation of ``v`` per second over ``[t_start, t_end]`` [units of v / s]."""
     xp, t, v = _asarrays(t, v)
+    t, (v,), back = _layout(xp, t, v)
     w = _window(xp, t, t_start)
     m = _tb(w[1:] & w[:-1], v)
     tv = xp.sum(xp.abs(xp.diff(v, axis=0)) * m, axis=0)
-    return tv / _duration(xp, t, t_start)
+    return back(tv / _duration(xp, t, t_start))
 
 
 def tracking_error(traj: Any):
-    """``(theta - theta_r, alpha - alpha_r)`` of a :class:`~heli_jax.Trajectory`, (n, 2, ...)."""
+    """``(theta - theta_r, alpha - alpha_r)`` of a :class:`~heli_jax.Trajectory`.
+
+    Shape (n, 2) for one trajectory, (B, n, 2) for a batch (the layout of ``traj.ref``).
+    """
     xp, x, ref = _asarrays(traj.x, traj.ref)
-    return xp.stack([x[:, 0], x[:, 2]], axis=1) - ref
+    ax = xp.ndim(traj.t)                       # the component axis follows time
+    return xp.stack([xp.take(x, 0, axis=ax), xp.take(x, 2, axis=ax)], axis=ax) - ref
 
 
 def estimation_error(traj: Any):
-    """Observer error ``x - x_hat`` of a :class:`~heli_jax.Trajectory`, (n, 4, ...)."""
+    """Observer error ``x - x_hat`` of a :class:`~heli_jax.Trajectory`, shaped like ``traj.x``."""
     xp, x, xh = _asarrays(traj.x, traj.x_hat)
     return x - xh
 
@@ -176,7 +209,8 @@ def trajectory_metrics(traj: Any, *, band: float = 0.02, ss_window: float = 2.0,
     """All of the above for one (or a trailing-batch) :class:`~heli_jax.Trajectory`.
 
     Args:
-      traj: a trajectory with time as axis 0 (``simulate``/``rollout`` output).
+      traj: one trajectory (``simulate``), a batch with a leading axis
+        (``jax.vmap(simulate)``, ``simulate_batch``), or ``rollout``'s batch-last one.
       band: relative band of the settling times.
       ss_window: final window of the steady-state error [s].
       t_chatter: start of the window of the chattering index [s] (after the
@@ -185,24 +219,24 @@ def trajectory_metrics(traj: Any, *, band: float = 0.02, ss_window: float = 2.0,
         scalar: e.g. the estimation error that a bounded disturbance sustains.
 
     Returns:
-      A dict of arrays; per-channel entries have a leading axis of 2 (pitch,
-      yaw) or 4 (the state components), and ``*_max`` entries the worst one:
+      A dict of arrays; per-channel entries have an axis of 2 (pitch, yaw) or
+      4 (the state components) after the batch axes (before them for the
+      batch-last layout), and ``*_max`` entries the worst one:
       ``settling_time``, ``settling_time_max``, ``steady_state_error``, ``ise``,
       ``ise_total``, ``rms_error``, ``v_peak``, ``v_rms``, ``chattering``,
       ``chattering_total``, ``observer_time``, ``observer_time_max``.
     """
     xp, t, V = _asarrays(traj.t, traj.V)
-    t = t if t.ndim == 1 else t[:, 0]
-    e = tracking_error(traj)
-    eo = estimation_error(traj)
+    t, (e, eo, V), back = _layout(xp, t, tracking_error(traj), estimation_error(traj), V)
     ts = settling_time(t, e, band=band)
     to = settling_time(t, eo, band=band, atol=obs_floor)
     ch = chattering_index(t, V, t_chatter)
     ise_ = ise(t, e)
-    return dict(
+    out = dict(
         settling_time=ts, settling_time_max=xp.max(ts, axis=0),
         steady_state_error=steady_state_error(t, e, ss_window),
         ise=ise_, ise_total=xp.sum(ise_, axis=0), rms_error=rms(t, e),
         v_peak=peak_abs(t, V), v_rms=rms_abs(t, V),
         chattering=ch, chattering_total=xp.sum(ch, axis=0),
         observer_time=to, observer_time_max=xp.max(to, axis=0))
+    return {k: back(v) for k, v in out.items()}

@@ -1,14 +1,22 @@
 """The closed loop (plant eq. 4 + TSC eqs. 5-13/32 + NSO eq. 25) in one ``lax.scan``.
 
-:func:`simulate` is the public entry point: it validates its inputs (when they
-are concrete) and calls :func:`rollout`, which is jitted with the config static.
-Users jit, vmap, grad and jacfwd it from outside.
+Public entry points, one batch convention: a *leading* batch axis.
 
-Layout: states are component-first, ``x`` of shape (4, ...). :func:`simulate`
-takes one trajectory (users vmap it); :func:`rollout` also accepts trailing
-batch axes (``x0`` of shape (4, B), gains ``T`` of shape (4, B) and so on),
-which is the fastest layout on CPU because every operation is then a plain
-elementwise loop over the batch.
+* :func:`simulate` -- one trajectory; validates its inputs (when they are
+  concrete). Users jit, vmap, grad and jacfwd it from outside;
+  ``jax.vmap(simulate)`` gives a :class:`Trajectory` of shape (B, n, ...).
+* :func:`simulate_batch` -- the same batch, ``x0`` of shape (B, 4), the same
+  (B, n, ...) :class:`Trajectory`, computed by one batch-last rollout (faster
+  on CPU than ``vmap``, see ``docs/performance.md``).
+* :func:`rollout` -- the internal fast path behind both: unvalidated, jitted
+  with the config static, states component-first (``x`` of shape (4, ...))
+  with *trailing* batch axes (``x0`` (4, B), gains ``T`` (4, B) and so on),
+  so that every operation is a plain elementwise loop over the batch.
+
+A control law is any callable ``law(y, x_hat, ref, gains, params, config) ->
+(V, psi)`` (shapes as in :func:`heli_jax.control`). A pytree (a
+``jax.tree_util.Partial``, an equinox Module...) has its arrays traced; a plain
+function is wrapped in a ``Partial``.
 
 Time loop: an outer scan over saved points and an inner scan over
 ``save_every`` steps, so long horizons need not store every step. The
@@ -25,12 +33,12 @@ import numpy as np
 
 from . import adjoint, integrators, trig
 from .controller import control
-from .disturbances import Disturbance, zero
+from .disturbances import BatchedDisturbance, Disturbance, zero
 from .observer import observer_rhs
 from .params import Gains, PlantParams, SimConfig, concrete
 from .plant import plant_vf
 
-__all__ = ["simulate", "rollout", "Trajectory", "Metrics"]
+__all__ = ["simulate", "simulate_batch", "rollout", "Trajectory", "Metrics", "Carry"]
 
 
 class Metrics(NamedTuple):
@@ -66,6 +74,30 @@ class Trajectory(NamedTuple):
         return self.diverged_at >= 0
 
 
+class Snapshot(NamedTuple):
+    """The outputs saved at one point (one row of a :class:`Trajectory`)."""
+
+    t: Any
+    x: Any
+    x_hat: Any
+    V: Any
+    ref: Any
+    psi: Any
+    d: Any
+
+
+class Carry(NamedTuple):
+    """The carry of the time loop (trailing batch axes on every per-sample leaf)."""
+
+    k: Any              # () int32 step index
+    x: Any              # (4, ...) plant state
+    x_hat: Any          # (4, ...) observer state
+    metrics: Metrics    # online costs so far
+    diverged_at: Any    # (...) int32 first non-finite step, -1 if none
+    first: Snapshot     # outputs of the first step of the current saved block
+    d: Any              # (2, ...) disturbance held over step k
+
+
 def _closed_loop(gains, reference, params, model, config, controller):
     """Vector field of the augmented state ``z = (x, x_hat)`` for fixed ``d``.
 
@@ -79,16 +111,14 @@ def _closed_loop(gains, reference, params, model, config, controller):
     def vf(t, z, d, V_hold):
         x, x_hat = z
         y = jnp.stack([x[0], x[2]])
-        sincos = trig.sincos(x[0])
         if V_hold is None:
             ref = _as_dtype(reference(t), jnp.result_type(t))  # a closure may hold float64
-            V_cmd, psi = controller(y, x_hat, ref, gains, model, config,
-                                    sincos=sincos if config.angles == "measured" else None)
+            V_cmd, psi = controller(y, x_hat, ref, gains, model, config)
             r_ang = ref[0]
         else:
             V_cmd, psi, r_ang = V_hold
         V = V_cmd if config.v_max is None else jnp.clip(V_cmd, -config.v_max, config.v_max)
-        x_dot = plant_vf(x, V, d, params, sincos=sincos)
+        x_dot = plant_vf(x, V, d, params, sincos=trig.sincos(x[0]))
         xh_dot = observer_rhs(x_hat, y, V, gains, model, config)
         return (x_dot, xh_dot), (V_cmd, V, psi, r_ang)
     return vf
@@ -121,7 +151,7 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     parameters, disturbances and arrays held by the reference or the control
     law are cast to it (gradients flow back in their own dtype).
     """
-    controller = jax.tree_util.Partial(control) if controller is None else controller
+    controller = as_law(controller)
     model = params if model_params is None else model_params
     dtype = jnp.result_type(x0, x_hat0, float)
     gains, params, model, reference, controller = _as_dtype(
@@ -149,7 +179,7 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         _, aux = vf(t, (x, x_hat), d, None)
         return aux
 
-    def step(carry, _):
+    def step(carry: Carry, _):
         k, x, x_hat, acc, div_at, first, d = carry
         t = k.astype(dtype) * dt
         if config.control == "zoh":
@@ -173,7 +203,7 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         finite = jnp.all(jnp.isfinite(x_new), axis=0) & jnp.all(jnp.isfinite(xh_new), axis=0)
         div_at = jnp.where((div_at < 0) & ~finite, k + 1, div_at)
         # Keep the outputs of the first step of each saved block (a select, cheap).
-        snap = (t, x, x_hat, V, _bcast(r_ang, x), psi, _bcast(d, x))
+        snap = Snapshot(t, x, x_hat, V, _bcast(r_ang, x), psi, _bcast(d, x))
         first = jax.tree_util.tree_map(lambda f, s_: jnp.where(k % every == 0, s_, f),
                                        first, snap)
         # The next step's disturbance is looked up here and carried. Looked up at
@@ -181,14 +211,14 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         # into every stage's loops, and XLA:CPU ran the Monte Carlo loop (one
         # key per sample) at less than half the speed of a shared disturbance.
         d_next = disturbance.at(knots, hold_steps, k + 1)
-        return (k + 1, x_new, xh_new, acc, div_at, first, d_next), None
+        return Carry(k + 1, x_new, xh_new, acc, div_at, first, d_next), None
 
     def block(carry, _):
         if config.adjoint == "recompute":
             carry = adjoint.scan(lambda c: step(c, None)[0], carry, every)
         else:
             carry, _ = jax.lax.scan(step, carry, None, length=every)
-        return carry, carry[-2]
+        return carry, carry.first
 
     if config.remat:
         block = jax.checkpoint(block)
@@ -198,61 +228,57 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     acc0 = Metrics(zeros, zeros, zeros, zeros, zeros)
     d0 = disturbance.at(knots, hold_steps, jnp.zeros((), jnp.int32))
     _, Vapp0, psi0, r0 = aux_at(jnp.zeros((), dtype), x0, x_hat0, d0)
-    first0 = (jnp.zeros((), dtype), x0, x_hat0, Vapp0 + zeros, _bcast(r0, x0), psi0 + zeros,
-              _bcast(d0, x0))
+    first0 = Snapshot(jnp.zeros((), dtype), x0, x_hat0, Vapp0 + zeros, _bcast(r0, x0),
+                      psi0 + zeros, _bcast(d0, x0))
     div0 = jnp.full(batch, -1, jnp.int32)
-    carry0 = (jnp.zeros((), jnp.int32), x0, x_hat0, acc0, div0, first0, d0)
+    carry0 = Carry(jnp.zeros((), jnp.int32), x0, x_hat0, acc0, div0, first0, d0)
     carry, saved = jax.lax.scan(block, carry0, None, length=n // every)
     k_end, x_end, xh_end, acc, div_at, _, d_end = carry
 
     _, V_end, psi_end, r_end = aux_at(k_end.astype(dtype) * dt, x_end, xh_end, d_end)
-    last = (k_end.astype(dtype) * dt, x_end, xh_end, V_end, _bcast(r_end, x_end), psi_end,
-            _bcast(d_end, x_end))
+    last = Snapshot(k_end.astype(dtype) * dt, x_end, xh_end, V_end, _bcast(r_end, x_end),
+                    psi_end, _bcast(d_end, x_end))
     t, x, xh, V, ref, psi, d = jax.tree_util.tree_map(
         lambda s, l: jnp.concatenate([s, l[None]], axis=0), saved, last)
     return Trajectory(t=t, x=x, x_hat=xh, V=V, ref=ref, psi=psi, d=d, metrics=acc,
                       diverged_at=div_at)
 
 
-def _check_state(name: str, value: Any) -> None:
+def _check_state(name: str, value: Any, shape: tuple = (4,)) -> None:
     arr = concrete(value)
     if arr is None:
+        if value is not None and not hasattr(value, "shape"):
+            raise ValueError(f"{name} must be an array of shape {shape}, "
+                             f"got {type(value).__name__}")
         return
-    if arr.shape != (4,):
-        raise ValueError(f"{name} must have shape (4,), got {arr.shape}")
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
 
 
-def simulate(gains: Gains, reference: Any, x0: Any, *, xhat0: Any = None,
-             disturbance: Disturbance | None = None, params: PlantParams | None = None,
-             config: SimConfig | None = None, controller: Any = None,
-             model_params: PlantParams | None = None) -> Trajectory:
-    """Simulate the TSC + NSO closed loop on the 2-DOF helicopter.
-
-    Args:
-      gains: :class:`Gains` (e.g. :func:`paper_gains`).
-      reference: a reference from :mod:`heli_jax.references` (``t -> (r, r', r'')``).
-      x0: initial plant state (theta, theta_dot, alpha, alpha_dot), shape (4,).
-      xhat0: initial observer state, shape (4,); zeros by default (Section 4).
-      disturbance: a :class:`~heli_jax.disturbances.Disturbance`; none by default.
-      params: :class:`PlantParams` of the simulated plant; Table 1 by default.
-      config: :class:`SimConfig`; defaults by default.
-      controller: the control law, ``None`` for the TSC (:func:`heli_jax.control`).
-        Any ``jax.tree_util.Partial`` of a function with the signature
-        ``law(y, x_hat, ref, gains, params, config, sincos=None) -> (V, psi)``
-        can stand in (the baselines do); arrays bound in the Partial are traced.
-      model_params: the plant model inside the control law and the observer
-        (eqs. 13, 25: f, g and b1), for studies of model mismatch; ``None``
-        means the model is exact (``params``).
-
-    Returns:
-      A :class:`Trajectory` with ``n_steps / save_every + 1`` saved points, the
-      online :class:`Metrics` and a divergence flag.
+def as_law(controller: Any) -> Any:
+    """``controller`` as a pytree control law (``None`` is the TSC, :func:`heli_jax.control`).
 
     Raises:
-      ValueError: on invalid concrete inputs, naming the offending field.
+      ValueError: if it is not callable.
     """
+    if controller is None:
+        return jax.tree_util.Partial(control)
+    if not callable(controller):
+        raise ValueError("controller must be None or a callable "
+                         "law(y, x_hat, ref, gains, params, config) -> (V, psi), "
+                         f"got {type(controller).__name__}")
+    leaves = jax.tree_util.tree_leaves(controller)
+    if any(not (isinstance(v, (jax.Array, np.ndarray, np.generic, float, int, complex))
+                or isinstance(v, jax.core.Tracer)) for v in leaves):
+        # A plain function (a leaf of itself) or an object holding non-arrays: static.
+        return jax.tree_util.Partial(controller)
+    return controller
+
+
+def _validated(gains, reference, disturbance, params, config, model_params):
+    """The inputs that :func:`simulate` and :func:`simulate_batch` share, validated."""
     config = SimConfig() if config is None else config
     if not isinstance(config, SimConfig):
         raise ValueError(f"config must be a SimConfig, got {type(config).__name__}")
@@ -267,22 +293,125 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, xhat0: Any = None,
     if not callable(reference):
         raise ValueError(f"reference must be callable t -> (r, r_dot, r_ddot), "
                          f"got {type(reference).__name__}")
-    gains.validate()
     params.validate()
     if model_params is not None:
         if not isinstance(model_params, PlantParams):
             raise ValueError(f"model_params must be a PlantParams, "
                              f"got {type(model_params).__name__}")
         model_params.validate()
-    _check_state("x0", x0)
-    x0 = jnp.asarray(x0, jnp.result_type(float))
-    xhat0 = jnp.zeros_like(x0) if xhat0 is None else xhat0
-    _check_state("xhat0", xhat0)
     if disturbance.kind == "array" and disturbance.values.shape[0] != config.n_steps:
         raise ValueError(f"disturbance array must have n_steps={config.n_steps} rows, "
                          f"got {disturbance.values.shape[0]}")
-    if controller is not None and not isinstance(controller, jax.tree_util.Partial):
-        raise ValueError("controller must be None or a jax.tree_util.Partial, "
-                         f"got {type(controller).__name__}")
-    return rollout(gains, reference, x0, xhat0, disturbance, params, config, controller,
-                   model_params)
+    return disturbance, params, config
+
+
+def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
+             disturbance: Disturbance | None = None, params: PlantParams | None = None,
+             config: SimConfig | None = None, controller: Any = None,
+             model_params: PlantParams | None = None) -> Trajectory:
+    """Simulate the TSC + NSO closed loop on the 2-DOF helicopter: one trajectory.
+
+    Args:
+      gains: :class:`Gains` (e.g. :func:`paper_gains`).
+      reference: a reference from :mod:`heli_jax.references` (``t -> (r, r', r'')``).
+      x0: initial plant state (theta, theta_dot, alpha, alpha_dot), shape (4,).
+      x_hat0: initial observer state, shape (4,); zeros by default (Section 4).
+      disturbance: a :class:`~heli_jax.disturbances.Disturbance`; none by default.
+      params: :class:`PlantParams` of the simulated plant; Table 1 by default.
+      config: :class:`SimConfig`; defaults by default.
+      controller: the control law, ``None`` for the TSC (:func:`heli_jax.control`);
+        any callable ``law(y, x_hat, ref, gains, params, config) -> (V, psi)``
+        with ``y`` (2,), ``x_hat`` (4,), ``ref = (r, r_dot, r_ddot)`` each (2,),
+        returning voltages (2,) and four diagnostic values (4,) (the baselines
+        in :mod:`heli_jax.baselines` are examples). Arrays held by a pytree law
+        (``jax.tree_util.Partial``) are traced, so changing them does not recompile.
+      model_params: the plant model inside the control law and the observer
+        (eqs. 13, 25: f, g and b1), for studies of model mismatch; ``None``
+        means the model is exact (``params``).
+
+    Returns:
+      A :class:`Trajectory` with ``n = n_steps / save_every + 1`` saved points:
+      ``t`` (n,), ``x`` (n, 4), ``V`` (n, 2)..., the online :class:`Metrics`
+      and a divergence flag. Under ``jax.vmap`` every leaf gains a leading
+      batch axis, as :func:`simulate_batch` returns it.
+
+    Raises:
+      ValueError: on invalid concrete inputs, naming the offending field.
+    """
+    disturbance, params, config = _validated(gains, reference, disturbance, params, config,
+                                             model_params)
+    gains.validate()
+    _check_state("x0", x0)
+    x0 = jnp.asarray(x0, jnp.result_type(float))
+    x_hat0 = jnp.zeros_like(x0) if x_hat0 is None else x_hat0
+    _check_state("x_hat0", x_hat0)
+    return rollout(gains, reference, x0, x_hat0, disturbance, params, config,
+                   as_law(controller), model_params)
+
+
+def _check_batch(name: str, value: Any, shape: tuple) -> None:
+    arr = concrete(value)
+    if arr is not None:
+        _check_state(name, arr, shape)
+
+
+def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
+                   disturbance: Disturbance | None = None, params: PlantParams | None = None,
+                   config: SimConfig | None = None, controller: Any = None,
+                   model_params: PlantParams | None = None) -> Trajectory:
+    """A batch of closed-loop trajectories, leading batch axis in and out.
+
+    The same numbers as ``jax.vmap(simulate)`` (up to rounding), from one
+    batch-last :func:`rollout`, which XLA:CPU runs faster. Jit, grad and vmap
+    it like :func:`simulate`.
+
+    Args:
+      gains: :class:`Gains` shared by the batch (``T`` (4,)...) or one set per
+        sample (``T`` (B, 4), ``kappa`` (B, 2)...).
+      reference: one reference for the whole batch.
+      x0: initial plant states, shape (B, 4).
+      x_hat0: initial observer states, (B, 4) or (4,); zeros by default.
+      disturbance: one disturbance for the whole batch, or a random one with
+        one key per sample (``bounded_random(jax.random.split(key, B))``).
+      params: :class:`PlantParams` with scalar fields or fields of shape (B,).
+      config, controller, model_params: as :func:`simulate`.
+
+    Returns:
+      A :class:`Trajectory` with leading batch axis: ``t`` (B, n), ``x`` (B, n, 4),
+      ``V`` (B, n, 2)..., ``metrics`` fields (B,), ``diverged_at`` (B,).
+    """
+    disturbance, params, config = _validated(gains, reference, disturbance, params, config,
+                                             model_params)
+    x0 = jnp.asarray(x0, jnp.result_type(float)) if concrete(x0) is not None else x0
+    if jnp.ndim(x0) != 2 or jnp.shape(x0)[1] != 4:
+        raise ValueError(f"x0 must have shape (B, 4), got {jnp.shape(x0)}")
+    n = jnp.shape(x0)[0]
+    c = concrete(x0)
+    if c is not None and not np.all(np.isfinite(c)):
+        raise ValueError("x0 must be finite")
+    x_hat0 = jnp.zeros_like(x0) if x_hat0 is None else jnp.broadcast_to(x_hat0, jnp.shape(x0))
+    _check_batch("x_hat0", x_hat0, (n, 4))
+    g = Gains(*(jnp.asarray(v) for v in gains))
+    sizes = {"T": 4, "kappa": 2, "l": 2, "D": 2}
+    for name, v in zip(Gains._fields, g):
+        if jnp.shape(v) not in ((sizes[name],), (n, sizes[name])):
+            raise ValueError(f"Gains.{name} must have shape ({sizes[name]},) or "
+                             f"({n}, {sizes[name]}), got {jnp.shape(v)}")
+    if all(jnp.ndim(v) == 1 for v in g):
+        gains.validate()
+    g = Gains(*(v.T if jnp.ndim(v) == 2 else v[:, None] for v in g))  # (k, B) or (k, 1)
+    for name, v in zip(PlantParams._fields, params):
+        if jnp.ndim(v) not in (0,) and jnp.shape(v) != (n,):
+            raise ValueError(f"PlantParams.{name} must be a scalar or have shape ({n},), "
+                             f"got {jnp.shape(v)}")
+    if disturbance.key is not None and jnp.shape(disturbance.key) == (n,):
+        disturbance = BatchedDisturbance(disturbance)
+    elif disturbance.key is not None and jnp.shape(disturbance.key) != ():
+        raise ValueError(f"disturbance key must be one key or one per sample ({n},), "
+                         f"got shape {jnp.shape(disturbance.key)}")
+    tr = rollout(g, reference, x0.T, x_hat0.T, disturbance, params, config, as_law(controller),
+                 model_params)
+    lead = lambda a: jnp.moveaxis(a, -1, 0)            # (n, c, B) -> (B, n, c)
+    return Trajectory(t=jnp.broadcast_to(tr.t, (n,) + tr.t.shape), x=lead(tr.x),
+                      x_hat=lead(tr.x_hat), V=lead(tr.V), ref=lead(tr.ref), psi=lead(tr.psi),
+                      d=lead(tr.d), metrics=tr.metrics, diverged_at=tr.diverged_at)
