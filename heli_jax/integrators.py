@@ -11,7 +11,7 @@ from typing import Any, Callable
 
 import jax
 
-__all__ = ["rk4", "euler", "get"]
+__all__ = ["rk4", "euler", "get", "amplification"]
 
 VectorField = Callable[[Any, Any], tuple[Any, Any]]
 
@@ -42,6 +42,19 @@ def rk4(vf: VectorField, dt: float):
 
 
 _INTEGRATORS = {"rk4": rk4, "euler": euler}
+
+# Stability polynomials R(z) on the test equation z' = lambda z, z = dt lambda:
+# one step multiplies the solution by R(z); the method is stable where |R(z)| <= 1.
+_AMPLIFICATION = {
+    "euler": lambda z: 1.0 + z,
+    "rk4": lambda z: 1.0 + z * (1.0 + z / 2.0 * (1.0 + z / 3.0 * (1.0 + z / 4.0))),
+}
+
+
+def amplification(name: str, z: Any) -> Any:
+    """The integrator's amplification factor ``R(z)`` for ``z = dt * lambda`` (complex)."""
+    get(name)
+    return _AMPLIFICATION[name](z)
 
 
 def get(name: str):

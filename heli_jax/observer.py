@@ -9,19 +9,30 @@ With ``e1 = theta - theta_hat`` and ``e3 = alpha - alpha_hat``::
 
 (the second line of eq. (24) is a typo for x24-dot). Following eq. (25), the
 model terms f and g are evaluated at the estimate ``x_hat`` with the applied V.
+
+Stiffness. Inside the linear zone of sat (``|e1| < eps_o``) the error of each
+channel obeys ``e1' = e2 - a e1``, ``e2' = -l a e1`` (plus bounded terms), with
+``a = kappa / eps_o``: the eigenvalues ``lambda`` solve ``lambda^2 + a lambda
++ a l = 0`` (:func:`error_modes`). At the paper's gains they are about -144
+and -56 /s; large ``kappa`` or ``l`` make them stiff, and past the integrator's
+stability region (``|R(dt lambda)| > 1``, :func:`heli_jax.integrators.amplification`;
+RK4 on the real axis: ``dt |lambda| < 2.785``) the simulated observer error is
+an integration artefact, finite but meaningless. :func:`heli_jax.simulate`
+refuses such gains and the rollout flags them (``Trajectory.unstable``).
 """
 from __future__ import annotations
 
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
-from . import trig
+from . import integrators, trig
 from .controller import sat
 from .params import Gains, PlantParams, SimConfig
 from .plant import drift, input_accel
 
-__all__ = ["observer_rhs"]
+__all__ = ["observer_rhs", "error_modes", "integration_stable"]
 
 
 def observer_rhs(x_hat: Any, y: Any, V: Any, gains: Gains, params: PlantParams,
@@ -46,3 +57,27 @@ def observer_rhs(x_hat: Any, y: Any, V: Any, gains: Gains, params: PlantParams,
     u2, u4 = input_accel(V, b1, params)
     return jnp.stack([x_hat[1] + s1, f2 + u2 + l[0] * s1,
                       x_hat[3] + s3, f4 + u4 + l[1] * s3])
+
+
+def error_modes(gains: Gains, config: SimConfig):
+    """Eigenvalues of the observer's linear-zone error dynamics, complex, shape (2, 2, ...).
+
+    Axis 0: the two roots; axis 1: pitch and yaw; trailing axes: any batch of
+    the gains. See the module docstring.
+    """
+    a = jnp.asarray(gains.kappa) / config.eps_o
+    l = jnp.asarray(gains.l)
+    ctype = jnp.result_type(a.dtype, jnp.complex64)
+    root = jnp.sqrt((a * a - 4.0 * a * l).astype(ctype))
+    return jnp.stack([(-a + root) / 2.0, (-a - root) / 2.0])
+
+
+def integration_stable(gains: Gains, config: SimConfig, slack: float = 1e-6):
+    """True where every observer error mode is inside the integrator's stability region.
+
+    Shape: the batch shape of the gains (``()`` for one set). A flag, not
+    differentiated.
+    """
+    lam = error_modes(jax.lax.stop_gradient(gains), config)
+    r = jnp.abs(integrators.amplification(config.integrator, config.dt * lam))
+    return jnp.all(r <= 1.0 + slack, axis=(0, 1))

@@ -34,7 +34,7 @@ import numpy as np
 from . import adjoint, integrators, trig
 from .controller import control
 from .disturbances import BatchedDisturbance, Disturbance, zero
-from .observer import observer_rhs
+from .observer import integration_stable, observer_rhs
 from .params import Gains, PlantParams, SimConfig, concrete
 from .plant import plant_vf
 
@@ -66,12 +66,19 @@ class Trajectory(NamedTuple):
     psi: Any          # (n, 4) macro variables psi_1..psi_4 (eqs. 5-6)
     d: Any            # (n, 2) disturbance held over the step [rad/s^2]
     metrics: Metrics  # online costs over the full horizon
-    diverged_at: Any  # () int32: first step whose state is non-finite, -1 if none
+    diverged_at: Any  # () int32: first step whose state is non-finite, -1 if none; 0 if unstable
 
     @property
     def diverged(self) -> Any:
-        """True where the trajectory produced a non-finite state."""
+        """True where the trajectory cannot be trusted: a non-finite state, or :attr:`unstable`."""
         return self.diverged_at >= 0
+
+    @property
+    def unstable(self) -> Any:
+        """True where the gains put the observer's error mode outside the integrator's
+        stability region (:func:`heli_jax.observer.integration_stable`): the run is an
+        integration artefact from step 0, so ``diverged_at`` is 0."""
+        return self.diverged_at == 0
 
 
 class Snapshot(NamedTuple):
@@ -230,7 +237,9 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     _, Vapp0, psi0, r0 = aux_at(jnp.zeros((), dtype), x0, x_hat0, d0)
     first0 = Snapshot(jnp.zeros((), dtype), x0, x_hat0, Vapp0 + zeros, _bcast(r0, x0),
                       psi0 + zeros, _bcast(d0, x0))
-    div0 = jnp.full(batch, -1, jnp.int32)
+    # One policy for runs that cannot be trusted: non-finite (first bad step) or,
+    # from the start, integrated outside the stability region (step 0).
+    div0 = jnp.where(integration_stable(gains, config), -1, 0) + jnp.zeros(batch, jnp.int32)
     carry0 = Carry(jnp.zeros((), jnp.int32), x0, x_hat0, acc0, div0, first0, d0)
     carry, saved = jax.lax.scan(block, carry0, None, length=n // every)
     k_end, x_end, xh_end, acc, div_at, _, d_end = carry
@@ -255,6 +264,21 @@ def _check_state(name: str, value: Any, shape: tuple = (4,)) -> None:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+
+
+def _check_stable(gains: Gains, config: SimConfig) -> None:
+    """Refuse concrete gains whose observer error mode the integrator cannot follow."""
+    kappa, l = concrete(gains.kappa), concrete(gains.l)
+    if kappa is None or l is None:
+        return                                  # traced: the rollout flags it instead
+    ok = np.asarray(integration_stable(Gains(gains.T, kappa, l, gains.D), config))
+    if not np.all(ok):
+        a = np.max(kappa) / config.eps_o
+        raise ValueError(
+            f"Gains.kappa={np.asarray(kappa).tolist()}, Gains.l={np.asarray(l).tolist()}: the "
+            f"observer's error mode (rate up to kappa/eps_o = {a:.4g} /s) is outside the "
+            f"{config.integrator} stability region at dt={config.dt} (RK4 needs dt*rate < "
+            f"2.785 on the real axis); lower kappa or l, or dt")
 
 
 def as_law(controller: Any) -> Any:
@@ -341,6 +365,7 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
     disturbance, params, config = _validated(gains, reference, disturbance, params, config,
                                              model_params)
     gains.validate()
+    _check_stable(gains, config)
     _check_state("x0", x0)
     x0 = jnp.asarray(x0, jnp.result_type(float))
     x_hat0 = jnp.zeros_like(x0) if x_hat0 is None else x_hat0
@@ -399,6 +424,7 @@ def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
                              f"({n}, {sizes[name]}), got {jnp.shape(v)}")
     if all(jnp.ndim(v) == 1 for v in g):
         gains.validate()
+    _check_stable(gains, config)
     g = Gains(*(v.T if jnp.ndim(v) == 2 else v[:, None] for v in g))  # (k, B) or (k, 1)
     for name, v in zip(PlantParams._fields, params):
         if jnp.ndim(v) not in (0,) and jnp.shape(v) != (n,):

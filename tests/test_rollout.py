@@ -158,3 +158,39 @@ def test_a_controller_is_any_callable():
     assert float(e2) != float(e1)
     with pytest.raises(ValueError, match="controller must be None or a callable"):
         hj.simulate(hj.paper_gains(), REF, x0, config=CONFIG, controller=3.0)
+
+
+def test_observer_error_modes_match_the_linearised_matrix():
+    g = hj.make_gains(T=0.08, kappa=(2.0, 7.0), l=(40.0, 3.0))
+    lam = np.asarray(hj.observer.error_modes(g, CONFIG))          # (2 roots, 2 channels)
+    for ch in range(2):
+        a = float(g.kappa[ch]) / CONFIG.eps_o
+        A = np.array([[-a, 1.0], [-float(g.l[ch]) * a, 0.0]])   # (e1, e2)' in the linear zone
+        np.testing.assert_allclose(np.sort_complex(lam[:, ch]),
+                                   np.sort_complex(np.linalg.eigvals(A)), rtol=1e-5)
+
+
+def test_unstable_gains_are_refused_when_concrete_and_flagged_when_traced():
+    x0 = jnp.asarray(hj.PAPER_X0)
+    bad = hj.paper_gains()._replace(kappa=jnp.array([30.0, 2.0]))   # dt kappa/eps_o = 3 > 2.785
+    with pytest.raises(ValueError, match="outside the rk4 stability region"):
+        hj.simulate(bad, REF, x0, config=CONFIG)
+    with pytest.raises(ValueError, match="outside the rk4 stability region"):
+        hj.simulate_batch(bad, REF, x0[None], config=CONFIG)
+    run = jax.jit(lambda k: hj.simulate(hj.paper_gains()._replace(kappa=k), REF, x0,
+                                        config=CONFIG))
+    tr = run(bad.kappa)
+    assert bool(tr.unstable) and bool(tr.diverged) and int(tr.diverged_at) == 0
+    tr = run(hj.paper_gains().kappa)
+    assert not bool(tr.unstable) and int(tr.diverged_at) == -1
+    # Euler's region is smaller: |1 + z| <= 1 needs dt kappa/eps_o <= 2 on the real axis.
+    euler = CONFIG.replace(integrator="euler")
+    g = hj.paper_gains()._replace(kappa=jnp.array([23.0, 2.0]), l=jnp.array([2.0, 40.0]))
+    assert bool(hj.observer.integration_stable(g, CONFIG))
+    assert not bool(hj.observer.integration_stable(g, euler))
+
+
+def test_the_tuners_box_is_inside_the_stability_region():
+    box = hj.cost.bounds(CONFIG)
+    corners = [hj.make_gains(T=0.08, kappa=k, l=l) for k in box.kappa for l in box.l]
+    assert all(bool(hj.observer.integration_stable(g, CONFIG)) for g in corners)
