@@ -1,9 +1,15 @@
-"""The tuning problem: cases, sample batches, the jitted tuner step and evaluation.
+"""The tuning problem: sample batches, the optimiser, the jitted tuner step and evaluation.
 
 Everything physical comes from :mod:`heli_jax`; this module only wires the
 closed loop into a training objective. Samples are drawn from explicit keys:
 sample ``j`` of a batch uses ``fold_in(batch_key, j)`` so a batch is the same
 whatever its size around it.
+
+The optimiser is optax's own: Adam whose learning rate is a hyperparameter
+held in the optimiser state (``inject_hyperparams``), wrapped in
+``apply_if_finite`` (a step whose aggregated gradient is not finite is
+skipped and counted), followed by ``optax.projections.projection_box`` onto
+the log-gain box.
 """
 from __future__ import annotations
 
@@ -69,15 +75,44 @@ class Problem:
         return hj.SimConfig(dt=self.dt, t_final=self.eval_horizon, save_every=every,
                             v_max=self.v_max)
 
+    @classmethod
+    def from_options(cls, opts: Any) -> "Problem":
+        """The problem a :class:`tuning.options.TuneOptions` describes."""
+        return cls(**{f.name: getattr(opts, f.name) for f in dataclasses.fields(cls)
+                      if f.name != "remat"})
+
     @property
     def box(self) -> hj.Gains:
+        """Bounds of the gains, ``(lo, hi)`` per field (:func:`heli_jax.cost.bounds`)."""
         return cost.bounds(self.train_config)
+
+    @property
+    def log_box(self) -> tuple[hj.Gains, hj.Gains]:
+        """``(lower, upper)`` bounds of the log-gains, for ``projection_box``."""
+        return (hj.Gains(*(float(np.log(lo)) for lo, _ in self.box)),
+                hj.Gains(*(float(np.log(hi)) for _, hi in self.box)))
 
     @property
     def mask(self) -> hj.Gains:
         """1 for tuned gains, 0 for fixed ones (D unless ``tune_D``)."""
         return hj.Gains(T=jnp.ones(4), kappa=jnp.ones(2), l=jnp.ones(2),
                         D=jnp.full(2, 1.0 if self.tune_D else 0.0))
+
+
+def project(theta: hj.Gains, problem: Problem) -> hj.Gains:
+    """``theta`` projected onto the problem's log-gain box."""
+    return optax.projections.projection_box(theta, *problem.log_box)
+
+
+def cost_weights(opts: Any, dtype: Any = None) -> cost.CostWeights:
+    """The cost weights of ``opts`` as strongly typed arrays of one dtype.
+
+    One dtype and no weak types: the jitted step then sees the same abstract
+    types on every call, whatever the values.
+    """
+    dtype = jnp.result_type(float) if dtype is None else dtype
+    return cost.CostWeights(*(jnp.asarray(getattr(opts, k), dtype)
+                              for k in cost.CostWeights._fields))
 
 
 def sample_batch(key: Any, n: int, problem: Problem) -> Batch:
@@ -116,14 +151,44 @@ def calibrate(batch: Batch, problem: Problem, config: hj.SimConfig) -> cost.Cost
 
 
 class StepOut(NamedTuple):
-    cost: Any         # () mean training cost before the update
+    cost: Any         # () mean training cost before the update; NaN if no sample is finite
     grad_norm: Any    # () norm of the aggregated gradient
     norms: Any        # (B,) per-sample gradient norms
     n_finite: Any     # () samples with a finite gradient
     skipped: Any      # () True if the update was skipped (non-finite gradient)
 
 
-OPTIMIZER = optax.scale_by_adam()  # Adam's moment estimates; the learning rate is an argument
+# Adam in log-gain space (b1, b2, eps are optax's defaults, fixed). Its learning
+# rate lives in the optimiser state as a hyperparameter: the loop writes each
+# step's scheduled value there (set_learning_rate), so a schedule changes an
+# array, never the compiled step. apply_if_finite never gives up (the count
+# saturates below the limit), so a non-finite gradient can never reach the gains.
+OPTIMIZER = optax.apply_if_finite(
+    optax.inject_hyperparams(optax.adam, static_args=("b1", "b2", "eps", "eps_root"))(
+        learning_rate=0.0),
+    max_consecutive_errors=int(np.iinfo(np.int32).max))
+
+
+def init_opt_state(theta: hj.Gains, lr: float) -> Any:
+    """:data:`OPTIMIZER`'s state for ``theta``, with learning rate ``lr``."""
+    return set_learning_rate(OPTIMIZER.init(theta), lr)
+
+
+def set_learning_rate(opt_state: Any, lr: float) -> Any:
+    """``opt_state`` with its learning-rate hyperparameter set to ``lr``.
+
+    The value is cast to the state's dtype, so the step's abstract types (and
+    its compiled program) never change.
+    """
+    inner = opt_state.inner_state
+    old = inner.hyperparams["learning_rate"]
+    hyper = dict(inner.hyperparams, learning_rate=jnp.asarray(lr, old.dtype))
+    return opt_state._replace(inner_state=inner._replace(hyperparams=hyper))
+
+
+def learning_rate(opt_state: Any) -> float:
+    """The learning rate held in ``opt_state``."""
+    return float(opt_state.inner_state.hyperparams["learning_rate"])
 
 
 def _batch_costs(theta_b, batch, refs, weights, problem):
@@ -158,32 +223,28 @@ def _per_sample_grads(theta, batch, refs, weights, problem):
 def make_train_step(problem: Problem, batch_size: int):
     """One jitted tuner step: sample, per-sample cost and gradient, robust mean, Adam update.
 
-    ``step(theta, opt_state, key, refs, weights, lr) -> (theta, opt_state, StepOut)``,
-    with ``opt_state = OPTIMIZER.init(theta)``. Every argument is an array
-    pytree (the learning rate too, so a schedule never recompiles), and the
+    ``step(theta, opt_state, key, refs, weights) -> (theta, opt_state, StepOut)``,
+    with ``opt_state`` from :func:`init_opt_state` (the learning rate is in it).
+    Every argument is an array pytree, so new values never recompile, and the
     step is cached per ``(problem, batch_size)``.
     """
-    box = problem.box
 
     @jax.jit
-    def step(theta, opt_state, key, refs, weights, lr):
+    def step(theta, opt_state, key, refs, weights):
         batch = sample_batch(key, batch_size, problem)
         vals, grads = _per_sample_grads(theta, batch, refs, weights, problem)
-        if problem.estimator == "clip":
-            g, norms, n_finite = cost.robust_mean(grads, problem.clip_factor)
-        else:
-            g, norms, n_finite = cost.robust_mean(grads, jnp.inf)
-        gnorm = optax.tree.norm(g)
-        ok = jnp.isfinite(gnorm) & (n_finite > 0)
-        g = jax.tree_util.tree_map(lambda x: jnp.where(ok, x, 0.0), g)
-        updates, new_state = OPTIMIZER.update(g, opt_state, theta)
-        new_theta = cost.project(
-            jax.tree_util.tree_map(lambda t, u: t - lr * u, theta, updates), box)
-        theta, opt_state = jax.tree_util.tree_map(
-            lambda a, b: jnp.where(ok, a, b), (new_theta, new_state), (theta, opt_state))
+        clip = problem.clip_factor if problem.estimator == "clip" else jnp.inf
+        g, norms, n_finite = cost.robust_mean(grads, clip)
+        # No finite sample: the mean is 0/0, made NaN so that apply_if_finite skips it.
+        g = jax.tree_util.tree_map(lambda x: jnp.where(n_finite > 0, x, jnp.nan), g)
+        updates, opt_state = OPTIMIZER.update(g, opt_state, theta)
+        theta = project(optax.apply_updates(theta, updates), problem)
         finite_vals = jnp.isfinite(vals)
-        mean_cost = jnp.sum(jnp.where(finite_vals, vals, 0.0)) / jnp.maximum(jnp.sum(finite_vals), 1)
-        return theta, opt_state, StepOut(mean_cost, gnorm, norms, n_finite, ~ok)
+        n_vals = jnp.sum(finite_vals)
+        mean_cost = jnp.where(n_vals > 0, jnp.sum(jnp.where(finite_vals, vals, 0.0))
+                              / jnp.maximum(n_vals, 1), jnp.nan)
+        return theta, opt_state, StepOut(mean_cost, optax.tree.norm(g), norms, n_finite,
+                                         ~opt_state.last_finite)
 
     return step
 
@@ -233,3 +294,35 @@ def summarize(traj: hj.Trajectory, refs: cost.CostRefs, weights: cost.CostWeight
         "ss_error": float(np.mean(ss)),
         "diverged": int(np.sum(np.asarray(traj.diverged_at) >= 0)),
     }
+
+
+def gradient_check(theta: hj.Gains, key: Any, refs: cost.CostRefs, weights: cost.CostWeights,
+                   problem: Problem, batch_size: int, fd_step: float, heldout_cost) -> dict:
+    """Cosine between the training gradient and central FDs of the held-out cost.
+
+    The training gradient is taken on the batch drawn from ``key`` (truncated
+    horizon); the finite differences, of step ``fd_step`` in log-gain space,
+    are of ``heldout_cost(theta) -> float`` on the full horizon, i.e. of what
+    the tuner is meant to lower.
+    """
+    grads = per_sample_grads(theta, key, refs, weights, problem, batch_size)
+    robust, _, _ = cost.robust_mean(grads, problem.clip_factor)
+    plain, _, _ = cost.robust_mean(grads, float("inf"))
+    mask = np.concatenate([np.ravel(m) for m in problem.mask]) > 0
+    flat = lambda g: np.concatenate([np.ravel(np.asarray(x)) for x in g])[mask]
+    base = [np.asarray(x) for x in theta]
+    sizes = [b.size for b in base]
+    fd = []
+    for j in np.flatnonzero(mask):
+        vals = []
+        for sgn in (1.0, -1.0):
+            vec = np.concatenate([b.ravel() for b in base])
+            vec[j] += sgn * fd_step
+            parts = np.split(vec, np.cumsum(sizes)[:-1])
+            vals.append(heldout_cost(hj.Gains(*(jnp.asarray(p) for p in parts))))
+        fd.append((vals[0] - vals[1]) / (2 * fd_step))
+    fd = np.asarray(fd)
+    cos = lambda a, b: float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-30))
+    return {"cos_robust_vs_fd": cos(flat(robust), fd), "cos_mean_vs_fd": cos(flat(plain), fd),
+            "fd_heldout_grad": fd.tolist(), "robust_train_grad": flat(robust).tolist(),
+            "fd_step": fd_step}

@@ -1,6 +1,25 @@
-"""The tuning loop behind ``python -m tuning.optimize`` (see that module for the CLI)."""
+"""The tuning run behind ``python -m tuning.optimize``: set up, loop, save, report.
+
+:func:`run` is four phases. :func:`setup` checks the output directory and
+builds everything that needs no simulation (the problem, the keys, the jitted
+functions, the state, loaded from ``checkpoint.npz`` on ``--resume``).
+:func:`start` simulates what the loop needs (calibration, the paper gains'
+held-out cost, the finite-difference check) and :func:`loop` runs the
+optimiser steps. Whatever stops these two (the last step, Ctrl-C, an error),
+:func:`save` then writes ``checkpoint.npz``, ``gains.json`` (the best gains
+so far) and ``history.csv``. :func:`report` evaluates the best gains on the
+held-out and test sets and writes ``summary.json`` and the figures; Ctrl-C
+there leaves the saved files as they are.
+
+The checkpoint stores each array under its pytree path
+(``jax.tree_util.keystr``), so a state whose layout changed (a new optax, say)
+fails to load with one line naming the paths, instead of loading in the wrong
+order.
+"""
 from __future__ import annotations
 
+import dataclasses
+import io
 import json
 import math
 import time
@@ -8,253 +27,359 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 
-from heli_jax.io import atomic_write_bytes, write_csv, write_json
+from heli_jax.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
+
+from .options import TuneOptions, UsageError, flag
 
 HISTORY_FIELDS = ["iteration", "train_cost", "heldout_cost", "grad_norm", "grad_norm_median",
                   "grad_norm_max", "n_finite", "skipped", "lr", "wall_time"]
+CHECKPOINT_FORMAT = "heli-jax tuner checkpoint: arrays keyed by pytree path"
+META_FIELDS = ("iteration", "best_heldout", "best_iteration", "history", "norm_samples",
+               "elapsed", "diagnostics")
 
 
-def _schedule(opts: dict):
-    """Learning rate against iteration (evaluated in Python, passed to the step as an array)."""
+class CheckpointError(UsageError):
+    """A checkpoint that cannot be read or does not fit this run (one line, exit code 2)."""
+
+
+@dataclasses.dataclass
+class State:
+    """What the loop changes and the checkpoint holds."""
+
+    theta: Any                  # log-gains (Gains pytree)
+    opt_state: Any              # optimiser state (its learning rate included)
+    best_theta: Any             # best held-out log-gains so far
+    iteration: int = 0          # optimiser steps done
+    best_heldout: float = math.inf
+    best_iteration: int = 0
+    history: list = dataclasses.field(default_factory=list)       # rows of history.csv
+    norm_samples: list = dataclasses.field(default_factory=list)  # per-sample gradient norms
+    elapsed: float = 0.0        # wall time of the run so far [s]
+    diagnostics: dict = dataclasses.field(default_factory=dict)   # finite-difference checks
+
+
+@dataclasses.dataclass
+class Context:
+    """What stays fixed during a run; ``start`` fills in the simulated part."""
+
+    opts: TuneOptions
+    out: Path
+    problem: Any
+    keys: dict                  # train, heldout, test, calibration
+    dtype: Any
+    schedule: Any               # iteration -> learning rate
+    step: Any
+    evaluate: Any
+    theta0: Any                 # the paper's gains, in log space
+    t_start: float
+    held: Any = None            # held-out batch and its normalisation
+    held_refs: Any = None
+    refs: Any = None            # training normalisation (calibration batch)
+    step_refs: Any = None
+    weights: Any = None
+    paper: Any = None           # (held-out summary, trajectories) of the paper's gains
+
+    def heldout(self, theta, batch=None, refs=None) -> tuple[dict, Any]:
+        """Summary and trajectories of ``theta`` on ``batch`` (default: the held-out set)."""
+        from heli_jax import cost
+        from . import problem as tp
+        batch = self.held if batch is None else batch
+        refs = self.held_refs if refs is None else refs
+        traj = self.evaluate(cost.from_log(theta), batch)
+        return tp.summarize(traj, refs, self.weights, self.problem), traj
+
+
+def schedule(opts: TuneOptions):
+    """Learning rate against iteration (evaluated in Python, written into the optimiser state)."""
     import optax
-    lr, n = opts["lr"], opts["iterations"]
-    if opts["schedule"] == "constant":
-        return optax.constant_schedule(lr)
-    if opts["schedule"] == "cosine":
-        return optax.cosine_decay_schedule(lr, n, alpha=0.1)
-    return optax.exponential_decay(lr, transition_steps=n, decay_rate=0.1)
+    if opts.schedule == "constant":
+        return optax.constant_schedule(opts.lr)
+    if opts.schedule == "cosine":
+        return optax.cosine_decay_schedule(opts.lr, opts.iterations, alpha=0.1)
+    return optax.exponential_decay(opts.lr, transition_steps=opts.iterations, decay_rate=0.1)
 
 
-def _finite_gains(gains: Any) -> bool:
-    import numpy as np
-    return all(np.all(np.isfinite(np.asarray(g))) for g in gains)
+def run(opts: TuneOptions) -> dict:
+    """Run (or resume) a tuning job; returns the summary dict (see :mod:`tuning.optimize`).
+
+    Raises:
+      heli_jax.io.OutputError: if the output directory cannot be written
+        (before any simulation).
+      UsageError: for a checkpoint that is missing, unreadable or made with
+        other settings (with ``--resume``).
+    """
+    ctx, state = setup(opts)
+    interrupted = False
+    try:
+        start(ctx, state)
+        loop(ctx, state)
+    except KeyboardInterrupt:
+        interrupted = True
+        print("interrupted: saving the best gains so far", flush=True)
+    finally:
+        save(ctx, state)
+    brief = {"case": opts.case, "interrupted": True, "iterations_done": state.iteration,
+             "best_iteration": state.best_iteration}
+    if ctx.paper is None:   # stopped before the paper's gains were evaluated
+        return brief
+    try:
+        return report(ctx, state, interrupted)
+    except KeyboardInterrupt:
+        print(f"interrupted during the final evaluation: {ctx.out}/gains.json holds the best "
+              f"gains; summary.json and the figures were not written", flush=True)
+        return brief
 
 
-def _save_checkpoint(path: Path, state: dict) -> None:
-    import io as _io
-    import numpy as np
-    leaves = jax.tree_util.tree_leaves((state["theta"], state["opt_state"], state["best_theta"]))
-    meta = json.dumps({k: state[k] for k in ("iteration", "best_heldout", "best_iteration",
-                                             "history", "opts", "norm_samples", "elapsed",
-                                             "diagnostics")})
-    buf = _io.BytesIO()
-    np.savez(buf, meta=np.array(meta), **{f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)})
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def _load_checkpoint(path: Path, template: tuple) -> dict:
-    import numpy as np
-    import jax.numpy as jnp
-    with np.load(path, allow_pickle=False) as z:
-        meta = json.loads(str(z["meta"]))
-        n = len([k for k in z.files if k.startswith("leaf")])
-        leaves = [jnp.asarray(z[f"leaf{i}"]) for i in range(n)]
-    treedef = jax.tree_util.tree_structure(template)
-    theta, opt_state, best_theta = jax.tree_util.tree_unflatten(treedef, leaves)
-    return dict(meta, theta=theta, opt_state=opt_state, best_theta=best_theta)
-
-
-def run(opts: dict) -> dict:
-    """Run (or resume) a tuning job; returns the summary dict. See :mod:`tuning.optimize`."""
-    if opts["precision"] == "float64":
+def setup(opts: TuneOptions) -> tuple[Context, State]:
+    """Everything that needs no simulation, and the (fresh or resumed) state."""
+    out = prepare_output_dir(opts.out_dir)
+    if opts.precision == "float64":
         jax.config.update("jax_enable_x64", True)
-    import numpy as np
     import jax.numpy as jnp
-    from tqdm.auto import tqdm
-
     import heli_jax as hj
     from heli_jax import cost
-    from . import plots
-    from .problem import (Problem, calibrate, make_evaluate, make_train_step, sample_batch,
-                          summarize)
-    from .optimize import RESUME_KEYS
+    from . import problem as tp
 
-    out = Path(opts["out"])
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.time()
-    problem = Problem(case=opts["case"], horizon=opts["horizon"],
-                      eval_horizon=opts["eval_horizon"], dt=opts["dt"], v_max=opts["v_max"],
-                      ic_spread=opts["ic_spread"], dist_bound=opts["dist_bound"],
-                      tune_D=opts["tune_D"], clip_factor=opts["clip_factor"],
-                      estimator=opts["estimator"])
-    root = jax.random.key(opts["seed"])
-    k_train, k_held, k_test, k_cal = (jax.random.fold_in(root, i) for i in range(4))
-    held = sample_batch(k_held, opts["heldout"], problem)
-    cal = sample_batch(k_cal, opts["batch"], problem)
-    refs = calibrate(cal, problem, problem.train_config)
-    held_refs = calibrate(held, problem, problem.eval_config)
-    # Strongly typed arrays of one dtype: the jitted step then sees the same
-    # abstract types on every call, whatever the values.
-    dtype = jnp.result_type(float)
-    weights = cost.CostWeights(*(jnp.asarray(opts[k], dtype) for k in ("rho", "w_sat", "w_obs")))
-    step_refs = cost.CostRefs(*(jnp.asarray(v, dtype) for v in refs))
-    schedule = _schedule(opts)
-    from .problem import OPTIMIZER as optimizer
-    step = make_train_step(problem, opts["batch"])
-    evaluate = make_evaluate(problem)
-    box = problem.box
-    theta0 = cost.to_log(hj.paper_gains(), box)
+    problem = tp.Problem.from_options(opts)
+    root = jax.random.key(opts.seed)
+    keys = dict(zip(("train", "heldout", "test", "calibration"),
+                    (jax.random.fold_in(root, i) for i in range(4))))
+    sched = schedule(opts)
+    theta0 = cost.to_log(hj.paper_gains(), problem.box)
+    state = State(theta=theta0, opt_state=tp.init_opt_state(theta0, sched(0)),
+                  best_theta=theta0)
+    ckpt = out / "checkpoint.npz"
+    if opts.resume:
+        if not ckpt.exists():
+            raise CheckpointError(f"--resume but no checkpoint at {ckpt}")
+        state = load_checkpoint(ckpt, state, opts)
+        print(f"resuming from iteration {state.iteration} ({ckpt})")
+    ctx = Context(opts=opts, out=out, problem=problem, keys=keys, dtype=jnp.result_type(float),
+                  schedule=sched, step=tp.make_train_step(problem, opts.batch),
+                  evaluate=tp.make_evaluate(problem), theta0=theta0,
+                  t_start=time.time() - state.elapsed)
+    return ctx, state
 
-    def heldout(theta, batch=held, batch_refs=held_refs):
-        traj = evaluate(cost.from_log(theta), batch)
-        return summarize(traj, batch_refs, weights, problem), traj
 
-    ckpt_path = out / "checkpoint.npz"
-    state = dict(theta=theta0, opt_state=optimizer.init(theta0), best_theta=theta0,
-                 iteration=0, best_heldout=math.inf, best_iteration=0, history=[],
-                 opts={k: opts[k] for k in RESUME_KEYS}, norm_samples=[], elapsed=0.0,
-                 diagnostics={})
-    if opts["resume"]:
-        if not ckpt_path.exists():
-            raise SystemExit(f"tuning.optimize: error: --resume but no checkpoint at {ckpt_path}")
-        loaded = _load_checkpoint(ckpt_path, (state["theta"], state["opt_state"],
-                                              state["best_theta"]))
-        diff = {k: (loaded["opts"].get(k), opts[k]) for k in RESUME_KEYS
-                if loaded["opts"].get(k) != opts[k]}
-        if diff:
-            raise SystemExit(f"tuning.optimize: error: checkpoint settings differ: {diff}")
-        state.update(loaded)
-        t_start -= state["elapsed"]
-        print(f"resuming from iteration {state['iteration']} ({ckpt_path})")
+def start(ctx: Context, state: State) -> None:
+    """Calibration, the paper's held-out cost and (on a fresh start) the gradient check."""
+    import jax.numpy as jnp
+    from heli_jax import cost
+    from . import problem as tp
 
-    paper_summary, paper_traj = heldout(theta0)
-    diagnostics: dict[str, Any] = state["diagnostics"]
-    if opts["fd_check"] != "none" and state["iteration"] == 0:
-        diagnostics["start"] = gradient_check(theta0, problem, opts, k_train, refs, weights,
-                                              heldout)
-    if state["iteration"] == 0:
-        state["best_heldout"] = paper_summary["cost"]
-        state["history"].append(dict(iteration=0, heldout_cost=paper_summary["cost"],
-                                     wall_time=time.time() - t_start))
+    opts, problem = ctx.opts, ctx.problem
+    ctx.held = tp.sample_batch(ctx.keys["heldout"], opts.heldout, problem)
+    cal = tp.sample_batch(ctx.keys["calibration"], opts.batch, problem)
+    ctx.refs = tp.calibrate(cal, problem, problem.train_config)
+    ctx.held_refs = tp.calibrate(ctx.held, problem, problem.eval_config)
+    ctx.weights = tp.cost_weights(opts, ctx.dtype)
+    ctx.step_refs = cost.CostRefs(*(jnp.asarray(v, ctx.dtype) for v in ctx.refs))
+    ctx.paper = ctx.heldout(ctx.theta0)
+    if state.iteration == 0:
+        if opts.fd_check != "none":
+            state.diagnostics["start"] = _gradient_check(ctx, ctx.theta0)
+        state.best_heldout = ctx.paper[0]["cost"]
+        state.history = [dict(iteration=0, heldout_cost=ctx.paper[0]["cost"],
+                              wall_time=time.time() - ctx.t_start)]
 
-    theta, opt_state = state["theta"], state["opt_state"]
-    interrupted = False
-    bar = tqdm(total=opts["iterations"], initial=state["iteration"], desc="tuning",
-               disable=not opts["progress"], unit="it")
+
+def loop(ctx: Context, state: State) -> None:
+    """The optimiser steps from ``state.iteration`` to ``--iterations`` (updates ``state``)."""
+    from tqdm.auto import tqdm
+    from heli_jax import cost
+    from . import problem as tp
+
+    opts = ctx.opts
+    bar = tqdm(total=opts.iterations, initial=state.iteration, desc="tuning",
+               disable=not opts.progress, unit="it")
     try:
-        for it in range(state["iteration"], opts["iterations"]):
-            lr = jnp.asarray(schedule(it), dtype)
-            theta, opt_state, so = step(theta, opt_state, jax.random.fold_in(k_train, it),
-                                        step_refs, weights, lr)
+        for it in range(state.iteration, opts.iterations):
+            opt_state = tp.set_learning_rate(state.opt_state, ctx.schedule(it))
+            theta, opt_state, so = ctx.step(state.theta, opt_state,
+                                            jax.random.fold_in(ctx.keys["train"], it),
+                                            ctx.step_refs, ctx.weights)
             norms = np.asarray(so.norms)
             fin = norms[np.isfinite(norms)]
             row = dict(iteration=it + 1, train_cost=float(so.cost), grad_norm=float(so.grad_norm),
                        grad_norm_median=float(np.median(fin)) if fin.size else math.nan,
                        grad_norm_max=float(np.max(fin)) if fin.size else math.nan,
                        n_finite=int(so.n_finite), skipped=int(so.skipped),
-                       lr=float(schedule(it)))
-            state["norm_samples"].extend(float(v) for v in norms)
+                       lr=tp.learning_rate(opt_state))
+            state.norm_samples.extend(float(v) for v in norms)
+            if not math.isfinite(row["train_cost"]):
+                tqdm.write(f"iteration {it + 1}: no training sample has a finite cost "
+                           f"(train_cost logged as NaN)")
             if row["skipped"]:
                 tqdm.write(f"iteration {it + 1}: non-finite gradient, step skipped")
-            if (it + 1) % opts["eval_every"] == 0 or it + 1 == opts["iterations"]:
-                s, _ = heldout(theta)
+            if (it + 1) % opts.eval_every == 0 or it + 1 == opts.iterations:
+                s, _ = ctx.heldout(theta)
                 row["heldout_cost"] = s["cost"]
                 tqdm.write(f"iteration {it + 1}: held-out cost {s['cost']:.4f}, "
                            f"ISE {s['ise']:.4f}, RMS |V| {s['rms_voltage']:.1f} V")
-                if math.isfinite(s["cost"]) and s["cost"] < state["best_heldout"] \
-                        and _finite_gains(cost.from_log(theta)):
-                    state.update(best_heldout=s["cost"], best_theta=theta, best_iteration=it + 1)
-            row["wall_time"] = time.time() - t_start
-            state["history"].append(row)
-            state.update(theta=theta, opt_state=opt_state, iteration=it + 1,
-                         elapsed=time.time() - t_start)
+                if math.isfinite(s["cost"]) and s["cost"] < state.best_heldout \
+                        and _finite(cost.from_log(theta)):
+                    state.best_heldout, state.best_theta = s["cost"], theta
+                    state.best_iteration = it + 1
+            row["wall_time"] = time.time() - ctx.t_start
+            state.history.append(row)
+            state.theta, state.opt_state, state.iteration = theta, opt_state, it + 1
+            state.elapsed = time.time() - ctx.t_start
             bar.update(1)
             bar.set_postfix(train=f"{row['train_cost']:.3f}",
-                            heldout=f"{state['best_heldout']:.3f}")
-            if (it + 1) % opts["checkpoint_every"] == 0:
-                _save_checkpoint(ckpt_path, state)
-    except KeyboardInterrupt:
-        interrupted = True
-        tqdm.write("interrupted: saving the best gains so far")
+                            heldout=f"{state.best_heldout:.3f}")
+            if (it + 1) % opts.checkpoint_every == 0:
+                save_checkpoint(ctx.out / "checkpoint.npz", state, opts)
     finally:
         bar.close()
-    _save_checkpoint(ckpt_path, state)
 
-    best_theta = state["best_theta"]
-    best = cost.from_log(best_theta)
-    tuned_summary, tuned_traj = heldout(best_theta)
-    if opts["fd_check"] == "both" and not interrupted:
-        diagnostics["end"] = gradient_check(theta, problem, opts, k_train, refs, weights, heldout)
-    test = sample_batch(k_test, opts["test"], problem)
-    test_refs = calibrate(test, problem, problem.eval_config)
-    test_paper, _ = heldout(theta0, test, test_refs)
-    test_tuned, _ = heldout(best_theta, test, test_refs)
 
-    norms = np.asarray(state["norm_samples"])
+def save(ctx: Context, state: State) -> None:
+    """``checkpoint.npz``, ``gains.json`` (best gains so far, if finite) and ``history.csv``."""
+    from heli_jax import cost
+    save_checkpoint(ctx.out / "checkpoint.npz", state, ctx.opts)
+    best = cost.from_log(state.best_theta)
+    if _finite(best):
+        write_json(ctx.out / "gains.json",
+                   dict(best.to_dict(), case=ctx.opts.case, source="tuning.optimize",
+                        iteration=state.best_iteration, heldout_cost=state.best_heldout))
+    write_csv(ctx.out / "history.csv", state.history, HISTORY_FIELDS)
+
+
+def report(ctx: Context, state: State, interrupted: bool) -> dict:
+    """Best gains vs the paper's on the held-out and test sets; ``summary.json`` and figures."""
+    import heli_jax as hj
+    from heli_jax import cost
+    from . import plots
+    from . import problem as tp
+
+    opts, problem = ctx.opts, ctx.problem
+    paper_summary, paper_traj = ctx.paper
+    best_theta = state.best_theta
+    tuned_summary, tuned_traj = ctx.heldout(best_theta)
+    if opts.fd_check == "both" and not interrupted:
+        state.diagnostics["end"] = _gradient_check(ctx, state.theta)
+    test = tp.sample_batch(ctx.keys["test"], opts.test, problem)
+    test_refs = tp.calibrate(test, problem, problem.eval_config)
+    test_paper, _ = ctx.heldout(ctx.theta0, test, test_refs)
+    test_tuned, _ = ctx.heldout(best_theta, test, test_refs)
+
+    norms = np.asarray(state.norm_samples)
     norms = norms[np.isfinite(norms)]
+    rows = [r for r in state.history if "train_cost" in r]
+    dev = jax.devices()
     summary = {
-        "case": opts["case"], "interrupted": interrupted,
-        "iterations_done": state["iteration"], "best_iteration": state["best_iteration"],
-        "wall_time_s": time.time() - t_start,
-        "rollouts": state["iteration"] * opts["batch"],
-        "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind} x{len(jax.devices())}",
-        "gains": {"paper": hj.paper_gains().to_dict(), "tuned": best.to_dict()},
-        "heldout": {"paper": paper_summary, "tuned": tuned_summary,
-                    "ise_reduction": paper_summary["ise"] / tuned_summary["ise"],
-                    "rms_voltage_ratio": tuned_summary["rms_voltage"] / paper_summary["rms_voltage"]},
-        "test": {"paper": test_paper, "tuned": test_tuned,
-                 "ise_reduction": test_paper["ise"] / test_tuned["ise"],
-                 "rms_voltage_ratio": test_tuned["rms_voltage"] / test_paper["rms_voltage"]},
+        "case": opts.case, "interrupted": interrupted,
+        "iterations_done": state.iteration, "best_iteration": state.best_iteration,
+        "wall_time_s": time.time() - ctx.t_start,
+        "rollouts": state.iteration * opts.batch,
+        "device": f"{dev[0].platform}:{dev[0].device_kind} x{len(dev)}",
+        "gains": {"paper": hj.paper_gains().to_dict(),
+                  "tuned": cost.from_log(best_theta).to_dict()},
+        "heldout": _compare(paper_summary, tuned_summary),
+        "test": _compare(test_paper, test_tuned),
         "gradient": {
-            "estimator": opts["estimator"], "clip_factor": opts["clip_factor"],
+            "estimator": opts.estimator, "clip_factor": opts.clip_factor,
             "per_sample_norm": {q: float(np.percentile(norms, p)) if norms.size else None
                                 for q, p in (("min", 0), ("median", 50), ("p95", 95),
                                              ("max", 100))},
-            "skipped_steps": int(sum(r.get("skipped", 0) for r in state["history"])),
-            "fd_check": diagnostics,
+            "skipped_steps": int(sum(r["skipped"] for r in rows)),
+            "steps_without_finite_cost": int(sum(not math.isfinite(r["train_cost"])
+                                                 for r in rows)),
+            "fd_check": state.diagnostics,
         },
-        "cost": {"rho": opts["rho"], "w_sat": opts["w_sat"], "w_obs": opts["w_obs"],
-                 "train_refs": refs._asdict(), "heldout_refs": held_refs._asdict()},
-        "settings": opts,
+        "cost": {"rho": opts.rho, "w_sat": opts.w_sat, "w_obs": opts.w_obs,
+                 "train_refs": ctx.refs._asdict(), "heldout_refs": ctx.held_refs._asdict()},
+        "settings": opts.to_dict(),
     }
-    if _finite_gains(best):
-        write_json(out / "gains.json", dict(best.to_dict(), case=opts["case"],
-                                            source="tuning.optimize",
-                                            heldout_cost=state["best_heldout"]))
-    write_csv(out / "history.csv", state["history"], HISTORY_FIELDS)
-    write_json(out / "summary.json", summary)
-    plots.trajectories(out / "trajectories.png", paper_traj, tuned_traj, opts["case"])
-    plots.cost_history(out / "cost.png", state["history"])
-    _print_summary(summary, out)
+    write_json(ctx.out / "summary.json", summary)
+    plots.trajectories(ctx.out / "trajectories.png", paper_traj, tuned_traj, opts.case)
+    plots.cost_history(ctx.out / "cost.png", state.history)
+    _print_summary(summary, ctx.out)
     return summary
 
 
-def gradient_check(theta, problem, opts, k_train, refs, weights, heldout) -> dict:
-    """Cosine between the training gradient and central FDs of the held-out cost.
+def _compare(paper: dict, tuned: dict) -> dict:
+    return {"paper": paper, "tuned": tuned, "ise_reduction": paper["ise"] / tuned["ise"],
+            "rms_voltage_ratio": tuned["rms_voltage"] / paper["rms_voltage"]}
 
-    The training gradient is taken on the first training batch (truncated
-    horizon); the finite differences are of the held-out cost on the full
-    horizon, i.e. of what the tuner is meant to lower.
+
+def _gradient_check(ctx: Context, theta: Any) -> dict:
+    from . import problem as tp
+    return tp.gradient_check(theta, jax.random.fold_in(ctx.keys["train"], 0), ctx.refs,
+                             ctx.weights, ctx.problem, ctx.opts.batch, ctx.opts.fd_step,
+                             lambda th: ctx.heldout(th)[0]["cost"])
+
+
+def _finite(gains: Any) -> bool:
+    return all(np.all(np.isfinite(np.asarray(g))) for g in gains)
+
+
+def _arrays(state: State) -> dict:
+    return {"theta": state.theta, "opt_state": state.opt_state, "best_theta": state.best_theta}
+
+
+def save_checkpoint(path: Path, state: State, opts: TuneOptions) -> None:
+    """Write ``state`` atomically: each array under its pytree path, the rest as JSON."""
+    leaves, _ = jax.tree_util.tree_flatten_with_path(_arrays(state))
+    meta = {"format": CHECKPOINT_FORMAT, "settings": opts.resume_settings(),
+            **{k: getattr(state, k) for k in META_FIELDS}}
+    buf = io.BytesIO()
+    # Python's json writes NaN and Infinity, so non-finite costs round-trip.
+    np.savez(buf, meta=np.array(json.dumps(meta)),
+             **{jax.tree_util.keystr(p): np.asarray(x) for p, x in leaves})
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: Path, template: State, opts: TuneOptions) -> State:
+    """The state saved at ``path``, checked against ``template`` and ``opts``.
+
+    Raises:
+      CheckpointError: one line, if the file is not a readable checkpoint, its
+        array names, shapes or dtypes differ from ``template``'s, or it was
+        made with other resume settings (:data:`tuning.options.RESUME_KEYS`).
     """
-    import numpy as np
-    from heli_jax import cost
-    from .problem import per_sample_grads
+    import jax.numpy as jnp
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in z.files if k != "meta"}
+        fields = {k: meta[k] for k in META_FIELDS}
+        settings, fmt = meta["settings"], meta["format"]
+    except Exception as e:   # any failure to read the file is a bad file
+        raise CheckpointError(f"cannot read checkpoint {path} ({type(e).__name__}: {e}); "
+                              f"delete it or start without --resume") from None
+    if fmt != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not a tuner checkpoint of this format ({fmt!r})")
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(_arrays(template))
+    want = {jax.tree_util.keystr(p): x for p, x in leaves}
+    missing, extra = sorted(set(want) - set(arrays)), sorted(set(arrays) - set(want))
+    if missing or extra:
+        raise CheckpointError(f"checkpoint {path} does not match this tuner's state (a changed "
+                              f"optax?): missing {_few(missing)}, unexpected {_few(extra)}")
+    for name, x in want.items():
+        a = arrays[name]
+        if a.shape != np.shape(x) or a.dtype != np.asarray(x).dtype:
+            raise CheckpointError(f"checkpoint {path}: {name} is {a.dtype}{list(a.shape)}, "
+                                  f"this run needs {np.asarray(x).dtype}{list(np.shape(x))}")
+    diff = [f"{flag(k)} {settings.get(k)!r}, not {v!r}"
+            for k, v in opts.resume_settings().items() if settings.get(k) != v]
+    if diff:
+        why = (" (iterations is a resume key: the learning-rate schedule spans them)"
+               if settings.get("iterations") != opts.iterations else "")
+        raise CheckpointError(f"checkpoint settings differ: {path} was made with "
+                              f"{'; '.join(diff)}{why}; resume with its settings or choose "
+                              f"another --out")
+    if not (isinstance(fields["iteration"], int) and 0 <= fields["iteration"] <= opts.iterations):
+        raise CheckpointError(f"checkpoint {path}: bad iteration {fields['iteration']!r}")
+    tree = jax.tree_util.tree_unflatten(
+        treedef, [jnp.asarray(arrays[jax.tree_util.keystr(p)]) for p, _ in leaves])
+    return dataclasses.replace(template, **tree, **fields)
 
-    grads = per_sample_grads(theta, jax.random.fold_in(k_train, 0), refs, weights, problem,
-                             opts["batch"])
-    robust, _, _ = cost.robust_mean(grads, opts["clip_factor"])
-    plain, _, _ = cost.robust_mean(grads, float("inf"))
-    mask = np.concatenate([np.ravel(m) for m in problem.mask]) > 0
-    flat = lambda g: np.concatenate([np.ravel(np.asarray(x)) for x in g])[mask]
-    base = [np.asarray(x) for x in theta]
-    sizes = [b.size for b in base]
-    fd = []
-    h = opts["fd_step"]
-    for j in np.flatnonzero(mask):
-        vals = []
-        for sgn in (1.0, -1.0):
-            vec = np.concatenate([b.ravel() for b in base])
-            vec[j] += sgn * h
-            parts = np.split(vec, np.cumsum(sizes)[:-1])
-            th = type(theta)(*(jax.numpy.asarray(p) for p in parts))
-            vals.append(heldout(th)[0]["cost"])
-        fd.append((vals[0] - vals[1]) / (2 * h))
-    fd = np.asarray(fd)
-    cos = lambda a, b: float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-30))
-    return {"cos_robust_vs_fd": cos(flat(robust), fd), "cos_mean_vs_fd": cos(flat(plain), fd),
-            "fd_heldout_grad": fd.tolist(), "robust_train_grad": flat(robust).tolist(),
-            "fd_step": h}
+
+def _few(names: list[str]) -> str:
+    return "none" if not names else ", ".join(names[:3]) + (" ..." if len(names) > 3 else "")
 
 
 def _print_summary(s: dict, out: Path) -> None:

@@ -15,9 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
+
+from .options import TuneOptions, UsageError
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,17 +32,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1, help="seed of the ES's own proposals")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     a = p.parse_args(argv)
-    summary_path = Path(a.run) / "summary.json"
-    if not summary_path.is_file():
-        print(f"tuning.search: error: no summary.json in {a.run} (run tuning.optimize first)",
-              file=sys.stderr)
+    from heli_jax.io import OutputError, prepare_output_dir, write_json
+    try:
+        if not (math.isfinite(a.sigma) and a.sigma > 0):
+            raise UsageError(f"--sigma must be > 0, got {a.sigma}")
+        run_summary, opts = read_run(a.run)
+        prepare_output_dir(a.run, flag="--run")   # random_search.json goes there
+    except (UsageError, OutputError) as e:
+        print(f"tuning.search: error: {e}", file=sys.stderr)
         return 2
-    if not a.sigma > 0:
-        print(f"tuning.search: error: --sigma must be > 0, got {a.sigma}", file=sys.stderr)
-        return 2
-    run_summary = json.loads(summary_path.read_text())
-    result = search(run_summary, sigma=a.sigma, seed=a.seed, progress=not a.no_progress)
-    from heli_jax.io import write_json
+    result = search(run_summary, opts, sigma=a.sigma, seed=a.seed, progress=not a.no_progress)
     write_json(Path(a.run) / "random_search.json", result)
     g, r = run_summary["test"], result["test"]
     print(f"test ISE reduction: gradient {g['ise_reduction']:.2f}x, "
@@ -47,13 +49,38 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def search(run_summary: dict, sigma: float = 0.3, seed: int = 1, progress: bool = True) -> dict:
-    """Run the (1+1)-ES with the budget and settings of ``run_summary``."""
-    opts = run_summary["settings"]
+def read_run(run_dir: str) -> tuple[dict, TuneOptions]:
+    """A finished run's ``summary.json`` and its settings, checked.
+
+    Raises:
+      UsageError: one line naming the file, if it is missing, not JSON, or lacks
+        (or has malformed) ``settings``, ``rollouts`` or ``test.ise_reduction``.
+    """
+    path = Path(run_dir) / "summary.json"
+    if not path.is_file():
+        raise UsageError(f"no summary.json in {run_dir} (run tuning.optimize first)")
+    try:
+        s = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UsageError(f"cannot parse {path}: {e}") from None
+    if not isinstance(s, dict):
+        raise UsageError(f"{path} must hold a JSON object, got {type(s).__name__}")
+    rollouts = s.get("rollouts")
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise UsageError(f"{path}: 'rollouts' must be a positive integer, got {rollouts!r}")
+    ise = s.get("test", {}).get("ise_reduction") if isinstance(s.get("test"), dict) else None
+    if isinstance(ise, bool) or not isinstance(ise, (int, float)):
+        raise UsageError(f"{path}: 'test.ise_reduction' must be a number, got {ise!r}")
+    return s, TuneOptions.from_mapping(s.get("settings"), f"{path} settings")
+
+
+def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int = 1,
+           progress: bool = True) -> dict:
+    """Run the (1+1)-ES with the budget of ``run_summary`` and the settings ``opts``."""
     from heli_jax.runtime import configure_cpu
     configure_cpu()  # before JAX starts: faster loops on CPU (see heli_jax/runtime.py)
     import jax
-    if opts["precision"] == "float64":
+    if opts.precision == "float64":
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     import numpy as np
@@ -61,24 +88,21 @@ def search(run_summary: dict, sigma: float = 0.3, seed: int = 1, progress: bool 
 
     import heli_jax as hj
     from heli_jax import cost
-    from .problem import (Problem, batch_metrics, calibrate, make_evaluate, sample_batch,
-                          summarize)
+    from .problem import (Problem, batch_metrics, calibrate, cost_weights, make_evaluate,
+                          project, sample_batch, summarize)
 
-    problem = Problem(case=opts["case"], horizon=opts["horizon"],
-                      eval_horizon=opts["eval_horizon"], dt=opts["dt"], v_max=opts["v_max"],
-                      ic_spread=opts["ic_spread"], dist_bound=opts["dist_bound"],
-                      tune_D=opts["tune_D"])
-    root = jax.random.key(opts["seed"])
+    problem = Problem.from_options(opts)
+    root = jax.random.key(opts.seed)
     k_train, k_held, k_test, k_cal = (jax.random.fold_in(root, i) for i in range(4))
-    cal = sample_batch(k_cal, opts["batch"], problem)
+    cal = sample_batch(k_cal, opts.batch, problem)
     refs = calibrate(cal, problem, problem.train_config)
-    weights = cost.CostWeights(*(jnp.asarray(opts[k], float) for k in ("rho", "w_sat", "w_obs")))
+    weights = cost_weights(opts)
     box, mask = problem.box, problem.mask
     cfg = problem.train_config
 
     @jax.jit
     def paired(theta_a, theta_b, key):
-        batch = sample_batch(key, opts["batch"], problem)
+        batch = sample_batch(key, opts.batch, problem)
 
         def mean_cost(theta):
             m = batch_metrics(cost.from_log(theta), batch, problem, cfg)
@@ -88,7 +112,7 @@ def search(run_summary: dict, sigma: float = 0.3, seed: int = 1, progress: bool 
         return mean_cost(theta_a), mean_cost(theta_b)
 
     budget = int(run_summary["rollouts"])
-    n_iter = max(1, budget // (2 * opts["batch"]))
+    n_iter = max(1, budget // (2 * opts.batch))
     rng = np.random.default_rng(seed)
     theta = cost.to_log(hj.paper_gains(), box)
     flat_mask = np.concatenate([np.ravel(m) for m in mask]) > 0
@@ -98,8 +122,8 @@ def search(run_summary: dict, sigma: float = 0.3, seed: int = 1, progress: bool 
     for it in tqdm(range(n_iter), desc="(1+1)-ES", disable=not progress):
         vec = np.concatenate([np.ravel(np.asarray(t)) for t in theta])
         vec = vec + sigma * rng.standard_normal(vec.size) * flat_mask
-        cand = cost.project(type(theta)(*(jnp.asarray(v) for v in
-                                          np.split(vec, np.cumsum(sizes)[:-1]))), box)
+        cand = project(type(theta)(*(jnp.asarray(v) for v in
+                                     np.split(vec, np.cumsum(sizes)[:-1]))), problem)
         c_inc, c_cand = (float(v) for v in paired(theta, cand, jax.random.fold_in(k_train, it)))
         if c_cand < c_inc:
             theta, successes = cand, successes + 1
@@ -110,10 +134,10 @@ def search(run_summary: dict, sigma: float = 0.3, seed: int = 1, progress: bool 
 
     evaluate = make_evaluate(problem)
     out = {"method": "(1+1)-ES, 1/5 success rule, paired comparisons",
-           "rollouts": n_iter * 2 * opts["batch"], "iterations": n_iter,
+           "rollouts": n_iter * 2 * opts.batch, "iterations": n_iter,
            "success_rate": successes / n_iter, "final_sigma": float(sigma), "wall_time_s": wall,
            "gains": cost.from_log(theta).to_dict()}
-    for name, key, n in (("heldout", k_held, opts["heldout"]), ("test", k_test, opts["test"])):
+    for name, key, n in (("heldout", k_held, opts.heldout), ("test", k_test, opts.test)):
         batch = sample_batch(key, n, problem)
         brefs = calibrate(batch, problem, problem.eval_config)
         paper = summarize(evaluate(hj.paper_gains(), batch), brefs, weights, problem)
