@@ -120,7 +120,8 @@ def load_config_file(path: str) -> dict:
     """Read a JSON or TOML config file into a flat dict (keys use underscores).
 
     Raises:
-      ValueError: if the file is missing, unreadable, or not a flat table.
+      ValueError: if the file is missing, unreadable, not a flat table, or gives
+        a key both with '-' and with '_'.
     """
     p = Path(path)
     if not p.is_file():
@@ -134,7 +135,13 @@ def load_config_file(path: str) -> dict:
         raise ValueError(f"cannot parse config file {path}: {e}") from None
     if not isinstance(data, dict):
         raise ValueError(f"config file {path} must hold a table of settings")
-    return {k.replace("-", "_"): v for k, v in data.items()}
+    out: dict = {}
+    for k, v in data.items():
+        key = k.replace("-", "_")
+        if key in out:
+            raise ValueError(f"config file {path} gives {key!r} twice (with '-' and with '_')")
+        out[key] = v
+    return out
 
 
 def load_gains(path: str | os.PathLike) -> Any:
