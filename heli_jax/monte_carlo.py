@@ -41,41 +41,27 @@ Envelopes of theta(t) and alpha(t) (median, 5 % and 95 %) over *all* samples
 come from per-time-point histograms accumulated chunk by chunk (fixed bins of
 ``env_bin`` rad on ``env_range``), again in bounded memory.
 
-Devices. Each chunk is split into equal contiguous slices, one per device of
-the mesh (:func:`make_mesh`: all of ``jax.devices()``). Every process runs one
-plain jitted chunk function on each of its own devices, dispatched without
-waiting so that the devices run at once, and the per-sample results and
-histograms are gathered on the host (across processes with
-``multihost_utils.process_allgather``). Not one SPMD program: on XLA:CPU the
-closed loop partitioned over two forced host devices runs about 3x slower
-than on one (``experiments.benchmark``'s sharded rows), while separate
-per-device programs run in parallel. The same code serves one CPU, forced
-host devices (``XLA_FLAGS=--xla_force_host_platform_device_count=N``), one
-or several GPUs, and several hosts after :func:`jax.distributed.initialize`.
+Devices. Each chunk is split into one slice per device, a multiple of
+:data:`LANES` samples each, run by :mod:`heli_jax.dispatch`. Every sample thus
+runs through the same vectorised loop body, so ISE, settling time,
+steady-state error and peak voltage are bit for bit the same whatever the
+chunk size or device count; ``v_rms`` and ``obs_err`` too where the slice size
+is the same (else within 3.3e-7 relative).
 
-Each device's slice is a multiple of :data:`LANES` samples, so every sample
-runs through the same loop body: ISE, settling time, steady-state error and
-peak voltage come out bit for bit the same whatever the chunk size or the
-device count, and so does everything where the per-device slice has the same
-size. ``v_rms`` and ``obs_err``, sums over state components inside the step,
-moved in the last float32 bits (3.3e-7 relative at most) between slices of
-2048 and 4096 samples.
+Sensitivity. :func:`sensitivity`: ``d mean-ISE / d log p`` for every
+:class:`~heli_jax.PlantParams` field by ``jax.grad``, on samples of the study
+in equal groups, whose spread gives a standard error.
 
-Sensitivity. :func:`sensitivity` differentiates the batch-mean ISE with respect
-to a log-scale on every :class:`~heli_jax.PlantParams` field (``g`` included),
-``d mean-ISE / d log p``, by ``jax.grad`` through the rollout (checkpointed), on
-a smaller sub-batch split into groups so that the spread between groups shows
-how trustworthy the estimate is (pitfall 2 of the design note: heavy tails).
+Statistics, tables and plots of a :class:`Study` are in
+``experiments/monte_carlo_report.py``; the details of the design, and measured
+timings, in ``docs/monte_carlo.md``.
 """
 from __future__ import annotations
 
-import collections
-import concurrent.futures
 import dataclasses
 import functools
-import json
 import math
-import os
+import time
 from typing import Any, Callable, NamedTuple, Sequence
 
 import jax
@@ -84,23 +70,22 @@ import numpy as np
 from jax.sharding import Mesh
 
 from . import disturbances as dist_mod
+from . import dispatch
 from . import metrics as hm
 from . import scenarios
 from .controller import control
-from .params import Gains, PlantParams, SimConfig, make_gains
+from .params import Gains, PlantParams, SimConfig
 from .rollout import Trajectory, rollout, simulate
 
-__all__ = ["MCSpec", "Sample", "SampleStats", "Study", "sample",
-           "sample_one", "evaluate", "replay", "trajectories", "sensitivity", "summarize",
-           "worst_samples", "envelope_quantiles", "reference_for", "model_for", "make_mesh", "STAT_FIELDS", "PERTURBED_FIELDS"]
+__all__ = ["MCSpec", "Sample", "SampleStats", "Study", "sample", "sample_one", "evaluate",
+           "replay", "trajectories", "sensitivity", "reference_for", "model_for",
+           "STAT_FIELDS", "PERTURBED_FIELDS", "LANES"]
 
 CASES = scenarios.CASES
 MODELS = ("nominal", "true")
 LANES = 32  # per-device batch granularity (>= the widest SIMD loop body XLA emits)
 PERTURBED_FIELDS = tuple(f for f in PlantParams._fields if f != "g")
 STAT_FIELDS = ("ise", "settling_time", "ss_error", "v_peak", "v_rms", "obs_err")
-STAT_UNITS = {"ise": "rad^2 s", "settling_time": "s", "ss_error": "rad", "v_peak": "V",
-              "v_rms": "V", "obs_err": "int |x-x_hat|^2 dt"}
 
 
 def _finite_number(name: str, v: Any) -> float:
@@ -117,12 +102,15 @@ class MCSpec:
     Attributes:
       n: number of samples N (>= 1).
       seed: base seed; sample ``i`` uses ``fold_in(key(seed), i)``.
-      case: ``"tracking"`` (sin t, cos t; Case 2) or ``"regulation"`` (1, 2; Case 1).
+      case: a scenario of :mod:`heli_jax.scenarios`: ``"tracking"`` (sin t, cos t;
+        the paper's Case 2) or ``"regulation"`` (1, 2; Case 1).
       param_uncertainty: X in percent, 0 <= X < 100; each Table 1 field but g
         is scaled by ``1 + (X/100) u``, ``u ~ U[-1, 1]``.
-      ic_low, ic_high: (4,) box of x(0) [rad, rad/s, rad, rad/s]; ``low <= high``.
-      disturbance_bound: bound of the bounded-random disturbance [rad/s^2].
-      disturbance_hold: its hold time [s].
+      ic_low, ic_high: (4,) box of x(0) [rad, rad/s, rad, rad/s]; ``low <= high``;
+        ``None``: the scenario's box (``Scenario.ic_low``/``ic_high``).
+      disturbance_bound: bound of the bounded-random disturbance [rad/s^2];
+        ``None``: the scenario's ``dist_bound``.
+      disturbance_hold: its hold time [s]; ``None``: the scenario's ``dist_hold``.
       band: settling band on ``max(|e_theta|, |e_alpha|)`` [rad].
       success_by: a sample succeeds if settled by this time [s]; ``None`` means
         half the horizon.
@@ -139,10 +127,10 @@ class MCSpec:
     seed: int = 0
     case: str = "tracking"
     param_uncertainty: float = 10.0
-    ic_low: tuple = scenarios.SCENARIOS["tracking"].ic_low
-    ic_high: tuple = scenarios.SCENARIOS["tracking"].ic_high
-    disturbance_bound: float = 2.0
-    disturbance_hold: float = 0.05
+    ic_low: tuple | None = None
+    ic_high: tuple | None = None
+    disturbance_bound: float | None = None
+    disturbance_hold: float | None = None
     band: float = 0.05
     success_by: float | None = None
     ss_fraction: float = 0.2
@@ -152,44 +140,47 @@ class MCSpec:
     model: str = "nominal"
 
     def __post_init__(self) -> None:
-        if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n <= 0:
-            raise ValueError(f"MCSpec.n must be an integer >= 1, got {self.n!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
-                or not 0 <= self.seed < 2 ** 32:
-            raise ValueError(f"MCSpec.seed must be an integer in [0, 2^32), got {self.seed!r}")
-        if self.model not in MODELS:
-            raise ValueError(f"MCSpec.model must be one of {MODELS}, got {self.model!r}")
-        if self.case not in CASES:
-            raise ValueError(f"MCSpec.case must be one of {CASES}, got {self.case!r}")
-        x = _finite_number("MCSpec.param_uncertainty", self.param_uncertainty)
-        if not 0 <= x < 100:
-            raise ValueError(f"MCSpec.param_uncertainty must lie in [0, 100) percent, got {x}")
-        for name in ("ic_low", "ic_high"):
+        for name, hi in (("n", None), ("seed", 2 ** 32)):
             v = getattr(self, name)
-            if len(v) != 4:
-                raise ValueError(f"MCSpec.{name} must have 4 entries, got {len(v)}")
-            for j, vj in enumerate(v):
-                _finite_number(f"MCSpec.{name}[{j}]", vj)
-            object.__setattr__(self, name, tuple(float(vj) for vj in v))
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) \
+                    or v < (1 if hi is None else 0) or (hi is not None and v >= hi):
+                rng = "an integer >= 1" if hi is None else "an integer in [0, 2^32)"
+                raise ValueError(f"MCSpec.{name} must be {rng}, got {v!r}")
+        for name, choices in (("model", MODELS), ("case", CASES)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"MCSpec.{name} must be one of {choices}, "
+                                 f"got {getattr(self, name)!r}")
+        sc = scenarios.get(self.case)
+        for name, default in (("ic_low", sc.ic_low), ("ic_high", sc.ic_high),
+                              ("disturbance_bound", sc.dist_bound),
+                              ("disturbance_hold", sc.dist_hold)):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, default)
+        if not 0 <= _finite_number("MCSpec.param_uncertainty", self.param_uncertainty) < 100:
+            raise ValueError(f"MCSpec.param_uncertainty must lie in [0, 100) percent, "
+                             f"got {self.param_uncertainty}")
+        for name in ("ic_low", "ic_high", "env_range"):
+            v, size = getattr(self, name), 2 if name == "env_range" else 4
+            if not isinstance(v, (tuple, list, np.ndarray)) or len(v) != size:
+                raise ValueError(f"MCSpec.{name} must have {size} entries, got {v!r}")
+            object.__setattr__(self, name, tuple(_finite_number(f"MCSpec.{name}[{j}]", vj)
+                                                 for j, vj in enumerate(v)))
         for j, (lo, hi) in enumerate(zip(self.ic_low, self.ic_high)):
             if lo > hi:
                 raise ValueError(f"MCSpec initial-condition range {j} is empty: "
                                  f"low {lo} > high {hi}")
-        if _finite_number("MCSpec.disturbance_bound", self.disturbance_bound) < 0:
-            raise ValueError(f"MCSpec.disturbance_bound must be >= 0, got {self.disturbance_bound}")
-        for name in ("disturbance_hold", "band", "env_bin", "env_dt"):
-            if _finite_number(f"MCSpec.{name}", getattr(self, name)) <= 0:
-                raise ValueError(f"MCSpec.{name} must be > 0, got {getattr(self, name)}")
-        if self.success_by is not None and _finite_number("MCSpec.success_by",
-                                                          self.success_by) < 0:
-            raise ValueError(f"MCSpec.success_by must be >= 0, got {self.success_by}")
+        if not self.env_range[0] < self.env_range[1]:
+            raise ValueError(f"MCSpec.env_range is empty: {self.env_range}")
+        for name, low, strict in (("disturbance_bound", 0, False), ("disturbance_hold", 0, True),
+                                  ("band", 0, True), ("env_bin", 0, True), ("env_dt", 0, True),
+                                  ("success_by", 0, False)):
+            v = getattr(self, name)
+            x = None if v is None else _finite_number(f"MCSpec.{name}", v)
+            if x is not None and (x <= low if strict else x < low):
+                raise ValueError(f"MCSpec.{name} must be {'>' if strict else '>='} {low}, "
+                                 f"got {v}")
         if not 0 < _finite_number("MCSpec.ss_fraction", self.ss_fraction) <= 1:
             raise ValueError(f"MCSpec.ss_fraction must lie in (0, 1], got {self.ss_fraction}")
-        lo, hi = (_finite_number(f"MCSpec.env_range[{j}]", v) for j, v in
-                  enumerate(self.env_range))
-        if not lo < hi:
-            raise ValueError(f"MCSpec.env_range is empty: {self.env_range}")
-        object.__setattr__(self, "env_range", (lo, hi))
 
     def success_time(self, config: SimConfig) -> float:
         """The success deadline [s]: ``success_by`` or half the horizon."""
@@ -343,63 +334,9 @@ def _chunk_fn(spec: MCSpec, config: SimConfig, stride: int):
     return body
 
 
-def make_mesh(devices: Sequence[Any] | None = None) -> Mesh:
-    """A 1-D mesh with axis ``"batch"`` over ``devices`` (all of ``jax.devices()``)."""
-    devices = jax.devices() if devices is None else list(devices)
-    return Mesh(np.asarray(devices), ("batch",))
-
-
 @functools.lru_cache(maxsize=16)
 def _compiled_chunk(spec: MCSpec, config: SimConfig, stride: int):
     return jax.jit(_chunk_fn(spec, config, stride))
-
-
-def _device_order(mesh: Mesh) -> list:
-    """The mesh's devices grouped by process, so each process owns one contiguous block."""
-    devices = sorted(mesh.devices.flat, key=lambda d: (d.process_index, d.id))
-    per_process = collections.Counter(d.process_index for d in devices)
-    if set(per_process) != set(range(jax.process_count())) or len(set(per_process.values())) > 1:
-        raise ValueError("every process needs the same number (>= 1) of devices in the mesh, "
-                         f"got {dict(per_process)}")
-    return devices
-
-
-def _run_slices(fn: Callable, devices: list, start: int, per: int, n: int, args: tuple) -> list:
-    """``fn(*args, index, mask)`` on each of this process's devices, for its slice.
-
-    Device ``j`` of ``devices`` takes samples ``start + j per`` up to
-    ``start + (j + 1) per``; ``mask`` is ``index < n``. The calls return
-    without waiting for the results, so the devices run at once; the outputs
-    stay on their devices. Returns this process's outputs, in device order.
-    """
-    mine = [(j, d) for j, d in enumerate(devices) if d.process_index == jax.process_index()]
-
-    def call(jd):
-        j, d = jd
-        idx = np.arange(start + j * per, start + (j + 1) * per, dtype=np.uint32)
-        return fn(*jax.device_put((*args, idx, idx < n), d))
-
-    if len(mine) == 1:
-        return [call(mine[0])]
-    # one thread per device: the first call compiles the program for each device,
-    # and the compiles then overlap in part
-    with concurrent.futures.ThreadPoolExecutor(len(mine)) as pool:
-        return list(pool.map(call, mine))
-
-
-def _gather(local: np.ndarray) -> np.ndarray:
-    """This process's block of a per-sample array, concatenated over processes in order."""
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-        return np.asarray(multihost_utils.process_allgather(local, tiled=True))
-    return local
-
-
-def _sum_over_processes(local: np.ndarray) -> np.ndarray:
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-        return np.asarray(multihost_utils.process_allgather(local)).sum(axis=0)
-    return local
 
 
 def _saved_config(config: SimConfig, save_dt: float) -> SimConfig:
@@ -435,7 +372,8 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
         device count. The last chunk is padded (masked) so that the shapes
         never change.
       controller: optional control law (see :func:`heli_jax.simulate`).
-      mesh: the devices to use, as a 1-D mesh (:func:`make_mesh`: all of them).
+      mesh: the devices to use, as a 1-D mesh (:func:`heli_jax.dispatch.make_mesh`:
+        all of them).
       save_dt: decimation of the saved trajectory inside a chunk [s].
       progress: optional ``callable(n_done)`` called after each chunk (e.g. a
         tqdm bar's ``update``).
@@ -443,15 +381,13 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
     Returns:
       A :class:`Study`. Memory is bounded by one chunk plus N scalars per field.
     """
-    import time
-
     if not isinstance(gains, Gains):
         raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
     gains.validate()
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk <= 0:
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
     config = _saved_config(SimConfig() if config is None else config, save_dt)
-    devices = _device_order(make_mesh() if mesh is None else mesh)
+    devices = dispatch.device_order(dispatch.make_mesh() if mesh is None else mesh)
     n_dev = len(devices)
     # Every device gets a multiple of LANES samples (padding is masked). XLA then
     # runs each sample through the same vectorised loop body whatever the chunk
@@ -472,12 +408,12 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
     t0 = time.perf_counter()
     for start in range(0, spec.n, chunk):
         tc = time.perf_counter()
-        local = _run_slices(fn, devices, start, chunk // n_dev, spec.n, args)
+        local = dispatch.run_slices(fn, devices, start, chunk // n_dev, spec.n, args)
         k = min(chunk, spec.n - start)
         for i, f in enumerate(SampleStats._fields):
-            v = _gather(np.concatenate([np.asarray(st[i]) for st, _ in local]))
+            v = dispatch.gather(np.concatenate([np.asarray(st[i]) for st, _ in local]))
             out[f][start:start + k] = v[:k]
-        h = _sum_over_processes(sum(np.asarray(hh, np.int64) for _, hh in local))
+        h = dispatch.sum_over_processes(sum(np.asarray(hh, np.int64) for _, hh in local))
         hist = h if hist is None else hist + h
         chunk_s.append(time.perf_counter() - tc)
         if progress is not None:
@@ -502,57 +438,6 @@ def trajectories(gains: Gains, spec: MCSpec, indices: Sequence[int],
                    jnp.zeros_like(s.x0), s.disturbance, s.params, config,
                    controller, model_for(spec))
     return jax.tree_util.tree_map(np.asarray, traj)
-
-
-def envelope_quantiles(study: Study, spec: MCSpec, qs: Sequence[float] = (0.05, 0.5, 0.95)):
-    """Quantiles of theta(t), alpha(t) from the histograms: shape (len(qs), n_t, 2) [rad].
-
-    Exact to one bin (``spec.env_bin``); values outside ``env_range`` (and
-    diverged samples) are counted in the edge bins.
-    """
-    lo, _ = spec.env_range
-    counts = study.env_counts
-    cdf = np.cumsum(counts, axis=-1)
-    total = cdf[..., -1:]
-    centres = lo + (np.arange(counts.shape[-1]) + 0.5) * spec.env_bin
-    res = []
-    for q in qs:
-        i = np.argmax(cdf >= q * total, axis=-1)
-        res.append(centres[i])
-    return np.stack(res)
-
-
-def _stat_row(v: np.ndarray) -> dict:
-    """mean over finite values; median, P95, worst (max) over all (non-finite as +inf)."""
-    v = np.asarray(v, np.float64)
-    fin = np.isfinite(v)
-    w = np.where(fin, v, np.inf)
-    q = lambda p: float(np.quantile(w, p, method="inverted_cdf"))
-    return dict(mean=float(v[fin].mean()) if fin.any() else float("nan"),
-                median=q(0.5), p95=q(0.95), worst=float(w.max()),
-                worst_index=int(np.argmax(w)), n_nonfinite=int((~fin).sum()))
-
-
-def summarize(stats: SampleStats) -> dict:
-    """Statistics per field (:func:`_stat_row`), the success rate and divergence count."""
-    out = {f: _stat_row(getattr(stats, f)) for f in STAT_FIELDS}
-    out["success_rate"] = float(np.mean(stats.success))
-    out["n_success"] = int(np.sum(stats.success))
-    out["n_diverged"] = int(np.sum(stats.diverged))
-    out["n"] = int(len(stats.ise))
-    return out
-
-
-def worst_samples(stats: SampleStats, spec: MCSpec, k: int = 5, by: str = "ise") -> list:
-    """The ``k`` worst samples by ``by`` (diverged first), with what replays them."""
-    v = np.where(np.isfinite(getattr(stats, by)), getattr(stats, by), np.inf)
-    order = np.lexsort((-v, ~stats.diverged))[:k] if k > 0 else []
-    rows = []
-    for i in order:
-        rows.append(dict(index=int(i), seed=spec.seed,
-                         **{f: float(getattr(stats, f)[i]) for f in STAT_FIELDS},
-                         diverged=bool(stats.diverged[i]), success=bool(stats.success[i])))
-    return rows
 
 
 def replay(gains: Gains, spec: MCSpec, index: int, config: SimConfig | None = None,
@@ -598,52 +483,80 @@ def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, 
                 offset: int = 0, log_scale: dict | None = None) -> dict:
     """Relative sensitivity ``d mean-ISE / d log p`` for every PlantParams field.
 
-    Uses samples ``offset .. offset + n - 1`` of the study, in ``groups`` equal
-    groups; ``jax.grad`` of each group's mean ISE (reverse mode through the
-    rollout with the recompute adjoint, checkpointed every saved block).
-    Diverged samples are left out.
-    Each sample's plant parameters are multiplied by ``exp(log_scale[field])``
-    (zero by default) before differentiating; a nonzero ``log_scale`` serves
-    finite-difference checks with the same compiled function.
+    Uses samples ``offset .. offset + n - 1`` of the study in ``groups`` equal
+    contiguous groups of ``n // groups`` (the remainder of ``n`` is left out);
+    ``jax.grad`` of each group's total ISE through the rollout (recompute
+    adjoint, checkpointed), diverged samples left out of sums and counts. The
+    plant parameters are first multiplied by ``exp(log_scale[field])`` (zero by
+    default), for finite-difference checks with the same compiled function.
+
+    Args:
+      n: samples used; ``offset + n`` may not exceed ``spec.n``.
+      groups: 1 <= groups <= n.
+      mesh: the devices (:func:`heli_jax.dispatch.make_mesh`); each group is
+        split over them.
 
     Returns:
-      ``{field: {"grad": mean over groups, "stderr": standard error over groups,
-      "elasticity": grad / mean ISE}}`` plus ``"mean_ise"`` and ``"n"``.
+      ``{field: {"grad", "stderr", "elasticity", "per_group"}}`` plus
+      ``"mean_ise"``, ``"n"`` (finite samples used) and ``"groups"``. ``grad``
+      is the gradient of the mean ISE over all finite samples used (the sum of
+      the groups' gradients over the sum of their counts), ``elasticity`` is
+      ``grad / mean_ise``, and ``stderr`` the standard error of the mean of the
+      per-group gradients, over the groups with a finite sample (NaN with
+      fewer than two). ``per_group`` is NaN for a group whose every sample
+      diverged.
+
+    Raises:
+      ValueError: if ``n``, ``groups`` or ``offset`` are out of range, or
+        ``log_scale`` names an unknown field.
     """
-    config = SimConfig() if config is None else config
-    # reverse mode only: the recompute adjoint (same gradient, faster; see adjoint.py)
-    config = _saved_config(config, 0.1).replace(remat=True, adjoint="recompute")
-    devices = _device_order(make_mesh() if mesh is None else mesh)
-    n_dev = len(devices)
-    per = -(-max(1, n // groups) // n_dev) * n_dev
-    fn = _compiled_sensitivity(spec, config)
-    law = jax.tree_util.Partial(control) if controller is None else controller
-    gains = Gains(*(jnp.asarray(g) for g in gains))
-    seed = jnp.asarray(spec.seed, jnp.uint32)
+    for name, v, lo in (("n", n, 1), ("groups", groups, 1), ("offset", offset, 0)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ValueError(f"sensitivity {name} must be an integer >= {lo}, got {v!r}")
+    if offset + n > spec.n:
+        raise ValueError(f"sensitivity uses samples {offset}..{offset + n - 1}, but the study "
+                         f"has only N={spec.n}; pass n <= {spec.n - offset}")
+    if groups > n:
+        raise ValueError(f"sensitivity groups must be <= n={n}, got {groups}")
     log_scale = {} if log_scale is None else dict(log_scale)
     unknown = set(log_scale) - set(PlantParams._fields)
     if unknown:
         raise ValueError(f"log_scale has unknown PlantParams field(s): {sorted(unknown)}")
-    zeros = PlantParams(*(jnp.asarray(log_scale.get(f, 0.0), jnp.result_type(float))
-                          for f in PlantParams._fields))
-    args = (zeros, gains, seed, _nominal_params(), law, reference_for(spec.case))
-    grads, means, count = [], [], 0
+    config = SimConfig() if config is None else config
+    # reverse mode only: the recompute adjoint (same gradient, faster; see adjoint.py)
+    config = _saved_config(config, 0.1).replace(remat=True, adjoint="recompute")
+    devices = dispatch.device_order(dispatch.make_mesh() if mesh is None else mesh)
+    n_dev = len(devices)
+    size = n // groups
+    per_dev = -(-size // n_dev)          # each group padded to a multiple of the devices
+    fn = _compiled_sensitivity(spec, config)
+    law = jax.tree_util.Partial(control) if controller is None else controller
+    gains = Gains(*(jnp.asarray(g) for g in gains))
+    seed = jnp.asarray(spec.seed, jnp.uint32)
+    scales = PlantParams(*(jnp.asarray(log_scale.get(f, 0.0), jnp.result_type(float))
+                           for f in PlantParams._fields))
+    args = (scales, gains, seed, _nominal_params(), law, reference_for(spec.case))
+    rows = []
     for gi in range(groups):
-        local = _run_slices(fn, devices, offset + gi * per, per // n_dev, spec.n, args)
+        start = offset + gi * size
+        local = dispatch.run_slices(fn, devices, start, per_dev, start + size, args)
         # (total ISE, count, one gradient per field) summed over devices and processes
-        sums = _sum_over_processes(np.array(
+        rows.append(dispatch.sum_over_processes(np.array(
             [[float(tot), float(cnt), *(float(v) for v in g)] for tot, cnt, g in local]
-        ).sum(axis=0))
-        tot, cnt, g = sums[0], sums[1], sums[2:]
-        count += int(cnt)
-        means.append(float(tot) / max(cnt, 1.0))
-        grads.append(g / max(cnt, 1.0))
-    grads = np.stack(grads)
-    mean_ise = float(np.mean(means))
-    res = {"mean_ise": mean_ise, "n": count, "groups": groups}
+        ).sum(axis=0)))
+    rows = np.stack(rows)                                     # (groups, 2 + n_fields)
+    tot, cnt, g = rows[:, 0], rows[:, 1], rows[:, 2:]
+    count = float(cnt.sum())
+    filled = cnt > 0
+    mean_ise = float(tot.sum() / count) if count else float("nan")
+    per_group = np.where(filled[:, None], g / np.maximum(cnt, 1.0)[:, None], np.nan)
+    k = int(filled.sum())
+    res = {"mean_ise": mean_ise, "n": int(count), "groups": groups}
     for j, f in enumerate(PlantParams._fields):
-        gm = float(np.mean(grads[:, j]))
-        se = float(np.std(grads[:, j], ddof=1) / np.sqrt(groups)) if groups > 1 else float("nan")
-        res[f] = {"grad": gm, "stderr": se, "elasticity": gm / mean_ise if mean_ise else
-                  float("nan"), "per_group": grads[:, j].tolist()}
+        gm = float(g[:, j].sum() / count) if count else float("nan")
+        se = float(np.std(per_group[filled, j], ddof=1) / np.sqrt(k)) if k > 1 \
+            else float("nan")
+        res[f] = {"grad": gm, "stderr": se,
+                  "elasticity": gm / mean_ise if mean_ise else float("nan"),
+                  "per_group": per_group[:, j].tolist()}
     return res

@@ -1,8 +1,10 @@
-"""Monte Carlo studies: reproducibility across chunks and devices, end to end, bad input."""
+"""Monte Carlo studies: reproducibility across chunks and devices, sensitivities, replay, end to end, bad input."""
 from __future__ import annotations
 
 import json
 import os
+import shlex
+import socket
 import subprocess
 import sys
 import textwrap
@@ -13,6 +15,8 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
+from experiments import monte_carlo_report as rep
+from heli_jax import dispatch
 from heli_jax import monte_carlo as mc
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -21,7 +25,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # here -- sampling, chunking, sharding, statistics, I/O -- does not depend on it.
 SPEC = mc.MCSpec(n=40, seed=3, param_uncertainty=20.0, success_by=1.1)
 CONFIG = hj.SimConfig(t_final=1.2, integrator="euler")
-ONE = mc.make_mesh(jax.devices()[:1])
+ONE = dispatch.make_mesh(jax.devices()[:1])
 CLI_SPEC = ["--n", "40", "--seed", "3", "--param-uncertainty", "20", "--success-by", "1.1",
             "--t-final", "1.2", "--integrator", "euler"]
 
@@ -88,7 +92,7 @@ def test_chunk_size_does_not_change_numbers(study):
     _stats_equal(study.stats, other.stats, SAME_RTOL)
     np.testing.assert_array_equal(study.env_counts, other.env_counts)
     assert study.env_counts.sum() == SPEC.n * 2 * len(study.env_t)
-    _summaries_close(mc.summarize(study.stats), mc.summarize(other.stats), SAME_RTOL)
+    _summaries_close(rep.summarize(study.stats), rep.summarize(other.stats), SAME_RTOL)
 
 
 def test_two_host_devices_give_the_same_statistics(study, two_devices):
@@ -99,7 +103,7 @@ def test_two_host_devices_give_the_same_statistics(study, two_devices):
     two = mc.SampleStats(**{f: np.asarray(out["stats"][f], getattr(study.stats, f).dtype)
                             for f in mc.SampleStats._fields})
     _stats_equal(two, study.stats, SAME_RTOL)
-    _summaries_close(mc.summarize(two), mc.summarize(study.stats), SAME_RTOL)
+    _summaries_close(rep.summarize(two), rep.summarize(study.stats), SAME_RTOL)
     np.testing.assert_array_equal(np.asarray(out["counts"]), study.env_counts)
     assert 0 < study.stats.success.sum() < SPEC.n   # the comparison covers both outcomes
 
@@ -130,6 +134,9 @@ def test_replay_reproduces_a_sample(study):
     traj = mc.replay(hj.paper_gains(), SPEC, i, CONFIG)
     np.testing.assert_allclose(float(traj.metrics.ise), study.stats.ise[i], rtol=1e-5)
     np.testing.assert_allclose(float(traj.metrics.v_peak), study.stats.v_peak[i], rtol=1e-5)
+    # v_rms is heli_jax.metrics.rms_voltage of the sample's effort: RMS |V| per channel
+    np.testing.assert_allclose(study.stats.v_rms[i], float(hj.metrics.rms_voltage(
+        traj.metrics.effort, CONFIG.t_final)), rtol=1e-5)
     with pytest.raises(ValueError, match="replay index"):
         mc.replay(hj.paper_gains(), SPEC, SPEC.n, CONFIG)
 
@@ -140,11 +147,11 @@ def test_statistics_and_settling_definitions():
                            ss_error=np.zeros(4), v_peak=np.ones(4), v_rms=np.ones(4),
                            obs_err=np.ones(4), diverged=np.array([False, False, False, True]),
                            success=np.array([True, False, True, False]))
-    s = mc.summarize(stats)
+    s = rep.summarize(stats)
     assert s["ise"]["mean"] == 2.0 and s["ise"]["worst"] == np.inf
     assert s["ise"]["worst_index"] == 3 and s["ise"]["n_nonfinite"] == 1
     assert s["ise"]["median"] == 2.0 and s["success_rate"] == 0.5 and s["n_diverged"] == 1
-    assert [r["index"] for r in mc.worst_samples(stats, SPEC, k=2)] == [3, 2]
+    assert [r["index"] for r in rep.worst_samples(stats, k=2)] == [3, 2]
     # Settling time: an error that leaves the band last at t = 0.3 settles at the next point.
     t = np.arange(6) * 0.1
     e = np.array([1.0, 0.2, 0.01, 0.2, 0.01, 0.0])
@@ -165,36 +172,65 @@ def test_statistics_and_settling_definitions():
     assert np.asarray(settle)[0] == np.inf
 
 
-def test_sensitivity_matches_finite_differences():
+def test_sensitivity_matches_an_independent_gradient_and_finite_differences():
     # Matched model: the mean ISE is smooth in log J_y on the scale of h. With the
     # nominal model inside the observer too, the loop's ISE is rough at scales
     # 1e-4..1e-2 in log J_y (float64, one sample: jax.grad 0.762 equals the central
     # difference at h = 1e-6, 0.762, while h = 1e-2 gives 1.21), so a secant
     # check would test the landscape, not the derivative.
     spec = SPEC.replace(model="true")
+    gains = hj.paper_gains()
     kw = dict(n=8, groups=2, mesh=ONE)
-    sens = mc.sensitivity(hj.paper_gains(), spec, CONFIG, **kw)
-    assert sens["n"] == 8 and all(np.isfinite(sens[f]["grad"]) for f in hj.PlantParams._fields)
+    sens = mc.sensitivity(gains, spec, CONFIG, **kw)
+    assert sens["n"] == 8 and sens["groups"] == 2
     np.testing.assert_allclose(sens["J_y"]["elasticity"], sens["J_y"]["grad"] / sens["mean_ise"])
+
+    # The gradient of the mean ISE of samples 0..7, written here from the sampler
+    # and the plain rollout (default adjoint, no checkpoints, no groups); float32
+    # rounding of two different reverse passes over 1200 steps differs by ~2e-4.
+    def mean_ise(log_scale):
+        s = mc.sample(spec, jnp.arange(8))
+        params = hj.PlantParams(*(p * jnp.exp(l) for p, l in zip(s.params, log_scale)))
+        traj = hj.rollout(gains, mc.reference_for(spec.case), s.x0, jnp.zeros_like(s.x0),
+                          s.disturbance, params, CONFIG)
+        return jnp.mean(traj.metrics.ise)
+    want = jax.jit(jax.grad(mean_ise))(
+        hj.PlantParams(*(jnp.zeros(()) for _ in hj.PlantParams._fields)))
+    for f in hj.PlantParams._fields:
+        np.testing.assert_allclose(sens[f]["grad"], float(getattr(want, f)), rtol=1e-3,
+                                   atol=1e-6, err_msg=f)
+
     # Central difference of the same mean ISE (same compiled function), in log J_y.
     h = 2e-2
-    up = mc.sensitivity(hj.paper_gains(), spec, CONFIG, log_scale={"J_y": h}, **kw)["mean_ise"]
-    dn = mc.sensitivity(hj.paper_gains(), spec, CONFIG, log_scale={"J_y": -h}, **kw)["mean_ise"]
+    up = mc.sensitivity(gains, spec, CONFIG, log_scale={"J_y": h}, **kw)["mean_ise"]
+    dn = mc.sensitivity(gains, spec, CONFIG, log_scale={"J_y": -h}, **kw)["mean_ise"]
     fd = (up - dn) / (2 * h)
     assert abs(fd) > 1e-3, fd
     np.testing.assert_allclose(sens["J_y"]["grad"], fd, rtol=0.1)
     with pytest.raises(ValueError, match="unknown PlantParams field"):
-        mc.sensitivity(hj.paper_gains(), spec, CONFIG, log_scale={"mass": 0.1}, **kw)
+        mc.sensitivity(gains, spec, CONFIG, log_scale={"mass": 0.1}, **kw)
+
+
+def test_sensitivity_refuses_samples_the_study_does_not_have():
+    # Asking for more samples than N used to average empty groups in as zeros.
+    with pytest.raises(ValueError, match="the study has only N=40"):
+        mc.sensitivity(hj.paper_gains(), SPEC, CONFIG, n=256, groups=4, mesh=ONE)
+    with pytest.raises(ValueError, match="the study has only N=40"):
+        mc.sensitivity(hj.paper_gains(), SPEC, CONFIG, n=8, offset=36, mesh=ONE)
+    with pytest.raises(ValueError, match="groups must be <= n=2"):
+        mc.sensitivity(hj.paper_gains(), SPEC, CONFIG, n=2, groups=4, mesh=ONE)
 
 
 def test_cli_end_to_end_writes_its_files(study, tmp_path, capsys):
     from experiments import monte_carlo as cli
     gains = tmp_path / "mine.json"
-    gains.write_text(json.dumps(mc.gains_to_json(hj.make_gains(T=0.1, kappa=2.0, l=40.0))))
+    hj.io.write_json(gains, hj.make_gains(T=0.1, kappa=2.0, l=40.0).to_dict())
     out = tmp_path / "mc"
+    # The default --sens-n 256 exceeds N = 40: the sensitivity uses the 40 samples
+    # (with a note) in the default 4 groups, never empty ones.
     rc = cli.main(CLI_SPEC + ["--chunk", "32", "--gains", "paper", "--gains", str(gains),
-                              "--gains", "tuned", "--sens-n", "8", "--sens-groups", "2",
-                              "--plots-n", "2", "--out", str(out), "--no-progress"])
+                              "--gains", "tuned", "--plots-n", "2", "--out", str(out),
+                              "--no-progress"])
     assert rc == 0
     for f in ("summary.json", "summary.csv", "worst.csv", "sensitivity.csv", "run.json",
               "samples_paper.npz", "samples_mine.npz", "envelope.png", "histograms.png",
@@ -205,17 +241,66 @@ def test_cli_end_to_end_writes_its_files(study, tmp_path, capsys):
     assert set(doc["results"]) == {"paper", "mine"} | ({"tuned"} if tuned else set())
     assert doc["results"]["paper"]["n"] == 40
     assert doc["run"]["peak_rss_mb"] > 0 and doc["run"]["per_gains"]["paper"]["wall_s"] > 0
-    ref = mc.summarize(study.stats)
+    assert doc["labels"]["v_rms"] == "RMS |V| per channel"
+    ref = rep.summarize(study.stats)
     assert doc["results"]["paper"]["ise"]["mean"] == pytest.approx(ref["ise"]["mean"], rel=1e-12)
     assert doc["results"]["paper"]["success_rate"] == ref["success_rate"]
+    err = capsys.readouterr().err
+    assert "--sens-n 256 > N=40" in err
     if not tuned:
-        assert "no tuned gains" in capsys.readouterr().err
-    worst = doc["results"]["paper"]["worst_samples"][0]
-    rc = cli.main(CLI_SPEC + ["--gains", "paper", "--replay", str(worst["index"]),
-                              "--out", str(out), "--no-plots"])
+        assert "no tuned gains" in err
+    sens = doc["results"]["paper"]["sensitivity"]
+    assert doc["results"]["paper"]["n_diverged"] == 0
+    assert sens["n"] == 40 and sens["groups"] == 4 and sens["n_requested"] == 256
+    for f in hj.PlantParams._fields:
+        per_group = np.asarray(sens[f]["per_group"])
+        assert per_group.shape == (4,) and np.all(per_group != 0), (f, per_group)
+        # equal groups of 10 finite samples: the mean gradient is the groups' mean
+        assert sens[f]["grad"] == pytest.approx(per_group.mean(), rel=1e-5, abs=1e-9), f
+
+
+def test_worst_csv_replay_command_reproduces_the_sample(tmp_path):
+    # A study whose every sample-changing flag is off its default, with a box
+    # reaching below zero; the hint in worst.csv must replay its samples alone.
+    from experiments import monte_carlo as cli
+    import csv
+    out = tmp_path / "mc"
+    flags = ["--n", "32", "--seed", "11", "--case", "regulation", "--param-uncertainty", "15",
+             "--model", "true", "--ic", "-0.5:0.5", "1.5:2.5", "2.5:3.5", "2.5:3.5",
+             "--disturbance-bound", "1.5", "--t-final", "0.6", "--dt", "0.002",
+             "--integrator", "euler", "--v-max", "24"]
+    rc = cli.main(flags + ["--gains", "paper", "--sens-n", "0", "--no-plots", "--worst-k", "1",
+                           "--out", str(out), "--no-progress"])
     assert rc == 0
-    rep = json.loads((out / f"replay_{worst['index']}.json").read_text())
-    assert rep["gains"]["paper"]["ise"] == pytest.approx(worst["ise"], rel=1e-5)
+    rows = list(csv.DictReader((out / "worst.csv").open()))
+    assert len(rows) == 1
+    hint = shlex.split(rows[0]["replay"])
+    assert hint[:3] == ["python", "-m", "experiments.monte_carlo"]
+    index = int(rows[0]["index"])
+    rc = cli.main(hint[3:] + ["--out", str(out), "--no-plots"])
+    assert rc == 0
+    stored = np.load(out / "samples_paper.npz")["ise"][index]
+    replayed = json.loads((out / f"replay_{index}.json").read_text())["gains"]["paper"]["ise"]
+    np.testing.assert_allclose(replayed, stored, rtol=1e-5)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_distributed_run_whose_peer_never_comes_fails_clearly(tmp_path):
+    cmd = [sys.executable, "-m", "experiments.monte_carlo", "--distributed", "--coordinator",
+           f"localhost:{_free_port()}", "--num-processes", "2", "--process-id", "0",
+           "--init-timeout", "2", "--n", "8", "--sens-n", "0", "--no-plots", "--no-progress",
+           "--out", str(tmp_path)]
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "timed out after 2 s" in lines[0], proc.stderr[-2000:]
+    assert "process 0 of 2" in lines[0] and "--init-timeout" in lines[0]
 
 
 @pytest.mark.parametrize("argv, match", [
@@ -227,15 +312,47 @@ def test_cli_end_to_end_writes_its_files(study, tmp_path, capsys):
     (["--chunk", "0"], "--chunk must be >= 1"),
     (["--t-final", "-1"], "t_final"),
     (["--replay", "99", "--n", "10"], "replay index"),
+    (["--seed", "-1"], r"--seed must be an integer in \[0, 2\^32\)"),
+    (["--seed", str(2 ** 32)], r"--seed must be an integer in \[0, 2\^32\)"),
+    (["--case", "hover"], "unknown case 'hover'"),
+    (["--process-id", "0"], "--process-id needs --distributed"),
+    (["--distributed", "--coordinator", "localhost:1234"],
+     "give coordinator, num_processes and process_id together"),
+    (["--distributed", "--coordinator", "localhost", "--num-processes", "2",
+      "--process-id", "0"], "coordinator must be HOST:PORT"),
+    (["--distributed", "--coordinator", "localhost:99999", "--num-processes", "2",
+      "--process-id", "0"], "coordinator must be HOST:PORT"),
+    (["--distributed", "--coordinator", "localhost:1234", "--num-processes", "0",
+      "--process-id", "0"], "num_processes must be an integer >= 1"),
+    (["--distributed", "--coordinator", "localhost:1234", "--num-processes", "2",
+      "--process-id", "2"], r"process_id must be an integer in \[0, 2\)"),
+    (["--distributed", "--init-timeout", "0"], "init timeout must be"),
 ])
-def test_bad_input_is_a_one_line_error_with_exit_code_2(argv, match, capsys):
+def test_bad_input_is_a_one_line_error_with_exit_code_2(argv, match, capsys, tmp_path):
     from experiments import monte_carlo as cli
     with pytest.raises(SystemExit) as exc:
-        cli.main(argv + ["--no-progress"])
+        cli.main(argv + ["--no-progress", "--out", str(tmp_path)])
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1, err
     assert pytest.importorskip("re").search(match, err), err
+
+
+def test_bad_output_folder_is_refused_before_anything_runs(tmp_path, capsys):
+    from experiments import monte_carlo as cli
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--n", "8", "--out", str(blocker), "--no-progress"])
+    assert exc.value.code == 2
+    assert "--out" in capsys.readouterr().err and blocker.read_text() == "x"
+
+
+def test_spec_defaults_come_from_the_scenario():
+    for case in hj.scenarios.CASES:
+        sc, spec = hj.scenarios.get(case), mc.MCSpec(case=case)
+        assert spec.ic_low == sc.ic_low and spec.ic_high == sc.ic_high
+        assert (spec.disturbance_bound, spec.disturbance_hold) == (sc.dist_bound, sc.dist_hold)
 
 
 def test_spec_validation_names_the_field():
