@@ -38,6 +38,8 @@ HISTORY_FIELDS = ["iteration", "train_cost", "heldout_cost", "grad_norm", "grad_
 CHECKPOINT_FORMAT = "heli-jax tuner checkpoint: arrays keyed by pytree path"
 META_FIELDS = ("iteration", "best_heldout", "best_iteration", "history", "norm_samples",
                "elapsed", "diagnostics")
+_META_TYPES = dict(iteration=int, best_heldout=(int, float), best_iteration=int, history=list,
+                   norm_samples=list, elapsed=(int, float), diagnostics=dict)
 
 
 class CheckpointError(UsageError):
@@ -346,12 +348,20 @@ def load_checkpoint(path: Path, template: State, opts: TuneOptions) -> State:
             meta = json.loads(str(z["meta"]))
             arrays = {k: z[k] for k in z.files if k != "meta"}
         fields = {k: meta[k] for k in META_FIELDS}
-        settings, fmt = meta["settings"], meta["format"]
+        settings, fmt = dict(meta["settings"]), meta["format"]
     except Exception as e:   # any failure to read the file is a bad file
         raise CheckpointError(f"cannot read checkpoint {path} ({type(e).__name__}: {e}); "
                               f"delete it or start without --resume") from None
     if fmt != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a tuner checkpoint of this format ({fmt!r})")
+    diff = [f"{flag(k)} {settings.get(k)!r}, not {v!r}"
+            for k, v in opts.resume_settings().items() if settings.get(k) != v]
+    if diff:
+        why = (" (iterations is a resume key: the learning-rate schedule spans them)"
+               if settings.get("iterations") != opts.iterations else "")
+        raise CheckpointError(f"checkpoint settings differ: {path} was made with "
+                              f"{'; '.join(diff)}{why}; resume with its settings or choose "
+                              f"another --out")
     leaves, treedef = jax.tree_util.tree_flatten_with_path(_arrays(template))
     want = {jax.tree_util.keystr(p): x for p, x in leaves}
     missing, extra = sorted(set(want) - set(arrays)), sorted(set(arrays) - set(want))
@@ -363,16 +373,13 @@ def load_checkpoint(path: Path, template: State, opts: TuneOptions) -> State:
         if a.shape != np.shape(x) or a.dtype != np.asarray(x).dtype:
             raise CheckpointError(f"checkpoint {path}: {name} is {a.dtype}{list(a.shape)}, "
                                   f"this run needs {np.asarray(x).dtype}{list(np.shape(x))}")
-    diff = [f"{flag(k)} {settings.get(k)!r}, not {v!r}"
-            for k, v in opts.resume_settings().items() if settings.get(k) != v]
-    if diff:
-        why = (" (iterations is a resume key: the learning-rate schedule spans them)"
-               if settings.get("iterations") != opts.iterations else "")
-        raise CheckpointError(f"checkpoint settings differ: {path} was made with "
-                              f"{'; '.join(diff)}{why}; resume with its settings or choose "
-                              f"another --out")
-    if not (isinstance(fields["iteration"], int) and 0 <= fields["iteration"] <= opts.iterations):
-        raise CheckpointError(f"checkpoint {path}: bad iteration {fields['iteration']!r}")
+    for k, v in fields.items():
+        if not isinstance(v, _META_TYPES[k]) or isinstance(v, bool):
+            raise CheckpointError(f"checkpoint {path}: {k} has the wrong type "
+                                  f"({type(v).__name__})")
+    if not 0 <= fields["iteration"] <= opts.iterations:
+        raise CheckpointError(f"checkpoint {path}: iteration {fields['iteration']} is not "
+                              f"within 0..{opts.iterations}")
     tree = jax.tree_util.tree_unflatten(
         treedef, [jnp.asarray(arrays[jax.tree_util.keystr(p)]) for p, _ in leaves])
     return dataclasses.replace(template, **tree, **fields)
