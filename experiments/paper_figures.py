@@ -1,7 +1,8 @@
-"""Figures of :mod:`experiments.paper` (matplotlib, Agg backend; no physics here)."""
+"""Figures of the paper experiment from its simulated trajectories (matplotlib, Agg; no physics here)."""
 from __future__ import annotations
 
-import os
+import dataclasses
+from pathlib import Path
 
 import matplotlib
 
@@ -9,20 +10,31 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .paper import CASES, CONTROLLERS, LABELS, PSI_TOLS, TITLES  # noqa: E402
+from heli_jax import scenarios  # noqa: E402
+from heli_jax.io import save_figure  # noqa: E402
+
+from .paper_setup import (CASES, CONTROLLERS, FIRST_FIG, LABELS, PAPER_CASE,  # noqa: E402
+                          PSI_TOLS, TITLES)
 
 DPI = 110
-_DPI = [DPI]  # make_all's choice, read by _save
 COLORS = {"tsc": "C0", "synergetic": "C2", "smc": "C3", "lqr": "C1"}
-CASE_NO = {"case1": 1, "case2": 2}
-FIRST_FIG = {"case1": 2, "case2": 7}
+# Cases whose reference moves: it fills the plot after the transient, so the
+# legend and insets go in room made above it.
+MOVING = {c: scenarios.get(c).kind != "setpoint" for c in CASES}
 
 
-def _save(fig, out, name, files):
-    path = os.path.join(out, name)
-    fig.savefig(path, dpi=_DPI[0])
-    plt.close(fig)
-    files.append(name)
+@dataclasses.dataclass
+class _Sink:
+    """Where the figures go: the folder, the resolution, and the names written so far."""
+
+    out: Path
+    dpi: int
+    files: list
+
+    def save(self, fig, name: str) -> None:
+        save_figure(fig, self.out / name, dpi=self.dpi)
+        plt.close(fig)
+        self.files.append(name)
 
 
 def _inset(ax, t, ys, t0, t1, *, loc=(0.45, 0.45, 0.5, 0.45), styles=None, pad=0.1):
@@ -45,7 +57,7 @@ def _inset(ax, t, ys, t0, t1, *, loc=(0.45, 0.45, 0.5, 0.45), styles=None, pad=0
 SYM = {0: (r"\theta", "pitch"), 1: (r"\alpha", "yaw")}
 
 
-def _angle_fig(traj, case, comp, fig_no, out, files):
+def _angle_fig(traj, case, comp, fig_no, sink):
     sym, word = SYM[comp]
     t = traj.t
     y, r = traj.x[:, 2 * comp], traj.ref[:, comp]
@@ -54,9 +66,9 @@ def _angle_fig(traj, case, comp, fig_no, out, files):
     ax.plot(t, r, "k--", lw=1.0, label=f"reference ${sym}_d$")
     ax.set_xlabel("time t [s]")
     ax.set_ylabel(f"{word} angle ${sym}$ [rad]")
-    ax.set_title(f"Fig. {fig_no}. The {word} angle of Case {CASE_NO[case]}", fontsize=10)
+    ax.set_title(f"Fig. {fig_no}. The {word} angle of Case {PAPER_CASE[case]}", fontsize=10)
     ax.grid(alpha=0.3)
-    if case == "case2":
+    if MOVING[case]:
         # The reference fills the plot after the transient: make room above it.
         lo, hi = min(y.min(), r.min()), max(y.max(), r.max())
         ax.set_ylim(lo - 0.05 * (hi - lo), hi + 0.6 * (hi - lo))
@@ -66,16 +78,16 @@ def _angle_fig(traj, case, comp, fig_no, out, files):
     # After the transient the error is far below the line width: show it in an inset.
     t_z = min(1.5, 0.5 * t[-1])
     m = t >= t_z
-    ins = ax.inset_axes((0.45, 0.1, 0.52, 0.33) if case == "case1" else (0.5, 0.66, 0.47, 0.27))
+    ins = ax.inset_axes((0.45, 0.1, 0.52, 0.33) if not MOVING[case] else (0.5, 0.66, 0.47, 0.27))
     ins.plot(t[m], (y - r)[m], color="C0", lw=0.8)
     ins.axhline(0.0, color="k", lw=0.5)
     ins.set_title(f"tracking error ${sym} - {sym}_d$ [rad], t ≥ {t_z:g} s", fontsize=7)
     ins.tick_params(labelsize=7)
     ins.grid(alpha=0.3)
-    _save(fig, out, f"fig{fig_no:02d}_{case}_{word}.png", files)
+    sink.save(fig, f"fig{fig_no:02d}_{case}_{word}.png")
 
 
-def _estimation_fig(traj, case, comp, fig_no, out, files):
+def _estimation_fig(traj, case, comp, fig_no, sink):
     sym, word = SYM[comp]
     t = traj.t
     e = traj.x - traj.x_hat
@@ -94,11 +106,11 @@ def _estimation_fig(traj, case, comp, fig_no, out, files):
         ins.set_title(f"t ≥ {t_z:g} s", fontsize=7)
     axes[1].set_xlabel("time t [s]")
     axes[0].set_title(f"Fig. {fig_no}. Estimation errors of the {word} angle and its velocity, "
-                      f"Case {CASE_NO[case]}", fontsize=10)
-    _save(fig, out, f"fig{fig_no:02d}_{case}_{word}_estimation.png", files)
+                      f"Case {PAPER_CASE[case]}", fontsize=10)
+    sink.save(fig, f"fig{fig_no:02d}_{case}_{word}_estimation.png")
 
 
-def _voltage_fig(traj, case, fig_no, out, files):
+def _voltage_fig(traj, case, fig_no, sink):
     t = traj.t
     fig, axes = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True, constrained_layout=True)
     t_z = min(1.5, 0.5 * t[-1])
@@ -111,23 +123,23 @@ def _voltage_fig(traj, case, fig_no, out, files):
                      styles=[dict(color="C0" if k == 0 else "C1", lw=0.7)])
         ins.set_title(f"t ≥ {t_z:g} s", fontsize=7)
     axes[1].set_xlabel("time t [s]")
-    axes[0].set_title(f"Fig. {fig_no}. The control voltages of Case {CASE_NO[case]} "
+    axes[0].set_title(f"Fig. {fig_no}. The control voltages of Case {PAPER_CASE[case]} "
                       "(inset: after the transient)", fontsize=10)
-    _save(fig, out, f"fig{fig_no:02d}_{case}_voltages.png", files)
+    sink.save(fig, f"fig{fig_no:02d}_{case}_voltages.png")
 
 
-def paper_figures(trajs, out, files):
+def paper_figures(trajs, sink):
     for case in CASES:
         tr = trajs["tsc"][case]["dist_0"]
         n = FIRST_FIG[case]
-        _angle_fig(tr, case, 0, n, out, files)
-        _angle_fig(tr, case, 1, n + 1, out, files)
-        _estimation_fig(tr, case, 0, n + 2, out, files)
-        _estimation_fig(tr, case, 1, n + 3, out, files)
-        _voltage_fig(tr, case, n + 4, out, files)
+        _angle_fig(tr, case, 0, n, sink)
+        _angle_fig(tr, case, 1, n + 1, sink)
+        _estimation_fig(tr, case, 0, n + 2, sink)
+        _estimation_fig(tr, case, 1, n + 3, sink)
+        _voltage_fig(tr, case, n + 4, sink)
 
 
-def compare_figure(trajs, case, out, files):
+def compare_figure(trajs, case, sink):
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True, constrained_layout=True)
     for name in CONTROLLERS:
         tr = trajs[name][case]["dist_0"]
@@ -148,11 +160,11 @@ def compare_figure(trajs, case, out, files):
     axes[0, 0].legend(fontsize=8, loc="lower left")
     fig.suptitle(f"{TITLES[case]}: the four laws, same observer, plant and disturbance",
                  fontsize=10)
-    _save(fig, out, f"compare_{case}.png", files)
+    sink.save(fig, f"compare_{case}.png")
 
 
-def chattering_figure(zoh_trajs, res, out, files):
-    case = "case1"
+def chattering_figure(zoh_trajs, res, sink):
+    case = CASES[0]
     t_c = res["settings"]["t_chatter"]
     fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True, constrained_layout=True)
     for i, (member, lab) in enumerate((("zero", "d = 0"), ("dist_0", "|d| ≤ 2, realisation 0"))):
@@ -172,13 +184,13 @@ def chattering_figure(zoh_trajs, res, out, files):
         axes[i, 0].legend(fontsize=7, loc="upper right", title="chattering index", title_fontsize=7)
     for k in range(2):
         axes[1, k].set_xlabel("time t [s]")
-    fig.suptitle(f"Case 1 voltages on [{t_c:g}, {t_c + 0.3:g}] s, after the transient; law sampled "
+    fig.suptitle(f"Case {PAPER_CASE[case]} ({case}) voltages on [{t_c:g}, {t_c + 0.3:g}] s, after the transient; law sampled "
                  "and held at 1 kHz (index over the whole window after t = "
                  f"{t_c:g} s)", fontsize=10)
-    _save(fig, out, "chattering.png", files)
+    sink.save(fig, "chattering.png")
 
 
-def theorem_figure(trajs, res, out, files):
+def theorem_figure(trajs, res, sink):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     for ax, case in zip(axes, CASES):
         th = res[case]["theorem1"]
@@ -202,10 +214,10 @@ def theorem_figure(trajs, res, out, files):
         ax.set_title(f"Theorem 1, {TITLES[case]} (d = 0)", fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
-    _save(fig, out, "theorem1.png", files)
+    sink.save(fig, "theorem1.png")
 
 
-def saturation_figure(sat_trajs, out, files, v_max):
+def saturation_figure(sat_trajs, sink, v_max):
     fig, axes = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True, constrained_layout=True)
     for i, case in enumerate(CASES):
         for name in CONTROLLERS:
@@ -216,7 +228,7 @@ def saturation_figure(sat_trajs, out, files, v_max):
         tr = sat_trajs["tsc"][case]["dist_0"]
         axes[i, 0].plot(tr.t, tr.ref[:, 0], "k--", lw=0.8, label="reference")
         axes[i, 1].plot(tr.t, tr.ref[:, 1], "k--", lw=0.8)
-        axes[i, 0].set_ylabel(f"case {CASE_NO[case]}: $\\theta$ [rad]")
+        axes[i, 0].set_ylabel(f"{case}: $\\theta$ [rad]")
         axes[i, 1].set_ylabel(r"$\alpha$ [rad]")
         axes[i, 2].set_ylabel("applied $V_p$ [V]")
         axes[i, 2].set_ylim(-1.15 * v_max, 1.15 * v_max)
@@ -227,10 +239,10 @@ def saturation_figure(sat_trajs, out, files, v_max):
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"Actuator saturation |V| ≤ {v_max:g} V with the paper's gains "
                  "(|d| ≤ 2, realisation 0)", fontsize=10)
-    _save(fig, out, "saturation.png", files)
+    sink.save(fig, "saturation.png")
 
 
-def uncertainty_figure(trajs, res, out, files):
+def uncertainty_figure(trajs, res, sink):
     n = res["settings"]["n_params"]
     spread = res["settings"]["param_spread"]
     fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True, constrained_layout=True)
@@ -244,15 +256,15 @@ def uncertainty_figure(trajs, res, out, files):
                         label=f"±{100 * spread:g} % plants ({n})" if j == 0 else None)
             ax.plot(tr0.t, tr0.x[:, 2 * k], color="C0", lw=1.2, label="Table 1")
             ax.plot(tr0.t, tr0.ref[:, k], "k--", lw=0.8, label="reference")
-            ax.set_ylabel(f"case {CASE_NO[case]}: {sym} [rad]")
+            ax.set_ylabel(f"{case}: {sym} [rad]")
             ax.grid(alpha=0.3)
             t_z = min(1.5, 0.5 * tr0.t[-1])
             msk = tr0.t >= t_z
-            if case == "case2":  # room above the reference for the inset
+            if MOVING[case]:  # room above the reference for the inset
                 ys = [trajs["tsc"][case][f"param_{j}"].x[:, 2 * k] for j in range(n)]
                 lo, hi = min(map(np.min, ys)), max(map(np.max, ys))
                 ax.set_ylim(lo - 0.05 * (hi - lo), hi + 0.6 * (hi - lo))
-            ins = ax.inset_axes((0.45, 0.55, 0.52, 0.36) if case == "case1"
+            ins = ax.inset_axes((0.45, 0.55, 0.52, 0.36) if not MOVING[case]
                                 else (0.45, 0.66, 0.52, 0.25))
             for j in range(n):
                 tr = trajs["tsc"][case][f"param_{j}"]
@@ -267,18 +279,17 @@ def uncertainty_figure(trajs, res, out, files):
     axes[0, 0].legend(fontsize=7, loc="lower left")
     fig.suptitle(f"TSC + NSO with ±{100 * spread:g} % on Table 1 (law designed on Table 1; "
                  "|d| ≤ 2, realisation 0)", fontsize=10)
-    _save(fig, out, "uncertainty.png", files)
+    sink.save(fig, "uncertainty.png")
 
 
 def make_all(out, trajs, sat_trajs, zoh_trajs, res, *, v_max, dpi=DPI):
-    """Write every figure into ``out`` at ``dpi``; returns the file names."""
-    _DPI[0] = dpi
-    files: list[str] = []
-    paper_figures(trajs, out, files)
+    """Write every figure into the folder ``out`` at ``dpi``; returns the file names."""
+    sink = _Sink(Path(out), dpi, [])
+    paper_figures(trajs, sink)
     for case in CASES:
-        compare_figure(trajs, case, out, files)
-    chattering_figure(zoh_trajs, res, out, files)
-    theorem_figure(trajs, res, out, files)
-    saturation_figure(sat_trajs, out, files, v_max)
-    uncertainty_figure(trajs, res, out, files)
-    return files
+        compare_figure(trajs, case, sink)
+    chattering_figure(zoh_trajs, res, sink)
+    theorem_figure(trajs, res, sink)
+    saturation_figure(sat_trajs, sink, v_max)
+    uncertainty_figure(trajs, res, sink)
+    return sink.files
