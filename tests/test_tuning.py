@@ -1,4 +1,4 @@
-"""The gain tuner: smoke run, resume, checkpoints, Ctrl-C, bad input, the optimiser, no recompiles."""
+"""The gain tuner: runs, resume, checkpoints, Ctrl-C, bad input, the optimiser, no recompiles."""
 from __future__ import annotations
 
 import csv

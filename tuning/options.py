@@ -1,4 +1,4 @@
-"""The tuner's settings: one frozen dataclass holding each setting's type, default, choices, help and resume rule.
+"""The tuner's settings as one frozen dataclass: types, defaults, choices, help and resume keys.
 
 :class:`TuneOptions` is the single description of a tuning run's settings.
 The command line (:mod:`tuning.optimize`) builds its flags from the fields, a
@@ -8,7 +8,7 @@ validates every value (strict types: ``true`` is not an integer, ``3.0`` is
 not one either) and raises :class:`UsageError` naming the setting.
 
 Each field's ``metadata`` holds its ``help``, its ``choices`` (or ``None``)
-and ``resume``: whether a checkpoint made with other values may be resumed
+and ``resume``: whether a resumed run must have the checkpoint's value
 (:data:`RESUME_KEYS`). ``iterations`` is a resume key because the
 learning-rate schedule spans the run's iterations: a resumed run continues
 the schedule it started, never a stretched one.

@@ -24,7 +24,9 @@ from .options import TuneOptions, UsageError
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tuning.search", description=__doc__.split("\n\n")[0],
+    """The command line; returns the exit code (0, or 2 on bad input)."""
+    p = argparse.ArgumentParser(prog="python -m tuning.search",
+                                description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--run", default="results/tuning/tracking",
                    help="directory of a finished tuning.optimize run (its summary.json)")
