@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .params import concrete
+from .params import _require, concrete, numeric, show
 
 __all__ = ["Disturbance", "BatchedDisturbance", "zero", "bounded_random", "smooth_random",
            "from_array"]
@@ -42,6 +42,21 @@ class Disturbance:
     values: Any = None         # (n_steps, 2) user values for kind "array"
     kind: str = dataclasses.field(default="zero", metadata=dict(static=True))
     hold: float = dataclasses.field(default=0.05, metadata=dict(static=True))  # [s]
+
+    def validate(self) -> "Disturbance":
+        """Raise ``ValueError`` if a field is invalid (a Disturbance built by hand).
+
+        Traced fields are checked for what tracing knows: type and shape.
+        """
+        if not (isinstance(self.kind, str) and self.kind in KINDS):
+            raise ValueError(f"disturbance kind must be one of {KINDS}, got {show(self.kind)}")
+        _require("disturbance bound", self.bound, shape=(2,), nonneg=True)
+        if self.kind in ("hold", "smooth"):
+            _key(self.key)
+            _hold(self.hold)
+        if self.kind == "array":
+            _values(self.values)
+        return self
 
     def table(self, n_steps: int, dt: float):
         """Knot values and their spacing in steps, for a horizon of ``n_steps``.
@@ -78,6 +93,7 @@ class Disturbance:
 
 
 def _bound(bound: Any) -> jnp.ndarray:
+    numeric("disturbance bound", bound)         # refuses strings, None, bools, complex...
     b = jnp.asarray(bound, dtype=jnp.result_type(float))
     b = jnp.broadcast_to(b, (2,)) if b.ndim == 0 else b
     c = concrete(b)
@@ -87,17 +103,49 @@ def _bound(bound: Any) -> jnp.ndarray:
     return b
 
 
+def key_shape(key: Any) -> tuple[int, ...] | None:
+    """The batch shape of a PRNG key array (``()`` for one key), ``None`` if not a key.
+
+    A typed key (``jax.random.key``) has its own shape; a raw ``uint32`` key
+    (``jax.random.PRNGKey``) has one more trailing axis for its key data.
+    """
+    if not isinstance(key, (jax.Array, np.ndarray)):
+        return None
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return tuple(key.shape)
+    raw = jax.eval_shape(lambda: jax.random.PRNGKey(0)).shape
+    if key.dtype == jnp.uint32 and tuple(key.shape[-len(raw):]) == raw:
+        return tuple(key.shape[:-len(raw)])
+    return None
+
+
 def _key(key: Any) -> Any:
-    if isinstance(key, (int, np.integer)) or key is None:
+    if key_shape(key) is None:
         raise ValueError("disturbance key must be a JAX PRNG key, e.g. jax.random.key(0), "
-                         f"got {key!r}")
+                         f"got {show(key)}")
     return key
 
 
 def _hold(hold: float) -> float:
-    if not (isinstance(hold, (int, float)) and math.isfinite(hold) and hold > 0):
-        raise ValueError(f"disturbance hold must be a number > 0 [s], got {hold!r}")
+    ok = isinstance(hold, (int, float)) and not isinstance(hold, bool)
+    try:
+        ok = ok and math.isfinite(hold) and hold > 0
+    except OverflowError:                       # an int beyond the float range
+        ok = False
+    if not ok:
+        raise ValueError(f"disturbance hold must be a finite number > 0 [s], got {show(hold)}")
     return float(hold)
+
+
+def _values(v: Any) -> None:
+    """Check a user disturbance array: (n_steps >= 1, 2), real, finite."""
+    c = numeric("disturbance array", v)
+    if np.ndim(v) != 2 or np.shape(v)[1] != 2:
+        raise ValueError(f"disturbance array must have shape (n_steps, 2), got {np.shape(v)}")
+    if np.shape(v)[0] == 0:
+        raise ValueError("disturbance array must have at least one row")
+    if c is not None and not np.all(np.isfinite(c)):
+        raise ValueError("disturbance array must be finite")
 
 
 def zero() -> Disturbance:
@@ -122,12 +170,11 @@ def from_array(values: Any, bound: Any = None) -> Disturbance:
       values: shape (n_steps, 2) [rad/s^2].
       bound: optional bound; a value above it raises ``ValueError``.
     """
+    _values(values)
     v = jnp.asarray(values, dtype=jnp.result_type(float))
-    if v.ndim != 2 or v.shape[1] != 2:
-        raise ValueError(f"disturbance array must have shape (n_steps, 2), got {v.shape}")
     c = concrete(v)
     if c is not None and not np.all(np.isfinite(c)):
-        raise ValueError("disturbance array must be finite")
+        raise ValueError(f"disturbance array must be finite in {v.dtype.name}")
     if bound is None:
         b = jnp.max(jnp.abs(v), axis=0)
     else:

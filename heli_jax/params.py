@@ -34,24 +34,107 @@ def concrete(value: Any) -> np.ndarray | None:
     if isinstance(value, (int, float, np.ndarray, np.generic, jax.Array, list, tuple)):
         try:
             return np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             return None
     return None
 
 
-def _require(name: str, value: Any, *, shape: tuple[int, ...] | None = None,
-             positive: bool = False, nonneg: bool = False, finite: bool = True) -> None:
-    arr = concrete(value)
+def show(value: Any, limit: int = 60) -> str:
+    """A one-line description of ``value``, at most ``limit`` characters, for error messages."""
+    if isinstance(value, (np.ndarray, jax.Array)) and not isinstance(value, jax.core.Tracer):
+        if value.size > 6:
+            return f"{type(value).__name__} of {value.dtype} with shape {value.shape}"
+    try:
+        text = " ".join(repr(value).split())
+    except Exception:  # a user object whose repr fails must not hide the real error
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def is_real_dtype(dtype: Any) -> bool:
+    """Whether ``dtype`` holds real numbers: integers or floats (not bool, complex, keys...)."""
+    try:
+        return bool(jnp.issubdtype(dtype, jnp.integer) or jnp.issubdtype(dtype, jnp.floating))
+    except TypeError:
+        return False
+
+
+def _real_leaf(v: Any) -> bool:
+    # A bool is not a number here: True for a float field is a mistake, not 1.0.
+    if isinstance(v, (bool, np.bool_)):
+        return False
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return True
+    if isinstance(v, (np.ndarray, jax.Array)):
+        return is_real_dtype(v.dtype)
+    return False
+
+
+def _leaves(value: Any):
+    if isinstance(value, (list, tuple)):
+        for v in value:
+            yield from _leaves(v)
+    else:
+        yield value
+
+
+def numeric(name: str, value: Any) -> np.ndarray | None:
+    """``value`` as a float64 NumPy array, or ``None`` if it is traced (nothing to check).
+
+    Accepts Python and NumPy ints and floats, integer or floating arrays (NumPy
+    or JAX) and nested lists of them.
+
+    Raises:
+      ValueError: naming ``name`` for anything else: ``None``, a bool, a string,
+        a complex, boolean or object array, a ragged list, an integer beyond the
+        float range.
+    """
+    if isinstance(value, jax.core.Tracer):
+        return None
+    leaves = list(_leaves(value)) if isinstance(value, (list, tuple)) else [value]
+    if any(isinstance(v, jax.core.Tracer) for v in leaves):
+        return None
+    if all(_real_leaf(v) for v in leaves):
+        try:
+            return np.asarray(value, dtype=np.float64)
+        except (ValueError, OverflowError):
+            pass                                # ragged, or an int too large for a float
+    raise ValueError(f"{name} must be a real number or an array of real numbers, "
+                     f"got {show(value)}")
+
+
+def _require(name: str, value: Any, *, shape: Any = None, positive: bool = False,
+             nonneg: bool = False, finite: bool = True, float_array: bool = False) -> None:
+    """Raise ``ValueError`` naming ``name`` unless ``value`` is a valid real array.
+
+    ``shape`` is one shape, a list of allowed shapes, or ``None`` (any non-empty
+    shape). Traced values are checked for their type only.
+    """
+    if float_array:
+        dtype = getattr(value, "dtype", None)
+        if (not isinstance(value, (np.ndarray, jax.Array))
+                or not jnp.issubdtype(dtype, jnp.floating)):
+            raise ValueError(f"{name} must be a float array (make_gains builds one), "
+                             f"got {show(value)}")
+    arr = numeric(name, value)
     if arr is None:
         return
-    if shape is not None and arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    shapes = [shape] if isinstance(shape, tuple) else shape
+    if shapes is not None and arr.shape not in shapes:
+        allowed = " or ".join(str(s_) for s_ in shapes)
+        raise ValueError(f"{name} must have shape {allowed}, got {arr.shape}")
+    if arr.size == 0:
+        raise ValueError(f"{name} must not be empty, got shape {arr.shape}")
     if finite and not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+        raise ValueError(f"{name} must be finite, got {_values(arr)}")
     if positive and not np.all(arr > 0):
-        raise ValueError(f"{name} must be > 0, got {arr.tolist()}")
+        raise ValueError(f"{name} must be > 0, got {_values(arr)}")
     if nonneg and not np.all(arr >= 0):
-        raise ValueError(f"{name} must be >= 0, got {arr.tolist()}")
+        raise ValueError(f"{name} must be >= 0, got {_values(arr)}")
+
+
+def _values(arr: np.ndarray) -> str:
+    return str(arr.tolist()) if arr.size <= 6 else show(arr)
 
 
 class PlantParams(NamedTuple):
@@ -78,18 +161,39 @@ class PlantParams(NamedTuple):
         unknown = set(overrides) - set(cls._fields)
         if unknown:
             raise ValueError(f"unknown PlantParams field(s): {sorted(unknown)}")
+        # A list would be a pytree node in the rollout, not a leaf: make it an array.
+        for name, v in overrides.items():
+            if isinstance(v, (list, tuple)):
+                c = numeric(f"PlantParams.{name}", v)
+                overrides[name] = jnp.asarray(v if c is None else c, jnp.result_type(float))
         p = cls(**overrides)
         p.validate()
         return p
 
     def validate(self) -> "PlantParams":
-        """Raise ``ValueError`` naming the field if a concrete value is invalid."""
+        """Raise ``ValueError`` naming the field if a concrete value is invalid.
+
+        Every field must be a real number or a non-empty real array (a batch), and
+        the arrays must broadcast together.
+        """
+        for name in self._fields:
+            if isinstance(getattr(self, name), (list, tuple)):
+                raise ValueError(f"PlantParams.{name} must be a number or an array, got a "
+                                 f"{type(getattr(self, name)).__name__} (PlantParams.create "
+                                 "converts lists)")
         for name in ("J_p", "J_y", "l_cm", "m", "g"):
             _require(f"PlantParams.{name}", getattr(self, name), positive=True)
         for name in ("D_p", "D_y"):
             _require(f"PlantParams.{name}", getattr(self, name), nonneg=True)
         for name in ("K_pp", "K_py", "K_yp", "K_yy"):
             _require(f"PlantParams.{name}", getattr(self, name))
+        shapes = {n: np.shape(getattr(self, n)) for n in self._fields}
+        try:
+            np.broadcast_shapes(*shapes.values())
+        except ValueError:
+            batched = {n: s_ for n, s_ in shapes.items() if s_ != ()}
+            raise ValueError(f"PlantParams fields must broadcast to one batch shape, got "
+                             f"shapes {batched}") from None
         ks = [concrete(getattr(self, n)) for n in ("K_pp", "K_py", "K_yp", "K_yy")]
         if all(k is not None for k in ks):
             det = ks[0] * ks[3] - ks[1] * ks[2]
@@ -109,12 +213,17 @@ class Gains(NamedTuple):
     l: Any       # (2,) observer gains l_1, l_2 of eq. (25) [1/s], > 0
     D: Any       # (2,) robust gains D_2, D_4 of eq. (13) [rad/s^2], >= 0
 
-    def validate(self) -> "Gains":
-        """Raise ``ValueError`` naming the field if a concrete value is invalid."""
-        _require("Gains.T", self.T, shape=(4,), positive=True)
-        _require("Gains.kappa", self.kappa, shape=(2,), positive=True)
-        _require("Gains.l", self.l, shape=(2,), positive=True)
-        _require("Gains.D", self.D, shape=(2,), nonneg=True)
+    def validate(self, batch: int | None = None) -> "Gains":
+        """Raise ``ValueError`` naming the field if a value is invalid.
+
+        Every field must be a float array (a tracer is checked for its dtype only)
+        of shape ``(k,)``, or also ``(batch, k)`` if ``batch`` is given.
+        """
+        for name, k, positive in (("T", 4, True), ("kappa", 2, True), ("l", 2, True),
+                                  ("D", 2, False)):
+            shapes = [(k,)] if batch is None else [(k,), (batch, k)]
+            _require(f"Gains.{name}", getattr(self, name), shape=shapes, positive=positive,
+                     nonneg=not positive, float_array=True)
         return self
 
     def to_dict(self) -> dict:
@@ -150,11 +259,26 @@ class Gains(NamedTuple):
 
 
 def make_gains(T: Any, kappa: Any, l: Any, D: Any = (2.0, 2.0), dtype: Any = None) -> Gains:
-    """Validated :class:`Gains` from array-likes (scalars broadcast to the right length)."""
-    def arr(v, n):
+    """Validated :class:`Gains` from array-likes (scalars broadcast to the right length).
+
+    Raises:
+      ValueError: naming the field (``Gains.T``...) that is not a real number or
+        array of the right length, is not finite or not positive (``D``: negative)
+        once cast to ``dtype``; or if ``dtype`` is not a floating dtype.
+    """
+    try:
+        floating = dtype is None or jnp.issubdtype(jnp.dtype(dtype), jnp.floating)
+    except TypeError:
+        floating = False
+    if not floating:
+        raise ValueError(f"make_gains dtype must be a floating dtype, got {show(dtype)}")
+
+    def arr(name, v, n):
+        numeric(f"Gains.{name}", v)             # refuses strings, None, bools, complex...
         a = jnp.asarray(v, dtype=dtype if dtype is not None else jnp.result_type(float))
         return jnp.broadcast_to(a, (n,)) if a.ndim == 0 else a
-    return Gains(T=arr(T, 4), kappa=arr(kappa, 2), l=arr(l, 2), D=arr(D, 2)).validate()
+    return Gains(T=arr("T", T, 4), kappa=arr("kappa", kappa, 2), l=arr("l", l, 2),
+                 D=arr("D", D, 2)).validate()
 
 
 def paper_gains(dtype: Any = None) -> Gains:
@@ -166,6 +290,21 @@ INTEGRATORS = ("rk4", "euler")
 ANGLES = ("measured", "estimated")
 CONTROL_MODES = ("continuous", "zoh")
 ADJOINTS = ("autodiff", "recompute")
+MAX_STEPS = 2 ** 31 - 1   # the step counter of the time loop is int32
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_finite_number(v: Any) -> bool:
+    """A Python int or float (not a bool) of finite value; an int beyond float range is not."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,45 +352,44 @@ class SimConfig:
     def __post_init__(self) -> None:
         for name in ("p", "q"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0 or v % 2 == 0:
-                raise ValueError(f"SimConfig.{name} must be an odd positive integer, got {v!r}")
-        if not 1 < self.p / self.q < 2:
+            if not _is_int(v) or v <= 0 or v % 2 == 0:
+                raise ValueError(f"SimConfig.{name} must be an odd positive integer, "
+                                 f"got {show(v)}")
+        if not self.q < self.p < 2 * self.q:    # integers: exact, even for huge p, q
             raise ValueError(f"SimConfig.p/q must lie in (1, 2), got p={self.p}, q={self.q}")
         for name in ("eps_c", "eps_o", "dt"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"SimConfig.{name} must be a finite number > 0, got {v!r}")
-        if not (isinstance(self.t_final, (int, float)) and math.isfinite(self.t_final)
-                and self.t_final >= self.dt):
-            raise ValueError(f"SimConfig.t_final must be >= dt={self.dt}, got {self.t_final!r}")
-        ratio = self.t_final / self.dt
+            if not (_is_finite_number(v) and v > 0):
+                raise ValueError(f"SimConfig.{name} must be a finite number > 0, got {show(v)}")
+        if not (_is_finite_number(self.t_final) and self.t_final >= self.dt):
+            raise ValueError(f"SimConfig.t_final must be a finite number >= dt={self.dt}, "
+                             f"got {show(self.t_final)}")
+        ratio = float(self.t_final) / float(self.dt)
+        if not ratio <= MAX_STEPS:              # also catches an infinite ratio (tiny dt)
+            raise ValueError(f"SimConfig.t_final/dt = {ratio:.4g} steps exceeds the int32 "
+                             f"step counter ({MAX_STEPS})")
         if abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio):
             raise ValueError(f"SimConfig.t_final={self.t_final} is not a whole number of "
                              f"steps dt={self.dt}")
-        if self.integrator not in INTEGRATORS:
-            raise ValueError(f"SimConfig.integrator must be one of {INTEGRATORS}, "
-                             f"got {self.integrator!r}")
-        if self.angles not in ANGLES:
-            raise ValueError(f"SimConfig.angles must be one of {ANGLES}, got {self.angles!r}")
-        if self.control not in CONTROL_MODES:
-            raise ValueError(f"SimConfig.control must be one of {CONTROL_MODES}, "
-                             f"got {self.control!r}")
-        if self.adjoint not in ADJOINTS:
-            raise ValueError(f"SimConfig.adjoint must be one of {ADJOINTS}, got {self.adjoint!r}")
-        if (isinstance(self.save_every, bool) or not isinstance(self.save_every, (int, np.integer))
-                or self.save_every < 1):
+        for name, allowed in (("integrator", INTEGRATORS), ("angles", ANGLES),
+                              ("control", CONTROL_MODES), ("adjoint", ADJOINTS)):
+            v = getattr(self, name)
+            if not (isinstance(v, str) and v in allowed):
+                raise ValueError(f"SimConfig.{name} must be one of {allowed}, got {show(v)}")
+        if not _is_int(self.save_every) or self.save_every < 1:
             raise ValueError(f"SimConfig.save_every must be an integer >= 1, "
-                             f"got {self.save_every!r}")
+                             f"got {show(self.save_every)}")
         if self.n_steps % self.save_every:
             raise ValueError(f"SimConfig.save_every={self.save_every} must divide the number "
                              f"of steps {self.n_steps}")
-        if self.v_max is not None and not (isinstance(self.v_max, (int, float))
-                                           and self.v_max > 0):
-            raise ValueError(f"SimConfig.v_max must be None or > 0, got {self.v_max!r}")
-        if not (isinstance(self.metric_start, (int, float)) and 0 <= self.metric_start
-                < self.t_final):
+        if self.v_max is not None and not (_is_finite_number(self.v_max) and self.v_max > 0):
+            raise ValueError(f"SimConfig.v_max must be None or a finite number > 0, "
+                             f"got {show(self.v_max)}")
+        if not (_is_finite_number(self.metric_start) and 0 <= self.metric_start < self.t_final):
             raise ValueError(f"SimConfig.metric_start must lie in [0, t_final), "
-                             f"got {self.metric_start!r}")
+                             f"got {show(self.metric_start)}")
+        if not isinstance(self.remat, (bool, np.bool_)):
+            raise ValueError(f"SimConfig.remat must be a bool, got {show(self.remat)}")
 
     @property
     def n_steps(self) -> int:
@@ -265,4 +403,7 @@ class SimConfig:
 
     def replace(self, **changes: Any) -> "SimConfig":
         """A copy with ``changes`` applied (and validated)."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ValueError(f"unknown SimConfig field(s): {unknown}")
         return dataclasses.replace(self, **changes)

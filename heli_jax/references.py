@@ -19,13 +19,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .params import concrete
+from .params import concrete, is_real_dtype, numeric, show
 
 __all__ = ["Setpoint", "Sinusoid", "FunctionReference", "setpoint", "sinusoid",
            "from_function"]
 
 
 def _vec2(name: str, value: Any) -> jnp.ndarray:
+    numeric(name, value)                        # refuses strings, None, bools, complex...
     arr = jnp.asarray(value, dtype=jnp.result_type(float))
     arr = jnp.broadcast_to(arr, (2,)) if arr.ndim == 0 else arr
     c = concrete(arr)
@@ -85,12 +86,25 @@ class FunctionReference:
 
 
 def setpoint(theta: Any = 1.0, alpha: Any = 2.0) -> Setpoint:
-    """Constant reference; the defaults are the paper's Case 1, (1, 2) rad."""
+    """Constant reference; the defaults are the paper's Case 1, (1, 2) rad.
+
+    Raises:
+      ValueError: naming ``theta`` or ``alpha`` if it is not a real scalar, or not
+        finite in the default float dtype.
+    """
+    dtype = jnp.result_type(float)
+    angles = []
     for name, v in (("theta", theta), ("alpha", alpha)):
-        if jnp.ndim(v) != 0:
-            raise ValueError(f"setpoint {name} must be a scalar, got shape {jnp.shape(v)}")
-    return Setpoint(_vec2("setpoint angles", jnp.stack([jnp.asarray(theta, float),
-                                                        jnp.asarray(alpha, float)])))
+        numeric(f"setpoint {name}", v)
+        if np.ndim(v) != 0:
+            raise ValueError(f"setpoint {name} must be a scalar, got shape {np.shape(v)}")
+        a = jnp.asarray(v, dtype)
+        c = concrete(a)
+        if c is not None and not np.isfinite(c):
+            raise ValueError(f"setpoint angles must be finite (setpoint {name} = {show(v)} "
+                             f"in {dtype.name})")
+        angles.append(a)
+    return Setpoint(jnp.stack(angles))
 
 
 def sinusoid(amplitude: Any = 1.0, omega: Any = 1.0, phase: Any = (0.0, math.pi / 2),
@@ -109,8 +123,40 @@ def from_function(fn: Callable[[Any], Any]) -> FunctionReference:
     """
     if not callable(fn):
         raise ValueError(f"reference function must be callable, got {type(fn).__name__}")
-    out = jax.eval_shape(fn, jax.ShapeDtypeStruct((), jnp.result_type(float)))
-    if getattr(out, "shape", None) != (2,):
-        raise ValueError(f"reference function must return shape (2,), got "
-                         f"{getattr(out, 'shape', type(out).__name__)}")
+    t = jax.ShapeDtypeStruct((), jnp.result_type(float))
+    out = traced_shapes("reference function", fn, t)
+    if not isinstance(out, jax.ShapeDtypeStruct) or out.shape != (2,):
+        raise ValueError(f"reference function must return shape (2,), got {describe(out)}")
+    if not jnp.issubdtype(out.dtype, jnp.floating):
+        raise ValueError(f"reference function must return floats, got {describe(out)}")
+    traced_shapes("reference function (differentiated twice by jax.jvp)",
+                  FunctionReference(fn), t)
     return FunctionReference(fn)
+
+
+def traced_shapes(name: str, fn: Callable, *args: Any) -> Any:
+    """``jax.eval_shape(fn, *args)``: shapes only, nothing compiled or run.
+
+    Raises:
+      ValueError: naming ``name``, with the first line of whatever tracing ``fn``
+        raised (a wrong signature, Python control flow on a tracer...).
+    """
+    try:
+        return jax.eval_shape(fn, *args)
+    except Exception as err:  # any failure of user code becomes one clear error
+        first = (str(err).strip().splitlines() or [""])[0]
+        raise ValueError(f"{name} failed when traced on {describe(args)}: "
+                         f"{type(err).__name__}: {first[:200]}") from err
+
+
+def describe(tree: Any) -> str:
+    """Shapes of a pytree of arrays as ``float32[2]``..., one line (for error messages)."""
+    def one(leaf):
+        if hasattr(leaf, "shape") and hasattr(leaf, "dtype"):
+            return f"{jnp.dtype(leaf.dtype).name}{list(leaf.shape)}"
+        return show(leaf)
+    if isinstance(tree, tuple) and len(tree) == 1:
+        tree = tree[0]
+    leaves = jax.tree_util.tree_map(one, tree, is_leaf=lambda v: not isinstance(
+        v, (tuple, list, dict)))
+    return show(leaves, limit=120).replace("'", "")

@@ -33,10 +33,11 @@ import numpy as np
 
 from . import adjoint, integrators, trig
 from .controller import control
-from .disturbances import BatchedDisturbance, Disturbance, zero
+from .disturbances import BatchedDisturbance, Disturbance, key_shape, zero
 from .observer import integration_stable, observer_rhs
-from .params import Gains, PlantParams, SimConfig, concrete
+from .params import Gains, PlantParams, SimConfig, concrete, is_real_dtype, numeric
 from .plant import plant_vf
+from .references import describe, traced_shapes
 
 __all__ = ["simulate", "simulate_batch", "rollout", "Trajectory", "Metrics", "Carry"]
 
@@ -254,16 +255,62 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
 
 
 def _check_state(name: str, value: Any, shape: tuple = (4,)) -> None:
-    arr = concrete(value)
-    if arr is None:
-        if value is not None and not hasattr(value, "shape"):
-            raise ValueError(f"{name} must be an array of shape {shape}, "
-                             f"got {type(value).__name__}")
+    """A real array of ``shape``, finite in the loop's float dtype (tracers: shape and dtype)."""
+    if isinstance(value, jax.core.Tracer):
+        if value.shape != shape or not is_real_dtype(value.dtype):
+            raise ValueError(f"{name} must be a real array of shape {shape}, "
+                             f"got {describe(value)}")
         return
+    arr = numeric(name, value)
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+        raise ValueError(f"{name} must be finite, got {_short(arr)}")
+    dtype = jnp.result_type(float)
+    with np.errstate(over="ignore"):
+        if not np.all(np.isfinite(arr.astype(dtype))):
+            raise ValueError(f"{name} must be finite in {np.dtype(dtype).name}, "
+                             f"got {_short(arr)}")
+
+
+def _short(arr: np.ndarray) -> str:
+    return str(arr.tolist()) if arr.size <= 8 else f"an array with shape {arr.shape}"
+
+
+def _check_reference(reference: Any) -> None:
+    """``reference(t)`` must trace to ``(r, r_dot, r_ddot)``, each a real (2,) array."""
+    if not callable(reference):
+        raise ValueError(f"reference must be callable t -> (r, r_dot, r_ddot), "
+                         f"got {type(reference).__name__}")
+    out = traced_shapes("reference", reference, jax.ShapeDtypeStruct((), jnp.result_type(float)))
+    if not (isinstance(out, (tuple, list)) and len(out) == 3
+            and all(isinstance(o, jax.ShapeDtypeStruct) and o.shape == (2,)
+                    and is_real_dtype(o.dtype) for o in out)):
+        raise ValueError(f"reference must return (r, r_dot, r_ddot), each a real array of "
+                         f"shape (2,), got {describe(out)}")
+
+
+def _check_law(law: Any, gains: Any, model: Any, config: SimConfig, dtype: Any,
+               batch: tuple = ()) -> None:
+    """The control law must trace to ``(V, psi)`` of shapes (2, *batch) and (4, *batch).
+
+    ``batch`` is the trailing batch shape the rollout calls it with; an axis of
+    length 1 broadcasts.
+    """
+    y = jax.ShapeDtypeStruct((2,) + batch, dtype)
+    x_hat = jax.ShapeDtypeStruct((4,) + batch, dtype)
+    ref = (jax.ShapeDtypeStruct((2,), dtype),) * 3
+    out = traced_shapes("controller", lambda y_, xh, r: law(y_, xh, r, gains, model, config),
+                        y, x_hat, ref)
+
+    def fits(o, k):
+        return (isinstance(o, jax.ShapeDtypeStruct) and is_real_dtype(o.dtype)
+                and len(o.shape) == 1 + len(batch) and o.shape[0] == k
+                and all(n in (1, b) for n, b in zip(o.shape[1:], batch)))
+    if not (isinstance(out, (tuple, list)) and len(out) == 2 and fits(out[0], 2)
+            and fits(out[1], 4)):
+        want = f"(V {(2,) + batch}, psi {(4,) + batch})"
+        raise ValueError(f"controller must return {want}, real arrays, got {describe(out)}")
 
 
 def _check_stable(gains: Gains, config: SimConfig) -> None:
@@ -271,7 +318,8 @@ def _check_stable(gains: Gains, config: SimConfig) -> None:
     kappa, l = concrete(gains.kappa), concrete(gains.l)
     if kappa is None or l is None:
         return                                  # traced: the rollout flags it instead
-    ok = np.asarray(integration_stable(Gains(gains.T, kappa, l, gains.D), config))
+    with jax.ensure_compile_time_eval():        # concrete gains inside an outer jit
+        ok = np.asarray(integration_stable(Gains(gains.T, kappa, l, gains.D), config))
     if not np.all(ok):
         a = np.max(kappa) / config.eps_o
         raise ValueError(
@@ -293,12 +341,17 @@ def as_law(controller: Any) -> Any:
         raise ValueError("controller must be None or a callable "
                          "law(y, x_hat, ref, gains, params, config) -> (V, psi), "
                          f"got {type(controller).__name__}")
-    leaves = jax.tree_util.tree_leaves(controller)
+    return _as_pytree(controller)
+
+
+def _as_pytree(fn: Any) -> Any:
+    """``fn`` if it is a pytree of arrays (jit traces them), else ``fn`` in a static ``Partial``."""
+    leaves = jax.tree_util.tree_leaves(fn)
     if any(not (isinstance(v, (jax.Array, np.ndarray, np.generic, float, int, complex))
                 or isinstance(v, jax.core.Tracer)) for v in leaves):
         # A plain function (a leaf of itself) or an object holding non-arrays: static.
-        return jax.tree_util.Partial(controller)
-    return controller
+        return jax.tree_util.Partial(fn)
+    return fn
 
 
 def _validated(gains, reference, disturbance, params, config, model_params):
@@ -314,19 +367,22 @@ def _validated(gains, reference, disturbance, params, config, model_params):
     disturbance = zero() if disturbance is None else disturbance
     if not isinstance(disturbance, Disturbance):
         raise ValueError(f"disturbance must be a Disturbance, got {type(disturbance).__name__}")
-    if not callable(reference):
-        raise ValueError(f"reference must be callable t -> (r, r_dot, r_ddot), "
-                         f"got {type(reference).__name__}")
     params.validate()
     if model_params is not None:
         if not isinstance(model_params, PlantParams):
             raise ValueError(f"model_params must be a PlantParams, "
                              f"got {type(model_params).__name__}")
-        model_params.validate()
+        try:
+            model_params.validate()
+        except ValueError as err:
+            raise ValueError(f"model_params: {err}") from None
+    _check_reference(reference)
+    reference = _as_pytree(reference)
+    disturbance.validate()
     if disturbance.kind == "array" and disturbance.values.shape[0] != config.n_steps:
         raise ValueError(f"disturbance array must have n_steps={config.n_steps} rows, "
                          f"got {disturbance.values.shape[0]}")
-    return disturbance, params, config
+    return reference, disturbance, params, config
 
 
 def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
@@ -337,7 +393,9 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
 
     Args:
       gains: :class:`Gains` (e.g. :func:`paper_gains`).
-      reference: a reference from :mod:`heli_jax.references` (``t -> (r, r', r'')``).
+      reference: a reference from :mod:`heli_jax.references`, or any callable
+        ``t -> (r, r_dot, r_ddot)`` returning three (2,) arrays (a plain function
+        is static under jit, like a plain control law).
       x0: initial plant state (theta, theta_dot, alpha, alpha_dot), shape (4,).
       x_hat0: initial observer state, shape (4,); zeros by default (Section 4).
       disturbance: a :class:`~heli_jax.disturbances.Disturbance`; none by default.
@@ -362,22 +420,39 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
     Raises:
       ValueError: on invalid concrete inputs, naming the offending field.
     """
-    disturbance, params, config = _validated(gains, reference, disturbance, params, config,
-                                             model_params)
+    reference, disturbance, params, config = _validated(gains, reference, disturbance, params,
+                                                        config, model_params)
     gains.validate()
     _check_stable(gains, config)
+    for name, p in (("params", params), ("model_params", model_params)):
+        for field, v in zip(PlantParams._fields, () if p is None else p):
+            if jnp.shape(v) != ():
+                raise ValueError(f"{name}: PlantParams.{field} must be a scalar in simulate "
+                                 f"(a batch goes to simulate_batch or jax.vmap), "
+                                 f"got shape {jnp.shape(v)}")
+    if disturbance.key is not None and key_shape(disturbance.key) != ():
+        raise ValueError(f"disturbance key must be one key in simulate (one per sample goes "
+                         f"to simulate_batch), got shape {jnp.shape(disturbance.key)}")
     _check_state("x0", x0)
     x0 = jnp.asarray(x0, jnp.result_type(float))
     x_hat0 = jnp.zeros_like(x0) if x_hat0 is None else x_hat0
     _check_state("x_hat0", x_hat0)
-    return rollout(gains, reference, x0, x_hat0, disturbance, params, config,
-                   as_law(controller), model_params)
+    if isinstance(x_hat0, (list, tuple)):       # the loop's dtype is x0's: no change of values
+        x_hat0 = jnp.asarray(x_hat0, x0.dtype)
+    law = as_law(controller)
+    _check_law(law, gains, params if model_params is None else model_params, config,
+               jnp.result_type(x0, x_hat0, float))
+    return rollout(gains, reference, x0, x_hat0, disturbance, params, config, law,
+                   model_params)
 
 
-def _check_batch(name: str, value: Any, shape: tuple) -> None:
-    arr = concrete(value)
-    if arr is not None:
-        _check_state(name, arr, shape)
+def _check_batch(name: str, value: Any, shapes: list[tuple]) -> tuple:
+    """A real array whose shape is one of ``shapes``, checked like :func:`_check_state`."""
+    shape = value.shape if isinstance(value, jax.core.Tracer) else numeric(name, value).shape
+    if shape not in shapes:
+        raise ValueError(f"{name} must have shape {' or '.join(map(str, shapes))}, got {shape}")
+    _check_state(name, value, shape)
+    return shape
 
 
 def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
@@ -405,37 +480,39 @@ def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
       A :class:`Trajectory` with leading batch axis: ``t`` (B, n), ``x`` (B, n, 4),
       ``V`` (B, n, 2)..., ``metrics`` fields (B,), ``diverged_at`` (B,).
     """
-    disturbance, params, config = _validated(gains, reference, disturbance, params, config,
-                                             model_params)
+    reference, disturbance, params, config = _validated(gains, reference, disturbance, params,
+                                                        config, model_params)
+    shape = x0.shape if isinstance(x0, jax.core.Tracer) else numeric("x0", x0).shape
+    if len(shape) != 2 or shape[1] != 4 or shape[0] < 1:
+        raise ValueError(f"x0 must have shape (B, 4) with B >= 1, got {shape}")
+    n = shape[0]
+    _check_state("x0", x0, shape)
     x0 = jnp.asarray(x0, jnp.result_type(float)) if concrete(x0) is not None else x0
-    if jnp.ndim(x0) != 2 or jnp.shape(x0)[1] != 4:
-        raise ValueError(f"x0 must have shape (B, 4), got {jnp.shape(x0)}")
-    n = jnp.shape(x0)[0]
-    c = concrete(x0)
-    if c is not None and not np.all(np.isfinite(c)):
-        raise ValueError("x0 must be finite")
-    x_hat0 = jnp.zeros_like(x0) if x_hat0 is None else jnp.broadcast_to(x_hat0, jnp.shape(x0))
-    _check_batch("x_hat0", x_hat0, (n, 4))
-    g = Gains(*(jnp.asarray(v) for v in gains))
-    sizes = {"T": 4, "kappa": 2, "l": 2, "D": 2}
-    for name, v in zip(Gains._fields, g):
-        if jnp.shape(v) not in ((sizes[name],), (n, sizes[name])):
-            raise ValueError(f"Gains.{name} must have shape ({sizes[name]},) or "
-                             f"({n}, {sizes[name]}), got {jnp.shape(v)}")
-    if all(jnp.ndim(v) == 1 for v in g):
-        gains.validate()
+    if x_hat0 is None:
+        x_hat0 = jnp.zeros_like(x0)
+    else:
+        _check_batch("x_hat0", x_hat0, [(4,), (n, 4)])
+        x_hat0 = jnp.broadcast_to(x_hat0, jnp.shape(x0))
+    gains.validate(batch=n)
     _check_stable(gains, config)
+    g = Gains(*(jnp.asarray(v) for v in gains))
     g = Gains(*(v.T if jnp.ndim(v) == 2 else v[:, None] for v in g))  # (k, B) or (k, 1)
-    for name, v in zip(PlantParams._fields, params):
-        if jnp.ndim(v) not in (0,) and jnp.shape(v) != (n,):
-            raise ValueError(f"PlantParams.{name} must be a scalar or have shape ({n},), "
-                             f"got {jnp.shape(v)}")
-    if disturbance.key is not None and jnp.shape(disturbance.key) == (n,):
+    for arg, p in (("params", params), ("model_params", model_params)):
+        for name, v in zip(PlantParams._fields, () if p is None else p):
+            if jnp.ndim(v) not in (0,) and jnp.shape(v) != (n,):
+                prefix = "" if arg == "params" else f"{arg}: "
+                raise ValueError(f"{prefix}PlantParams.{name} must be a scalar or have shape "
+                                 f"({n},), got {jnp.shape(v)}")
+    keys = None if disturbance.key is None else key_shape(disturbance.key)
+    if keys == (n,):
         disturbance = BatchedDisturbance(disturbance)
-    elif disturbance.key is not None and jnp.shape(disturbance.key) != ():
+    elif keys is not None and keys != ():
         raise ValueError(f"disturbance key must be one key or one per sample ({n},), "
                          f"got shape {jnp.shape(disturbance.key)}")
-    tr = rollout(g, reference, x0.T, x_hat0.T, disturbance, params, config, as_law(controller),
+    law = as_law(controller)
+    _check_law(law, g, params if model_params is None else model_params, config,
+               jnp.result_type(x0, x_hat0, float), batch=(n,))
+    tr = rollout(g, reference, x0.T, x_hat0.T, disturbance, params, config, law,
                  model_params)
     lead = lambda a: jnp.moveaxis(a, -1, 0)            # (n, c, B) -> (B, n, c)
     return Trajectory(t=jnp.broadcast_to(tr.t, (n,) + tr.t.shape), x=lead(tr.x),
