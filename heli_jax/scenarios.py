@@ -24,10 +24,11 @@ import jax.numpy as jnp
 
 from . import references
 
-__all__ = ["Scenario", "SCENARIOS", "CASES", "PAPER_X0", "get", "reference", "sample_keys",
-           "uniform", "initial_states"]
+__all__ = ["Scenario", "SCENARIOS", "CASES", "PAPER_X0", "SEED_LIMIT", "get", "reference",
+           "check_seed", "sample_keys", "uniform", "initial_states"]
 
 PAPER_X0 = (2.0, 2.0, 3.0, 3.0)  # Section 4's x(0) = (theta, theta_dot, alpha, alpha_dot)
+SEED_LIMIT = 2 ** 32             # a seed is an integer in [0, 2^32): what jax.random.key takes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +94,22 @@ def get(name: str) -> Scenario:
 def reference(name: str):
     """The reference of scenario ``name``."""
     return get(name).reference()
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    """The one seed policy of every tool: an integer in ``[0, 2^32)``, returned as ``int``.
+
+    ``jax.random.key`` wraps larger or negative integers silently, so two
+    different seeds could name the same samples; a bool is not a seed.
+
+    Raises:
+      ValueError: naming ``name`` otherwise.
+    """
+    import numbers
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) \
+            or not 0 <= int(seed) < SEED_LIMIT:
+        raise ValueError(f"{name} must be an integer in [0, 2^32), got {seed!r}")
+    return int(seed)
 
 
 def sample_keys(key: Any, index: Any):
