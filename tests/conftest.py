@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
+from experiments.paper_setup import reference as paper_reference
 
 # Rounding-level agreement between two computations of the same thing in one dtype.
 TOL = {
@@ -28,7 +29,7 @@ TOL = {
 
 # The paper's 10 s horizon, saving every 10th step: dense enough to see psi == 0
 # and to measure bands, small enough to be cheap.
-CASE2_CONFIG = hj.SimConfig(t_final=10.0, save_every=10)
+PAPER_CONFIG = hj.SimConfig(t_final=10.0, save_every=10)
 
 
 @pytest.fixture(params=[False, True], ids=["float32", "float64"])
@@ -68,26 +69,23 @@ def _as_numpy(traj: hj.Trajectory) -> hj.Trajectory:
 
 # The disturbance seeds of the closed-loop tests.
 N_SEEDS = 4
-D_BAR = 2.0  # Section 4's disturbance bound [rad/s^2]
-
-
-def case1_reference():
-    """Case 1's set-point (1, 2) as a constant Sinusoid (amplitude 0), so that Case 1
-    and Case 2 share one pytree type and hence one vmapped compile;
-    test_closed_loop checks that it equals ``references.setpoint(1, 2)``."""
-    return hj.references.sinusoid(amplitude=0.0, offset=(1.0, 2.0))
+D_BAR = hj.scenarios.get("tracking").dist_bound  # Section 4's bound [rad/s^2]
+PAPER_CASES = ("regulation", "tracking")        # the paper's Case 1 and Case 2
 
 
 @pytest.fixture(scope="session")
 def paper_runs() -> dict[str, hj.Trajectory]:
     """The paper's two scenarios, float32, in one vmapped call (one compile).
 
-    Keys ``case1``/``case2`` hold zero-disturbance runs (bound 0, so d == 0
-    exactly); ``case1_dist``/``case2_dist`` hold ``N_SEEDS`` runs under bounded
-    random disturbance |d| <= D_BAR, keys ``jax.random.split(key(0), N_SEEDS)``,
-    batch axis first. Paper gains, x0 = (2, 2, 3, 3), x_hat0 = 0, CASE2_CONFIG.
+    Keys ``regulation``/``tracking`` hold zero-disturbance runs (bound 0, so
+    d == 0 exactly); ``regulation_dist``/``tracking_dist`` hold ``N_SEEDS``
+    runs under bounded random disturbance |d| <= D_BAR, keys
+    ``jax.random.split(key(0), N_SEEDS)``, batch axis first. Paper gains,
+    x0 = (2, 2, 3, 3), x_hat0 = 0, PAPER_CONFIG. The regulation set-point is the
+    paper experiment's zero-amplitude sinusoid, so both cases share one pytree
+    type and hence one vmapped compile (test_paper checks it is the set-point).
     """
-    refs = [case1_reference(), hj.references.sinusoid()]
+    refs = [paper_reference(c) for c in PAPER_CASES]
     seeds = jax.random.split(jax.random.key(0), N_SEEDS)
     seed_keys = jnp.concatenate([seeds[:1], seeds])  # row 0 has bound 0: its key is moot
     bounds = jnp.array([0.0] + [D_BAR] * N_SEEDS)
@@ -99,11 +97,11 @@ def paper_runs() -> dict[str, hj.Trajectory]:
     def one(ref, key, bound):
         return hj.simulate(hj.paper_gains(), ref, jnp.array(hj.PAPER_X0),
                            disturbance=hj.disturbances.bounded_random(key, bound),
-                           config=CASE2_CONFIG)
+                           config=PAPER_CONFIG)
 
     traj = _as_numpy(jax.jit(jax.vmap(one))(ref_b, key_b, bound_b))
     n = N_SEEDS + 1
-    rows = {"case1": 0, "case2": n}
+    rows = {c: i * n for i, c in enumerate(PAPER_CASES)}
     out = {}
     for name, i in rows.items():
         out[name] = jax.tree_util.tree_map(lambda a: a[i], traj)
@@ -112,17 +110,17 @@ def paper_runs() -> dict[str, hj.Trajectory]:
 
 
 @pytest.fixture(scope="session")
-def case2_f32(paper_runs) -> hj.Trajectory:
+def tracking_f32(paper_runs) -> hj.Trajectory:
     """The paper's Case 2 (sin t, cos t), zero disturbance, float32, 10 s, every 10th step."""
-    return paper_runs["case2"]
+    return paper_runs["tracking"]
 
 
 @pytest.fixture(scope="session")
-def case2_f64() -> hj.Trajectory:
-    """Case 2 as :func:`case2_f32`, in float64, through plain :func:`heli_jax.simulate`."""
+def tracking_f64() -> hj.Trajectory:
+    """Tracking as :func:`tracking_f32`, in float64, through plain :func:`heli_jax.simulate`."""
     with jax.enable_x64(True):
-        traj = hj.simulate(hj.paper_gains(), hj.references.sinusoid(), jnp.array(hj.PAPER_X0),
-                           config=CASE2_CONFIG)
+        traj = hj.simulate(hj.paper_gains(), hj.scenarios.reference("tracking"),
+                           jnp.array(hj.PAPER_X0), config=PAPER_CONFIG)
         return _as_numpy(traj)
 
 

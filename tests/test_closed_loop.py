@@ -3,9 +3,10 @@
 Setup throughout: paper gains, x0 = (2, 2, 3, 3), x_hat0 = 0, dt = 1e-3 RK4,
 10 s horizon, every 10th step saved. "Settled" means t >= 3 s.
 
-The runs come from conftest's session fixtures (``paper_runs``: both cases,
-zero disturbance and four seeds of bounded random disturbance, in one vmapped
-compile). The thresholds were measured over 16 seeds,
+The cases are :mod:`heli_jax.scenarios`' ``"regulation"`` (the paper's Case
+1, set-point (1, 2)) and ``"tracking"`` (Case 2, (sin t, cos t)). The runs come
+from conftest's session fixtures (``paper_runs``: both cases, zero disturbance
+and four seeds of bounded random disturbance, in one vmapped compile). The thresholds were measured over 16 seeds,
 ``jax.random.split(jax.random.key(0), 16)``, by the slow test at the end of
 this file, which asserts the same thresholds and prints the measured values:
 
@@ -23,7 +24,7 @@ import pytest
 import heli_jax as hj
 
 T_SETTLED = 3.0
-D_BAR = 2.0
+D_BAR = hj.scenarios.get("tracking").dist_bound
 
 
 def _settled(traj):
@@ -35,22 +36,13 @@ def _settled(traj):
     return err, obs
 
 
-def test_case1_reference_is_the_setpoint(paper_runs):
-    """conftest runs Case 1 as a constant Sinusoid; it must equal setpoint(1, 2)."""
-    as_sinusoid = hj.references.sinusoid(amplitude=0.0, offset=(1.0, 2.0))
-    for t in (0.0, 0.7, 9.3):
-        for got, want in zip(as_sinusoid(t), hj.references.setpoint(1.0, 2.0)(t)):
-            np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
-    saved = paper_runs["case1"].ref
-    np.testing.assert_array_equal(saved, np.broadcast_to([1.0, 2.0], saved.shape))
-
-
-def test_case1_zero_disturbance_settles_within_001(paper_runs):
-    traj = paper_runs["case1"]
+def test_regulation_zero_disturbance_settles_within_001(paper_runs):
+    traj = paper_runs["regulation"]
+    np.testing.assert_array_equal(traj.ref, np.broadcast_to([1.0, 2.0], traj.ref.shape))
     assert np.all(traj.d == 0)
     assert int(traj.diverged_at) == -1
     err, obs = _settled(traj)
-    # Issue 2's criterion. Measured max |theta - 1|, |alpha - 2| = 4.8e-7, 9.5e-7
+    # The 0.01 rad criterion. Measured max |theta - 1|, |alpha - 2| = 4.8e-7, 9.5e-7
     # (float32 rounding of the angles).
     assert np.max(np.abs(err)) < 0.01
     # Observer errors converge: from (2, 2, 3, 3) at t = 0 to (measured) 0 in the
@@ -58,31 +50,31 @@ def test_case1_zero_disturbance_settles_within_001(paper_runs):
     np.testing.assert_array_less(np.max(np.abs(obs), axis=0), [1e-5, 1e-4, 1e-5, 1e-4])
 
 
-def test_case1_disturbed_band(paper_runs):
-    traj = paper_runs["case1_dist"]
+def test_regulation_disturbed_band(paper_runs):
+    traj = paper_runs["regulation_dist"]
     assert np.all(traj.diverged_at == -1)
     assert np.max(np.abs(traj.d)) <= D_BAR
     err, _ = _settled(traj)
     band = np.max(np.abs(err), axis=(0, 1))
     # Measured band over 16 seeds: max |theta - 1| = 0.0047, |alpha - 2| = 0.0048
-    # (per seed 0.0035..0.0048). Asserted: the issue's 0.01, a factor 2 of margin.
+    # (per seed 0.0035..0.0048). Asserted: 0.01 rad, a factor 2 of margin.
     np.testing.assert_array_less(band, 0.01)
     # ... and the disturbance is really felt (per-seed minimum measured 0.0035).
     np.testing.assert_array_less(1e-3, band)
 
 
-def test_case2_zero_disturbance_tracking_rms(case2_f32):
-    assert np.all(case2_f32.d == 0)
-    assert int(case2_f32.diverged_at) == -1
-    err, _ = _settled(case2_f32)
+def test_tracking_zero_disturbance_rms(tracking_f32):
+    assert np.all(tracking_f32.d == 0)
+    assert int(tracking_f32.diverged_at) == -1
+    err, _ = _settled(tracking_f32)
     rms = np.sqrt(np.mean(err ** 2, axis=0))
     # Measured RMS over t in [3, 10]: 1.5e-7, 1.6e-7 rad (float32 resolution of
     # angles of size 1). Threshold 1e-5: still 1000x below the disturbed case.
     np.testing.assert_array_less(rms, 1e-5)
 
 
-def test_case2_disturbed_tracking_rms(paper_runs):
-    traj = paper_runs["case2_dist"]
+def test_tracking_disturbed_rms(paper_runs):
+    traj = paper_runs["tracking_dist"]
     assert np.all(traj.diverged_at == -1)
     err, _ = _settled(traj)
     rms = np.sqrt(np.mean(err ** 2, axis=1))        # (seed, channel)
@@ -91,7 +83,7 @@ def test_case2_disturbed_tracking_rms(paper_runs):
     np.testing.assert_array_less(np.max(np.abs(err)), 0.01)
 
 
-@pytest.mark.parametrize("case", ["case1_dist", "case2_dist"])
+@pytest.mark.parametrize("case", ["regulation_dist", "tracking_dist"])
 def test_observer_errors_converge_under_disturbance(case, paper_runs):
     _, obs = _settled(paper_runs[case])
     worst = np.max(np.abs(obs), axis=(0, 1))
@@ -103,25 +95,26 @@ def test_observer_errors_converge_under_disturbance(case, paper_runs):
     np.testing.assert_array_less(worst, [1e-3, 0.075, 1e-3, 0.075])
 
 
-def test_case2_zero_disturbance_observer_converges(case2_f32):
-    _, obs = _settled(case2_f32)
+def test_tracking_zero_disturbance_observer_converges(tracking_f32):
+    _, obs = _settled(tracking_f32)
     # Measured max over t >= 3 s: 3e-8 rad, 1.6e-6 rad/s.
     np.testing.assert_array_less(np.max(np.abs(obs), axis=0), [1e-5, 1e-4, 1e-5, 1e-4])
 
 
-def test_float32_matches_float64(case2_f32, case2_f64):
-    """Case 2, 10 s: the float32 trajectory stays within a documented band of float64."""
-    assert case2_f32.x.dtype == np.float32 and case2_f64.x.dtype == np.float64
-    diff = np.max(np.abs(case2_f32.x - case2_f64.x), axis=0)
+def test_float32_matches_float64(tracking_f32, tracking_f64):
+    """Tracking, 10 s: the float32 trajectory stays within a documented band of float64."""
+    f32, f64 = tracking_f32, tracking_f64
+    assert f32.x.dtype == np.float32 and f64.x.dtype == np.float64
+    diff = np.max(np.abs(f32.x - f64.x), axis=0)
     # Measured max |x32 - x64| over the 10 s: 1.6e-6, 1.1e-5, 2.1e-6, 2.4e-5
     # (theta, theta_dot, alpha, alpha_dot), largest during the 1 s transient where
     # the voltages peak at 1144 V. Tolerance: 10x.
     np.testing.assert_array_less(diff, [2e-5, 2e-4, 2e-5, 2e-4])
-    diff_hat = np.max(np.abs(case2_f32.x_hat - case2_f64.x_hat), axis=0)
+    diff_hat = np.max(np.abs(f32.x_hat - f64.x_hat), axis=0)
     np.testing.assert_array_less(diff_hat, [2e-5, 2e-4, 2e-5, 2e-4])
     # Voltages: measured 0.18 V of a 1144 V peak (1.6e-4 relative).
-    v_scale = np.max(np.abs(case2_f64.V))
-    assert np.max(np.abs(case2_f32.V - case2_f64.V)) < 2e-3 * v_scale
+    v_scale = np.max(np.abs(f64.V))
+    assert np.max(np.abs(f32.V - f64.V)) < 2e-3 * v_scale
 
 
 def _check_disturbed(traj):
@@ -138,10 +131,10 @@ def _check_disturbed(traj):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", ["case1", "case2"])
+@pytest.mark.parametrize("case", ["regulation", "tracking"])
 def test_disturbed_bands_over_16_seeds(case):
     """Where the thresholds above come from: 16 seeds, printed with -s."""
-    ref = (hj.references.setpoint(1.0, 2.0) if case == "case1" else hj.references.sinusoid())
+    ref = hj.scenarios.reference(case)
     config = hj.SimConfig(t_final=10.0, save_every=10)
 
     def one(key):

@@ -3,7 +3,7 @@
 The closed loop (plant + TSC + NSO) has kinks: sat() in the controller and the
 observer, and |psi|^r, whose derivative is singular at psi = 0. A step that
 straddles a kink or a zero of psi spoils the classical order, so the horizon is
-chosen where none occurs. From the paper's x0 = (2, 2, 3, 3), x_hat0 = 0, Case 2
+chosen where none occurs. From the paper's x0 = (2, 2, 3, 3), x_hat0 = 0, the tracking
 reference, zero disturbance, paper gains (float64, dt = 1e-4, saved densely):
 
 * the observer sat()s leave saturation first at t = 0.231 s (pitch) and 0.294 s (yaw),
@@ -121,3 +121,27 @@ def test_simulate_matches_the_composed_closed_loop():
 def test_simulate_order(integrator, dts, order, atol):
     orders = observed_orders(simulate_final_state, integrator, dts)
     np.testing.assert_allclose(orders, order, atol=atol)
+
+
+@pytest.mark.parametrize("integrator, stability", [
+    ("rk4", lambda z: 1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24), ("euler", lambda z: 1 + z)])
+def test_one_step_is_the_stability_polynomial(integrator, stability):
+    """On x' = lam x (+ a pytree of two states), one step multiplies by R(lam dt) exactly."""
+    lam = np.array([-3.0, 0.5])
+
+    def vf(t, z):
+        return (lam[0] * z[0], lam[1] * z[1]), t
+
+    dt = 0.1
+    with jax.enable_x64(True):
+        step = hj.integrators.get(integrator)(vf, dt)
+        (a, b), aux = step(0.25, (jnp.asarray(1.5), jnp.asarray(-2.0)))
+    np.testing.assert_allclose([float(a), float(b)],
+                               [1.5 * stability(lam[0] * dt), -2.0 * stability(lam[1] * dt)],
+                               rtol=1e-14)
+    assert float(aux) == 0.25    # the first stage's aux, at the step's start time
+
+
+def test_unknown_integrator():
+    with pytest.raises(ValueError, match="unknown integrator 'rk45'"):
+        hj.integrators.get("rk45")

@@ -104,3 +104,34 @@ def test_open_loop_matches_solve_ivp(x0):
     assert np.ptp(sol.y[0]) > 0.5 and np.ptp(sol.y[2]) > 0.5
     # Measured max |difference|: 1.5e-11 .. 6.6e-11 over the three initial states.
     np.testing.assert_allclose(xs, sol.y.T, rtol=0, atol=1e-9)
+
+
+def test_solve_voltages_inverts_the_input_map():
+    """eq. (23): the voltages that produce accelerations (u2, u4) do produce them, and
+    drift + input_accel is plant_vf's acceleration rows."""
+    from heli_jax.plant import drift, input_accel, solve_voltages
+    rng = np.random.default_rng(2)
+    with jax.enable_x64(True):
+        params = hj.PlantParams()
+        for _ in range(5):
+            x = jnp.asarray(rng.uniform([-np.pi, -5, -np.pi, -5], [np.pi, 5, np.pi, 5]))
+            u = rng.uniform(-300, 300, size=2)
+            f2, f4, b1 = drift(jnp.sin(x[0]), jnp.cos(x[0]), x[1], x[3], params)
+            V = solve_voltages(u[0], u[1], b1, params)
+            np.testing.assert_allclose(np.asarray(input_accel(V, b1, params)), u, rtol=1e-12)
+            xd = np.asarray(hj.plant_vf(x, V, jnp.zeros(2), params))
+            np.testing.assert_allclose(xd[[1, 3]], [f2 + u[0], f4 + u[1]], rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(xd, eq1_rhs_at(x, V), rtol=1e-12, atol=1e-9)
+
+
+def eq1_rhs_at(x, V):
+    """eq1_rhs with the voltages given instead of prescribed, no disturbance."""
+    th, dth, al, dal = np.asarray(x)
+    P = TABLE1
+    ml2 = P["m"] * P["l_cm"] ** 2
+    tq_p = (P["K_pp"] * V[0] + P["K_py"] * V[1] - P["m"] * P["g"] * P["l_cm"] * np.cos(th)
+            - P["D_p"] * dth - ml2 * dal ** 2 * np.sin(th) * np.cos(th))
+    tq_y = (P["K_yp"] * V[0] + P["K_yy"] * V[1] - P["D_y"] * dal
+            + 2.0 * ml2 * dal * dth * np.sin(th) * np.cos(th))
+    return np.array([dth, tq_p / (P["J_p"] + ml2), dal,
+                     tq_y / (P["J_y"] + ml2 * np.cos(th) ** 2)])
