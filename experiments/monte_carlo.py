@@ -32,11 +32,10 @@ import shlex
 import sys
 import time
 
-SEED_LIMIT = 2 ** 32  # seeds are uint32
-
 
 class _Parser(argparse.ArgumentParser):
     def __init__(self, *a, **kw):
+        kw.setdefault("allow_abbrev", False)  # --n-dist is unknown, not a guessed flag
         super().__init__(*a, **kw)
         # argparse takes "-0.5:0.5" for an option (it is not a plain negative number),
         # so an --ic box below zero could not be given; read such ranges as values
@@ -190,8 +189,6 @@ def _check_flags(parser, args) -> None:
     for name in ("sens_n", "plots_n", "worst_k"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
-    if not 0 <= args.seed < SEED_LIMIT:
-        parser.error(f"--seed must be an integer in [0, 2^32), got {args.seed}")
     if args.host_devices is not None and args.host_devices < 1:
         parser.error(f"--host-devices must be >= 1, got {args.host_devices}")
     given = [f for f in ("coordinator", "num_processes", "process_id")
@@ -224,7 +221,7 @@ def _replay(args, spec, config, gain_sets, out) -> int:
         traj = mc.replay(gains, spec, index, config)
         m = traj.metrics
         row = {f: float(v) for f, v in zip(m._fields, m)}
-        row["v_rms_per_channel"] = float(hj.metrics.rms_voltage(m.effort, config.t_final))
+        row["v_rms"] = float(hj.metrics.rms_voltage(m.effort, config.t_final))  # per channel
         row["diverged_at"] = int(traj.diverged_at)
         report["gains"][name] = row
         traces[name] = traj
@@ -260,6 +257,7 @@ def main(argv=None) -> int:
     from heli_jax import monte_carlo as mc
 
     try:
+        hj.scenarios.check_seed(args.seed, "--seed")  # the one seed policy
         if args.distributed:
             dispatch.check_distributed(args.coordinator, args.num_processes, args.process_id,
                                        args.init_timeout)

@@ -1,45 +1,38 @@
 """Monte Carlo robustness studies of the TSC + NSO loop, chunked and spread over devices.
 
 A study draws ``N`` samples. Sample ``i`` is a pure function of ``(seed, i)``:
-its key is ``jax.random.fold_in(jax.random.key(seed), i)``, split at once into
-three named subkeys for
+:func:`heli_jax.scenarios.sample_keys` folds ``i`` into ``key(seed)`` and splits
+it into three named subkeys, for
 
-* the disturbance: :func:`heli_jax.disturbances.bounded_random` (bound 2, hold
-  0.05 s by default);
-* the initial state: ``x(0) ~ U[ic_low, ic_high]`` per component; the default
-  box is the paper's ``x(0) = (2, 2, 3, 3)`` +- 0.5 (rad, rad/s); the observer
-  starts at ``x_hat(0) = 0`` (Section 4);
-* the plant: every Table 1 field except ``g`` is multiplied by ``1 + X u``,
-  ``u ~ U[-1, 1]`` independently, ``X = param_uncertainty / 100``. By default
-  the controller and the observer keep the nominal Table 1 model
-  (``MCSpec.model="nominal"``, passed as ``model_params``), so the perturbation
-  is a true model error for the TSC and the NSO.
+* the disturbance: :func:`heli_jax.disturbances.bounded_random` with the
+  scenario's bound and hold (2 rad/s^2, 0.05 s);
+* the initial state: ``x(0) ~ U[ic_low, ic_high]`` per component, by default
+  the scenario's box, the paper's ``(2, 2, 3, 3) +- 0.5``; ``x_hat(0) = 0``;
+* the plant: every Table 1 field but ``g`` times ``1 + X u``, ``u ~ U[-1, 1]``,
+  ``X = param_uncertainty / 100``. The controller and the observer keep the
+  nominal Table 1 model by default (``MCSpec.model="nominal"``, passed as
+  ``model_params``), so the perturbation is a true model error for them.
 
-So the numbers do not depend on the chunk size or on the number of devices (to
-the last bit or nearly, see Devices below), and any sample can be replayed
-alone (:func:`replay`).
+So the numbers do not depend on the chunk size or the number of devices, and
+any sample can be replayed alone (:func:`replay`).
 
-Per-sample quantities (all computed inside the chunk and reduced at once, so
-memory is bounded by the chunk, not by ``N``; the settling time and
-steady-state error use :mod:`heli_jax.metrics`):
+Per-sample quantities, computed inside the chunk and reduced at once (memory
+is bounded by the chunk, not by ``N``):
 
-* ``ise``: the online ISE of :class:`heli_jax.Metrics` over the whole horizon
-  [rad^2 s];
-* ``settling_time``: the first saved time after which both tracking errors
-  ``|theta - theta_r|`` and ``|alpha - alpha_r|`` stay within ``band`` (default
-  0.05 rad, absolute) up to the horizon, read from a trajectory decimated to
-  0.01 s (``save_every = 10``); ``inf`` if it never settles;
-* ``ss_error``: mean ``|e|`` over the final ``ss_fraction`` (default 20 %) of
-  the horizon, the worse of the two channels [rad];
+* ``ise``: the online ISE of :class:`heli_jax.Metrics` over the horizon [rad^2 s];
+* ``settling_time``: the first saved time (every 0.01 s) after which both
+  ``|theta - theta_r|`` and ``|alpha - alpha_r|`` stay within ``band``
+  (absolute) to the horizon, ``inf`` if never (:mod:`heli_jax.metrics`);
+* ``ss_error``: mean ``|e|`` over the final ``ss_fraction`` of the horizon,
+  the worse channel [rad];
 * ``v_peak``: peak commanded ``max(|V_p|, |V_y|)`` [V];
-* ``v_rms``: :func:`heli_jax.metrics.rms_voltage`, the RMS voltage per channel [V];
-* ``obs_err``: ``int |x - x_hat|^2 dt`` (the online metric) [mixed units];
+* ``v_rms``: RMS |V| per channel, :func:`heli_jax.metrics.rms_voltage` [V];
+* ``obs_err``: ``int |x - x_hat|^2 dt`` [mixed units];
 * ``success``: finite and ``settling_time <= success_by`` (default half the
-  horizon, i.e. within the band from 5 s on at the 10 s horizon).
+  horizon).
 
-Envelopes of theta(t) and alpha(t) (median, 5 % and 95 %) over *all* samples
-come from per-time-point histograms accumulated chunk by chunk (fixed bins of
-``env_bin`` rad on ``env_range``), again in bounded memory.
+Envelopes of theta(t) and alpha(t) over *all* samples come from per-time-point
+histograms (bins of ``env_bin`` rad on ``env_range``), accumulated chunk by chunk.
 
 Devices. Each chunk is split into one slice per device, a multiple of
 :data:`LANES` samples each, run by :mod:`heli_jax.dispatch`. Every sample thus
@@ -140,12 +133,9 @@ class MCSpec:
     model: str = "nominal"
 
     def __post_init__(self) -> None:
-        for name, hi in (("n", None), ("seed", 2 ** 32)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) \
-                    or v < (1 if hi is None else 0) or (hi is not None and v >= hi):
-                rng = "an integer >= 1" if hi is None else "an integer in [0, 2^32)"
-                raise ValueError(f"MCSpec.{name} must be {rng}, got {v!r}")
+        if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 1:
+            raise ValueError(f"MCSpec.n must be an integer >= 1, got {self.n!r}")
+        object.__setattr__(self, "seed", scenarios.check_seed(self.seed, "MCSpec.seed"))
         for name, choices in (("model", MODELS), ("case", CASES)):
             if getattr(self, name) not in choices:
                 raise ValueError(f"MCSpec.{name} must be one of {choices}, "
