@@ -1,13 +1,18 @@
-"""``sincos``: sine and cosine of one angle together, as vectorisable polynomials.
+"""``sincos``: sine and cosine of one angle together; vectorisable polynomials on CPU.
 
 XLA on CPU evaluates ``jnp.sin`` and ``jnp.cos`` one element at a time, and the
-closed loop needs both for theta and theta_hat at every RK4 stage. This module
-computes the pair with one shared argument reduction and two short polynomials,
-plain elementwise ``jax.numpy`` that XLA vectorises: 2.81 G pairs/s against
-0.20 G for ``jnp.sin`` plus ``jnp.cos`` in float32, 1.23 G against 0.10 G in
-float64 (one thread, 512-bit vectors, ``experiments.benchmark``'s profile).
+closed loop needs both for theta and theta_hat at every RK4 stage. On CPU this
+module computes the pair with one shared argument reduction and two short
+polynomials, plain elementwise ``jax.numpy`` that XLA vectorises: 2.81 G
+pairs/s against 0.20 G for ``jnp.sin`` plus ``jnp.cos`` in float32, 1.23 G
+against 0.10 G in float64 (one thread, 512-bit vectors,
+``experiments.benchmark``'s profile). On every other platform (GPU, TPU),
+where ``jnp.sin`` and ``jnp.cos`` are already vectorised, it calls them: the
+choice is made by ``jax.lax.platform_dependent`` when the computation is
+lowered, so the compiled program holds only one of the two, and the
+polynomials' narrower accurate range (below) applies on CPU only.
 
-Method (Cephes ``sinf``/``sin``): ``j = round(x 2/pi)``, ``r = x - j pi/2`` with
+Method on CPU (Cephes ``sinf``/``sin``): ``j = round(x 2/pi)``, ``r = x - j pi/2`` with
 pi/2 split in three parts (Cody-Waite), so ``|r| <= pi/4``; minimax polynomials
 for sin and cos on ``[-pi/4, pi/4]``; the quadrant ``j mod 4`` swaps and negates.
 Accuracy (tested against NumPy): within 2 ulp of 1 for ``|x| <= 1e4`` in float32 and
@@ -16,7 +21,9 @@ stay on the unit circle to about 1e-6 but the angle is wrong (a pitch angle
 that large means the simulation has diverged). ``inf`` and ``nan`` give ``nan``.
 
 The derivative is defined by hand (``d sin = cos dx``, ``d cos = -sin dx``), so
-autodiff reuses the pair instead of differentiating the polynomials.
+autodiff reuses the pair instead of differentiating the polynomials. The rule
+sits outside the platform choice, so that autodiff never differentiates
+through it (no tangents or residuals of the branch not taken).
 """
 from __future__ import annotations
 
@@ -52,10 +59,22 @@ def _horner(coeffs: tuple[float, ...], z: Any) -> Any:
 
 @jax.custom_jvp
 def sincos(x: Any) -> tuple[Any, Any]:
-    """``(sin x, cos x)`` for a real array ``x`` (float32 or float64)."""
+    """``(sin x, cos x)`` for a real array ``x`` (float32 or float64).
+
+    The polynomials of this module on CPU, ``jnp.sin`` and ``jnp.cos`` elsewhere.
+    """
     x = jnp.asarray(x)
     if not jnp.issubdtype(x.dtype, jnp.floating):
         x = x.astype(jnp.result_type(float))
+    return jax.lax.platform_dependent(x, cpu=_sincos_poly, default=_sincos_jnp)
+
+
+def _sincos_jnp(x: Any) -> tuple[Any, Any]:
+    return jnp.sin(x), jnp.cos(x)
+
+
+def _sincos_poly(x: Any) -> tuple[Any, Any]:
+    """The pair from one Cody-Waite reduction and two minimax polynomials (CPU)."""
     k = _F64 if x.dtype == jnp.float64 else _F32
     c1, c2, c3 = k["c"]
     j = jnp.round(x * (2.0 / np.pi))

@@ -92,3 +92,40 @@ def test_sincos_integer_and_python_inputs(value):
     s, c = sincos(value)
     np.testing.assert_allclose([s, c], [np.sin(float(value)), np.cos(float(value))],
                                rtol=1e-6, atol=1e-7)
+
+
+def _lowered(fn, x, platform):
+    return jax.jit(fn).trace(x).lower(lowering_platforms=(platform,)).as_text()
+
+
+@pytest.mark.parametrize("transform", ["value", "vmap_grad", "jacfwd_grad"])
+def test_polynomials_on_cpu_only(x64, transform):
+    """Lowered for the CPU the program holds the polynomials; for GPU or TPU, jnp.sin/cos."""
+    fn = {"value": lambda v: sum(sincos(v)),
+          "vmap_grad": jax.vmap(jax.grad(lambda v: sincos(v)[0] * sincos(v)[1])),
+          "jacfwd_grad": jax.vmap(jax.jacfwd(jax.grad(lambda v: sincos(v)[0])))}[transform]
+    x = jnp.linspace(-3.0, 3.0, 8, dtype=x64)
+    cpu = _lowered(fn, x, "cpu")
+    assert "stablehlo.sine" not in cpu and "stablehlo.cosine" not in cpu
+    assert "stablehlo.round_nearest_even" in cpu  # the argument reduction
+    for platform in ("cuda", "rocm", "tpu"):
+        other = _lowered(fn, x, platform)
+        # (what a derivative does not use is dropped, e.g. cos from d2 sin)
+        assert "stablehlo.sine" in other or "stablehlo.cosine" in other
+        assert "stablehlo.round_nearest_even" not in other
+
+
+def test_jnp_kernel_under_transformations(x64, monkeypatch):
+    """The kernel other platforms get, run here in place of the polynomials: the custom
+    JVP, vmap, grad and jacfwd give jnp's values and derivatives."""
+    import heli_jax.trig as trig
+    monkeypatch.setattr(trig, "_sincos_poly", trig._sincos_jnp)
+    x = jnp.linspace(-20.0, 20.0, 101, dtype=x64)
+    s, c = jax.jit(sincos)(x)
+    np.testing.assert_array_equal(np.asarray(s), np.asarray(jnp.sin(x)))
+    np.testing.assert_array_equal(np.asarray(c), np.asarray(jnp.cos(x)))
+    tol = dict(rtol=1e-6, atol=1e-6) if x64 == np.float32 else dict(rtol=1e-14, atol=1e-14)
+    ds = jax.vmap(jax.grad(lambda v: sincos(v)[0]))(x)
+    d2c = jax.vmap(jax.jacfwd(jax.grad(lambda v: sincos(v)[1])))(x)
+    np.testing.assert_allclose(ds, np.cos(np.asarray(x)), **tol)
+    np.testing.assert_allclose(d2c, -np.cos(np.asarray(x)), **tol)
