@@ -1,15 +1,19 @@
-"""``rpow(a, r)``: the power ``a**r`` of a positive array, as vectorisable arithmetic.
+"""``rpow(a, r)``: the power ``a**r`` of a positive array, vectorisable in float64 on CPU.
 
 The terminal law (eq. 8) needs ``|psi/T|^r`` four times per control evaluation,
 so 16 times per RK4 step. XLA on CPU evaluates float64 ``log`` and ``exp`` one
 element at a time: in ``experiments.benchmark``'s profile before this module,
-they were 40 % and 16 % of the float64 step's needed time. This module computes
-``exp(r log a)`` from fdlibm's polynomials in plain elementwise ``jax.numpy``,
-which XLA vectorises: 0.58 G powers/s against 0.18 G for
-``jnp.exp(r * jnp.log(a))`` (one thread, 512-bit vectors). float32 keeps XLA's
-own ``log``/``exp``, which are vectorised already.
+they were 40 % and 16 % of the float64 step's needed time. On CPU, in float64,
+this module computes ``exp(r log a)`` from fdlibm's polynomials in plain
+elementwise ``jax.numpy``, which XLA vectorises: 0.58 G powers/s against 0.18 G
+for ``jnp.exp(r * jnp.log(a))`` (one thread, 512-bit vectors), and the float64
+closed loop (batch-last ``rollout``, B = 1024) runs about 3x faster than with
+``jnp`` powers (see docs/performance.md). float32, and every platform other
+than the CPU, keep ``jnp.exp(r * jnp.log(a))``: XLA's own functions, vectorised
+there already. The platform is chosen by ``jax.lax.platform_dependent`` when
+the computation is lowered.
 
-Method (fdlibm ``e_log.c``, ``e_exp.c``; musl's bit split): ``a = 2^k m`` from
+Method on CPU in float64 (fdlibm ``e_log.c``, ``e_exp.c``; musl's bit split): ``a = 2^k m`` from
 the bits, with ``m`` in ``[sqrt(1/2), sqrt(2))``; ``log m = 2s + s R(s^2)`` with
 ``s = (m - 1) / (m + 1)`` and fdlibm's minimax ``R``; then ``y = r log a`` is
 reduced as ``y = n ln2 + t`` (ln2 in two parts), ``exp t`` comes from fdlibm's
@@ -24,7 +28,8 @@ Zero, negative and subnormal ``a`` are outside the domain: the terminal law
 floors ``a`` at 1e-12.
 
 In float64 the derivative is defined by hand (``d a^r = r a^r / a da``), so
-autodiff reuses the power instead of differentiating the polynomials.
+autodiff reuses the power instead of differentiating the polynomials; the rule
+sits outside the platform choice, so autodiff never differentiates through it.
 """
 from __future__ import annotations
 
@@ -103,17 +108,27 @@ def _pow2(i: Any) -> Any:
 def rpow(a: Any, r: float) -> Any:
     """``a**r`` for a positive array ``a`` and a Python float ``r``.
 
-    float64 uses the polynomials of this module; other dtypes use
-    ``exp(r log a)`` with XLA's own (vectorised) functions and autodiff.
+    float64 on CPU uses the polynomials of this module; other dtypes and
+    platforms use ``exp(r log a)`` with XLA's own functions.
     """
     a = jnp.asarray(a)
     if a.dtype != jnp.float64:
-        return jnp.exp(r * jnp.log(a))
+        return _rpow_jnp(a, r)
     return _rpow64(a, float(r))
+
+
+def _rpow_jnp(a: Any, r: float) -> Any:
+    return jnp.exp(r * jnp.log(a))
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def _rpow64(a: Any, r: float) -> Any:
+    return jax.lax.platform_dependent(a, cpu=lambda v: _rpow64_poly(v, r),
+                                      default=lambda v: _rpow_jnp(v, r))
+
+
+def _rpow64_poly(a: Any, r: float) -> Any:
+    """``a**r`` in float64 from fdlibm's log and exp polynomials (CPU)."""
     if r == 0.0:
         return jnp.ones_like(a)
     # a = inf or nan: inf**r is inf (r > 0) or 0 (r < 0); nan stays nan. For

@@ -87,3 +87,40 @@ def test_rpow_accepts_python_and_integer_inputs():
     with jax.enable_x64(True):
         np.testing.assert_allclose(rpow(jnp.asarray(8.0), 1 / 3), 2.0, rtol=1e-15)
     np.testing.assert_allclose(rpow(8.0, 1 / 3), 2.0, rtol=1e-6)
+
+
+@pytest.mark.parametrize("platform", ["cpu", "cuda", "tpu"])
+def test_float64_polynomials_on_cpu_only(platform):
+    """Lowered for the CPU, float64 rpow holds no log or exp; elsewhere it is XLA's log/exp.
+    float32 is XLA's log/exp on every platform. Also under vmap(grad)."""
+    def lowered(fn, x):
+        return jax.jit(fn).trace(x).lower(lowering_platforms=(platform,)).as_text()
+
+    f = lambda v: rpow(v, 15 / 17)  # noqa: E731
+    df = jax.vmap(jax.grad(lambda v: rpow(v, 15 / 17) * rpow(2.0 * v, 0.5)))
+    with jax.enable_x64(True):
+        x = jnp.linspace(0.1, 2.0, 8)
+        for fn in (f, df):
+            text = lowered(fn, x)
+            has_log_exp = "stablehlo.log" in text and "stablehlo.exponential" in text
+            assert has_log_exp == (platform != "cpu")
+            assert ("stablehlo.bitcast_convert" in text) == (platform == "cpu")
+    text = lowered(f, jnp.linspace(0.1, 2.0, 8, dtype=jnp.float32))
+    assert "stablehlo.log" in text and "stablehlo.exponential" in text
+
+
+def test_jnp_kernel_under_transformations(monkeypatch):
+    """The float64 kernel other platforms get, run here in place of the polynomials:
+    the hand-written JVP and vmap/grad/jacfwd give exp(r log a)'s values and derivatives."""
+    import heli_jax.power as power
+    monkeypatch.setattr(power, "_rpow64_poly", power._rpow_jnp)
+    r = 15 / 17
+    with jax.enable_x64(True):
+        a = jnp.geomspace(1e-6, 1e6, 101)
+        np.testing.assert_array_equal(jax.jit(lambda v: rpow(v, r))(a),
+                                      jnp.exp(r * jnp.log(a)))
+        d1 = jax.vmap(jax.grad(lambda v: rpow(v, r)))(a)
+        d2 = jax.vmap(jax.jacfwd(jax.grad(lambda v: rpow(v, r))))(a)
+    an = np.asarray(a)
+    np.testing.assert_allclose(d1, r * an ** (r - 1), rtol=1e-13)
+    np.testing.assert_allclose(d2, r * (r - 1) * an ** (r - 2), rtol=1e-13)
