@@ -43,16 +43,24 @@ class Disturbance:
     kind: str = dataclasses.field(default="zero", metadata=dict(static=True))
     hold: float = dataclasses.field(default=0.05, metadata=dict(static=True))  # [s]
 
-    def validate(self) -> "Disturbance":
+    def validate(self, batch: tuple[int, ...] | None = None) -> "Disturbance":
         """Raise ``ValueError`` if a field is invalid (a Disturbance built by hand).
 
         Traced fields are checked for what tracing knows: type and shape.
+
+        Args:
+          batch: the key batch shapes allowed: ``None`` any; ``()`` one key (one
+            trajectory); ``(B,)`` one key or one per sample.
         """
         if not (isinstance(self.kind, str) and self.kind in KINDS):
             raise ValueError(f"disturbance kind must be one of {KINDS}, got {show(self.kind)}")
         _require("disturbance bound", self.bound, shape=(2,), nonneg=True)
         if self.kind in ("hold", "smooth"):
-            _key(self.key)
+            keys = key_shape(_key(self.key))
+            if batch is not None and keys not in ((), batch):
+                want = (f"one key or one per sample {batch}" if batch else
+                        "one key in simulate (one per sample goes to simulate_batch)")
+                raise ValueError(f"disturbance key must be {want}, got shape {np.shape(self.key)}")
             _hold(self.hold)
         if self.kind == "array":
             _values(self.values)

@@ -170,11 +170,15 @@ class PlantParams(NamedTuple):
         p.validate()
         return p
 
-    def validate(self) -> "PlantParams":
+    def validate(self, batch: tuple[int, ...] | None = None) -> "PlantParams":
         """Raise ``ValueError`` naming the field if a concrete value is invalid.
 
         Every field must be a real number or a non-empty real array (a batch), and
         the arrays must broadcast together.
+
+        Args:
+          batch: the shapes allowed: ``None`` any; ``()`` scalars only (one
+            trajectory); ``(B,)`` scalars or shape (B,) (:func:`heli_jax.simulate_batch`).
         """
         for name in self._fields:
             if isinstance(getattr(self, name), (list, tuple)):
@@ -194,6 +198,11 @@ class PlantParams(NamedTuple):
             batched = {n: s_ for n, s_ in shapes.items() if s_ != ()}
             raise ValueError(f"PlantParams fields must broadcast to one batch shape, got "
                              f"shapes {batched}") from None
+        for name, s_ in shapes.items():
+            if batch is not None and s_ not in ((), batch):
+                want = (f"a scalar or have shape {batch}" if batch else
+                        "a scalar (one trajectory: a batch goes to simulate_batch or jax.vmap)")
+                raise ValueError(f"PlantParams.{name} must be {want}, got shape {s_}")
         ks = [concrete(getattr(self, n)) for n in ("K_pp", "K_py", "K_yp", "K_yy")]
         if all(k is not None for k in ks):
             det = ks[0] * ks[3] - ks[1] * ks[2]

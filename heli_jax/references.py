@@ -22,7 +22,7 @@ import numpy as np
 from .params import concrete, is_real_dtype, numeric, show
 
 __all__ = ["Setpoint", "Sinusoid", "FunctionReference", "setpoint", "sinusoid",
-           "from_function"]
+           "from_function", "check"]
 
 
 def _vec2(name: str, value: Any) -> jnp.ndarray:
@@ -132,6 +132,23 @@ def from_function(fn: Callable[[Any], Any]) -> FunctionReference:
     traced_shapes("reference function (differentiated twice by jax.jvp)",
                   FunctionReference(fn), t)
     return FunctionReference(fn)
+
+
+def check(reference: Any) -> None:
+    """Raise ``ValueError`` unless ``reference(t)`` traces to ``(r, r_dot, r_ddot)``, each (2,).
+
+    Any callable passes that returns three real arrays of shape (2,) for a
+    scalar time; only shapes are traced (``jax.eval_shape``), nothing is run.
+    """
+    if not callable(reference):
+        raise ValueError(f"reference must be callable t -> (r, r_dot, r_ddot), "
+                         f"got {type(reference).__name__}")
+    out = traced_shapes("reference", reference, jax.ShapeDtypeStruct((), jnp.result_type(float)))
+    if not (isinstance(out, (tuple, list)) and len(out) == 3
+            and all(isinstance(o, jax.ShapeDtypeStruct) and o.shape == (2,)
+                    and is_real_dtype(o.dtype) for o in out)):
+        raise ValueError(f"reference must return (r, r_dot, r_ddot), each a real array of "
+                         f"shape (2,), got {describe(out)}")
 
 
 def traced_shapes(name: str, fn: Callable, *args: Any) -> Any:

@@ -35,9 +35,9 @@ from . import adjoint, integrators, trig
 from .controller import control
 from .disturbances import BatchedDisturbance, Disturbance, key_shape, zero
 from .observer import integration_stable, observer_rhs
-from .params import Gains, PlantParams, SimConfig, concrete, is_real_dtype, numeric
+from .params import Gains, PlantParams, SimConfig, concrete, is_real_dtype, numeric, show
 from .plant import plant_vf
-from .references import describe, traced_shapes
+from .references import check as check_reference, describe, traced_shapes
 
 __all__ = ["simulate", "simulate_batch", "rollout", "Trajectory", "Metrics", "Carry"]
 
@@ -265,29 +265,12 @@ def _check_state(name: str, value: Any, shape: tuple = (4,)) -> None:
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {_short(arr)}")
+        raise ValueError(f"{name} must be finite, got {show(arr)}")
     dtype = jnp.result_type(float)
     with np.errstate(over="ignore"):
         if not np.all(np.isfinite(arr.astype(dtype))):
             raise ValueError(f"{name} must be finite in {np.dtype(dtype).name}, "
-                             f"got {_short(arr)}")
-
-
-def _short(arr: np.ndarray) -> str:
-    return str(arr.tolist()) if arr.size <= 8 else f"an array with shape {arr.shape}"
-
-
-def _check_reference(reference: Any) -> None:
-    """``reference(t)`` must trace to ``(r, r_dot, r_ddot)``, each a real (2,) array."""
-    if not callable(reference):
-        raise ValueError(f"reference must be callable t -> (r, r_dot, r_ddot), "
-                         f"got {type(reference).__name__}")
-    out = traced_shapes("reference", reference, jax.ShapeDtypeStruct((), jnp.result_type(float)))
-    if not (isinstance(out, (tuple, list)) and len(out) == 3
-            and all(isinstance(o, jax.ShapeDtypeStruct) and o.shape == (2,)
-                    and is_real_dtype(o.dtype) for o in out)):
-        raise ValueError(f"reference must return (r, r_dot, r_ddot), each a real array of "
-                         f"shape (2,), got {describe(out)}")
+                             f"got {show(arr)}")
 
 
 def _check_law(law: Any, gains: Any, model: Any, config: SimConfig, dtype: Any,
@@ -354,8 +337,11 @@ def _as_pytree(fn: Any) -> Any:
     return fn
 
 
-def _validated(gains, reference, disturbance, params, config, model_params):
-    """The inputs that :func:`simulate` and :func:`simulate_batch` share, validated."""
+def _validated(gains, reference, disturbance, params, config, model_params, batch):
+    """The inputs that :func:`simulate` and :func:`simulate_batch` share, validated.
+
+    ``batch`` is ``()`` for one trajectory, ``(B,)`` for a batch of B.
+    """
     config = SimConfig() if config is None else config
     if not isinstance(config, SimConfig):
         raise ValueError(f"config must be a SimConfig, got {type(config).__name__}")
@@ -367,18 +353,18 @@ def _validated(gains, reference, disturbance, params, config, model_params):
     disturbance = zero() if disturbance is None else disturbance
     if not isinstance(disturbance, Disturbance):
         raise ValueError(f"disturbance must be a Disturbance, got {type(disturbance).__name__}")
-    params.validate()
+    params.validate(batch)
     if model_params is not None:
         if not isinstance(model_params, PlantParams):
             raise ValueError(f"model_params must be a PlantParams, "
                              f"got {type(model_params).__name__}")
         try:
-            model_params.validate()
+            model_params.validate(batch)
         except ValueError as err:
             raise ValueError(f"model_params: {err}") from None
-    _check_reference(reference)
+    check_reference(reference)
     reference = _as_pytree(reference)
-    disturbance.validate()
+    disturbance.validate(batch)
     if disturbance.kind == "array" and disturbance.values.shape[0] != config.n_steps:
         raise ValueError(f"disturbance array must have n_steps={config.n_steps} rows, "
                          f"got {disturbance.values.shape[0]}")
@@ -421,18 +407,9 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
       ValueError: on invalid concrete inputs, naming the offending field.
     """
     reference, disturbance, params, config = _validated(gains, reference, disturbance, params,
-                                                        config, model_params)
+                                                        config, model_params, batch=())
     gains.validate()
     _check_stable(gains, config)
-    for name, p in (("params", params), ("model_params", model_params)):
-        for field, v in zip(PlantParams._fields, () if p is None else p):
-            if jnp.shape(v) != ():
-                raise ValueError(f"{name}: PlantParams.{field} must be a scalar in simulate "
-                                 f"(a batch goes to simulate_batch or jax.vmap), "
-                                 f"got shape {jnp.shape(v)}")
-    if disturbance.key is not None and key_shape(disturbance.key) != ():
-        raise ValueError(f"disturbance key must be one key in simulate (one per sample goes "
-                         f"to simulate_batch), got shape {jnp.shape(disturbance.key)}")
     _check_state("x0", x0)
     x0 = jnp.asarray(x0, jnp.result_type(float))
     x_hat0 = jnp.zeros_like(x0) if x_hat0 is None else x_hat0
@@ -480,12 +457,12 @@ def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
       A :class:`Trajectory` with leading batch axis: ``t`` (B, n), ``x`` (B, n, 4),
       ``V`` (B, n, 2)..., ``metrics`` fields (B,), ``diverged_at`` (B,).
     """
-    reference, disturbance, params, config = _validated(gains, reference, disturbance, params,
-                                                        config, model_params)
     shape = x0.shape if isinstance(x0, jax.core.Tracer) else numeric("x0", x0).shape
     if len(shape) != 2 or shape[1] != 4 or shape[0] < 1:
         raise ValueError(f"x0 must have shape (B, 4) with B >= 1, got {shape}")
     n = shape[0]
+    reference, disturbance, params, config = _validated(gains, reference, disturbance, params,
+                                                        config, model_params, batch=(n,))
     _check_state("x0", x0, shape)
     x0 = jnp.asarray(x0, jnp.result_type(float)) if concrete(x0) is not None else x0
     if x_hat0 is None:
@@ -497,18 +474,8 @@ def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
     _check_stable(gains, config)
     g = Gains(*(jnp.asarray(v) for v in gains))
     g = Gains(*(v.T if jnp.ndim(v) == 2 else v[:, None] for v in g))  # (k, B) or (k, 1)
-    for arg, p in (("params", params), ("model_params", model_params)):
-        for name, v in zip(PlantParams._fields, () if p is None else p):
-            if jnp.ndim(v) not in (0,) and jnp.shape(v) != (n,):
-                prefix = "" if arg == "params" else f"{arg}: "
-                raise ValueError(f"{prefix}PlantParams.{name} must be a scalar or have shape "
-                                 f"({n},), got {jnp.shape(v)}")
-    keys = None if disturbance.key is None else key_shape(disturbance.key)
-    if keys == (n,):
+    if disturbance.key is not None and key_shape(disturbance.key) == (n,):
         disturbance = BatchedDisturbance(disturbance)
-    elif keys is not None and keys != ():
-        raise ValueError(f"disturbance key must be one key or one per sample ({n},), "
-                         f"got shape {jnp.shape(disturbance.key)}")
     law = as_law(controller)
     _check_law(law, g, params if model_params is None else model_params, config,
                jnp.result_type(x0, x_hat0, float), batch=(n,))

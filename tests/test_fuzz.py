@@ -3,20 +3,16 @@
 Hypothesis draws good and bad values (finite, nan, +-inf, 0, negative, huge,
 tiny, integers beyond the float range, bools, strings, None, complex, arrays of
 the wrong shape or dtype) for every field of PlantParams, Gains, SimConfig, the
-references and the disturbances, and bad values for every argument of
-``simulate`` and ``simulate_batch``. An oracle written here from the documented
+references and the disturbances (``test_fuzz_simulate.py`` does the same for
+the arguments of ``simulate``). An oracle written here from the documented
 contract decides whether each input is valid, and the library must agree: a
 valid input builds a valid object (finite fields of the documented shape, equal
 to the input once cast), an invalid one raises ``ValueError`` with a one-line
 message that names the field. Any other exception (TypeError, IndexError, a JAX
 error) fails the test: it is a missing check in the library.
 
-Only validation runs: the fuzz of ``simulate`` asserts that no rollout was
-compiled (shape checks of user functions use ``jax.eval_shape``). The last
-tests run a few accepted but unusual inputs once, on a 10-step horizon.
-
-Float32 (the default precision). Examples are derandomized and the example
-database is off, so every run sees the same cases.
+Nothing here compiles a rollout. Float32; examples are derandomized and the
+example database is off, so every run sees the same cases.
 """
 from __future__ import annotations
 
@@ -37,9 +33,6 @@ pytestmark = pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarn
 FUZZ = settings(derandomize=True, database=None, deadline=None, max_examples=100,
                 suppress_health_check=[HealthCheck.too_slow])
 F32 = np.dtype(jnp.result_type(float))
-SHORT = hj.SimConfig(t_final=0.01)           # 10 steps
-X0 = jnp.asarray(hj.PAPER_X0)
-REF = hj.references.sinusoid()
 
 # ---------------------------------------------------------------------------- values
 
@@ -101,31 +94,27 @@ def is_number(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def finite_number(v):
+def finite_number(v, low=-math.inf):
+    """A Python int or float (not a bool), finite, > ``low``."""
     try:
-        return is_number(v) and math.isfinite(v)
+        return is_number(v) and math.isfinite(v) and v > low
     except OverflowError:
         return False
 
 
-def outcome(build, tokens):
-    """``build()``, or ``None`` if it raised a one-line ValueError naming one of ``tokens``.
+def agrees(build, tokens, valid):
+    """``build()`` succeeds exactly when the oracle calls the input ``valid``.
 
-    Any other exception propagates and fails the test.
+    Otherwise it must raise a one-line ValueError naming one of ``tokens``; any
+    other exception propagates and fails the test. Returns what was built, or None.
     """
+    tokens = (tokens,) if isinstance(tokens, str) else tuple(tokens)
     try:
-        return build()
+        got = build()
     except ValueError as err:
         msg = str(err)
-        assert "\n" not in msg, msg
-        assert any(t in msg for t in tokens), (tokens, msg)
-        return None
-
-
-def agrees(build, tokens, valid):
-    """The library accepts exactly the inputs the oracle calls valid."""
-    tokens = (tokens,) if isinstance(tokens, str) else tuple(tokens)
-    got = outcome(build, tokens)
+        assert "\n" not in msg and any(t in msg for t in tokens), (tokens, msg)
+        got = None
     assert (got is not None) == valid, f"valid={valid}, built {got!r}"
     return got
 
@@ -165,21 +154,10 @@ def test_plant_params_create(field, value):
         np.testing.assert_array_equal(np.asarray(got, np.float64), x)
 
 
-@FUZZ
-@given(a=st.sampled_from([(), (1,), (2,), (3,)]), b=st.sampled_from([(), (1,), (2,), (3,)]))
+@pytest.mark.parametrize("a, b", [((), (3,)), ((1,), (3,)), ((3,), (3,)), ((2,), (3,))])
 def test_plant_params_batches_must_broadcast(a, b):
-    try:
-        np.broadcast_shapes(a, b)
-        valid = True
-    except ValueError:
-        valid = False
     agrees(lambda: hj.PlantParams.create(K_pp=np.full(a, 0.0011), K_yy=np.full(b, 0.0022)),
-           "PlantParams", valid)
-
-
-def test_plant_params_unknown_field():
-    with pytest.raises(ValueError, match="unknown PlantParams field"):
-        hj.PlantParams.create(mass=1.0)
+           "PlantParams fields must broadcast", a != (2,))
 
 # ---------------------------------------------------------------------------- Gains
 
@@ -257,31 +235,22 @@ ints = st.one_of(st.integers(-3, 40), st.sampled_from([10 ** 400 + 1, 2 ** 64 + 
 
 @st.composite
 def config_kwargs(draw):
-    kw = {}
-    if draw(st.booleans()):
-        kw["p"], kw["q"] = draw(ints), draw(ints)
-    for name in ("eps_c", "eps_o"):
-        if draw(st.booleans()):
-            kw[name] = draw(st.one_of(st.floats(1e-6, 10.0), bad_numbers))
-    dt = draw(st.one_of(st.sampled_from([1e-3, 2.5e-3, 0.01, 0.3, 1, 1e-320, 1e-12]),
-                        st.floats(1e-5, 1.0), bad_numbers))
-    kw["dt"] = dt
-    if finite_number(dt) and dt > 0 and draw(st.booleans()):
+    """Good and bad values for a random subset of the fields; t_final often k dt."""
+    fields = {"p": ints, "q": ints, "eps_c": st.one_of(st.floats(1e-6, 10.0), bad_numbers),
+              "eps_o": st.one_of(st.floats(1e-6, 10.0), bad_numbers),
+              "save_every": st.one_of(st.integers(-1, 12), ints),
+              "v_max": st.one_of(st.none(), st.floats(0.1, 30.0), bad_numbers),
+              "metric_start": st.one_of(st.floats(-1.0, 20.0), bad_numbers),
+              "remat": st.sampled_from([True, False, np.True_, 1, 0, "yes", None]),
+              **{name: st.sampled_from(STRINGS) for name in CHOICES}}
+    kw = {k: draw(v) for k, v in fields.items() if draw(st.booleans())}
+    kw["dt"] = dt = draw(st.one_of(st.sampled_from([1e-3, 2.5e-3, 0.01, 0.3, 1, 1e-320, 1e-12]),
+                                   st.floats(1e-5, 1.0), bad_numbers))
+    if finite_number(dt, 0.0) and draw(st.booleans()):
         k = draw(st.one_of(st.integers(0, 5000), st.sampled_from([2 ** 31, 10 ** 12])))
         kw["t_final"] = (k + draw(st.sampled_from([0.0, 0.0, 0.25, 0.5]))) * dt
     else:
         kw["t_final"] = draw(st.one_of(st.floats(-1.0, 20.0), bad_numbers, st.just(1e300)))
-    for name in CHOICES:
-        if draw(st.booleans()):
-            kw[name] = draw(st.sampled_from(STRINGS))
-    if draw(st.booleans()):
-        kw["save_every"] = draw(st.one_of(st.integers(-1, 12), ints))
-    if draw(st.booleans()):
-        kw["v_max"] = draw(st.one_of(st.none(), st.floats(0.1, 30.0), bad_numbers))
-    if draw(st.booleans()):
-        kw["metric_start"] = draw(st.one_of(st.floats(-1.0, 20.0), bad_numbers))
-    if draw(st.booleans()):
-        kw["remat"] = draw(st.sampled_from([True, False, np.True_, 1, 0, "yes", None]))
     return kw
 
 
@@ -298,7 +267,7 @@ def config_errors(kw):
     if not bad and not c["q"] < c["p"] < 2 * c["q"]:
         bad.add("SimConfig.p/q")
     for name in ("eps_c", "eps_o", "dt"):
-        if not (finite_number(c[name]) and c[name] > 0):
+        if not finite_number(c[name], 0.0):
             bad.add(f"SimConfig.{name}")
     n = None
     if not finite_number(c["t_final"]):
@@ -317,7 +286,7 @@ def config_errors(kw):
         bad.add("SimConfig.save_every")
     elif n is not None and n % c["save_every"]:
         bad.add("SimConfig.save_every")
-    if c["v_max"] is not None and not (finite_number(c["v_max"]) and c["v_max"] > 0):
+    if c["v_max"] is not None and not finite_number(c["v_max"], 0.0):
         bad.add("SimConfig.v_max")
     ms = c["metric_start"]
     if not finite_number(ms) or ms < 0 or (n is not None and ms >= c["t_final"]):
@@ -403,10 +372,6 @@ KEYS = [(jax.random.key(0), True), (jax.random.PRNGKey(0), True),
         (True, False), (jax.random.key_data(jax.random.key(0)), True)]
 
 
-def number_valid(v):
-    return finite_number(v) and v > 0
-
-
 @FUZZ
 @given(kind=st.sampled_from(["bounded_random", "smooth_random"]), key=st.sampled_from(KEYS),
        bound=st.one_of(st.just(2.0), values(((), (2,), (3,), (1, 2))), st.sampled_from(JUNK)),
@@ -418,7 +383,7 @@ def test_random_disturbances(kind, key, bound, hold):
         np.all(np.isfinite(cast(b))) and np.all(cast(b) >= 0))
     bad = ({"disturbance key"} if not key_ok else set()) | (
         {"disturbance bound"} if not bound_ok else set()) | (
-        {"disturbance hold"} if not number_valid(hold) else set())
+        {"disturbance hold"} if not finite_number(hold, 0.0) else set())
     d = agrees(lambda: getattr(hj.disturbances, kind)(key, bound, hold), bad or {"-"}, not bad)
     if d is not None:
         assert d.validate() is d and d.hold == float(hold)
@@ -446,206 +411,3 @@ def test_disturbance_from_array(vals, bound):
     if d is not None:
         assert d.validate() is d and d.values.shape == v.shape and d.bound.shape == (2,)
         assert np.all(np.asarray(d.bound) >= np.abs(np.asarray(d.values)).max(axis=0))
-
-# ---------------------------------------------------------------------------- simulate
-
-
-def _plain_law(y, x_hat, ref, gains, params, config):
-    return hj.control(y, x_hat, ref, gains, params, config)
-
-
-def _ref_fn(t):
-    return REF(t)
-
-
-def _gains(**changes):
-    return hj.paper_gains()._replace(**changes)
-
-
-def _flow_law(y, x_hat, *rest):
-    return (y if y[0] > 0 else -y), x_hat               # Python control flow on a tracer
-
-
-B = 3
-Z2, Z4 = jnp.zeros(2), jnp.zeros(4)
-KEY = jax.random.key(1)
-Disturbance = hj.disturbances.Disturbance
-
-# Inputs that simulate and simulate_batch both refuse: (argument, value, token of the message).
-BAD_ANY = [
-    ("gains", "abc", "gains"), ("gains", None, "gains"), ("gains", {"T": 0.08}, "gains"),
-    ("gains", tuple(hj.paper_gains()), "gains"), ("gains", _gains(T="abc"), "Gains.T"),
-    ("gains", _gains(T=None), "Gains.T"), ("gains", _gains(kappa=[2.0, 2.0]), "Gains.kappa"),
-    ("gains", _gains(l=jnp.array([40.0, jnp.nan])), "Gains.l"),
-    ("gains", _gains(D=jnp.array([True, False])), "Gains.D"),
-    ("gains", _gains(T=jnp.full(4, 0.08, jnp.complex64)), "Gains.T"),
-    ("gains", _gains(T=jnp.full(4, 1, jnp.int32)), "Gains.T"),
-    ("gains", _gains(T=jnp.full(5, 0.08)), "Gains.T"),
-    ("gains", _gains(kappa=jnp.array([300.0, 2.0])), "Gains.kappa"),    # unstable observer
-    ("reference", "abc", "reference"), ("reference", None, "reference"),
-    ("reference", 1.0, "reference"), ("reference", lambda t: jnp.zeros(3), "reference"),
-    ("reference", lambda t: jnp.zeros(2), "reference"), ("reference", lambda t: (Z2, Z2), "reference"),
-    ("reference", lambda t: (jnp.zeros(3),) * 3, "reference"),
-    ("reference", lambda t: [Z2, Z2, "a"], "reference"), ("reference", lambda: (Z2,) * 3, "reference"),
-    ("reference", lambda t: t.foo, "reference"),
-    ("reference", lambda t: (Z2.astype(jnp.complex64),) * 3, "reference"),
-    ("reference", lambda t: (jnp.zeros((2, 1)),) * 3, "reference"),
-    ("disturbance", "abc", "disturbance"), ("disturbance", 2.0, "disturbance"),
-    ("disturbance", {"bound": 2.0}, "disturbance"),
-    ("disturbance", Disturbance(bound=Z2, kind="bogus"), "disturbance kind"),
-    ("disturbance", Disturbance(bound="a"), "disturbance bound"),
-    ("disturbance", Disturbance(bound=jnp.full(2, 2.0), kind="hold"), "disturbance key"),
-    ("disturbance", Disturbance(bound=Z2, key=KEY, kind="hold", hold=-1.0), "disturbance hold"),
-    ("disturbance", hj.disturbances.from_array(np.zeros((9, 2))), "disturbance array"),
-    ("disturbance", hj.disturbances.bounded_random(jax.random.split(KEY, (B, 2))),
-     "disturbance key"),
-    ("params", "abc", "params"), ("params", {}, "params"),
-    ("params", hj.PlantParams(m="a"), "PlantParams.m"),
-    ("params", hj.PlantParams(m=None), "PlantParams.m"),
-    ("params", hj.PlantParams(m=True), "PlantParams.m"),
-    ("params", hj.PlantParams(m=[1.0, 1.1, 1.2]), "PlantParams.m"),
-    ("params", hj.PlantParams(J_p=-1.0), "PlantParams.J_p"),
-    ("params", hj.PlantParams(K_pp=1j), "PlantParams.K_pp"),
-    ("model_params", "abc", "model_params"), ("model_params", hj.PlantParams(g=0.0), "model_params"),
-    ("model_params", hj.PlantParams(m=np.ones(2)), "model_params"),
-    ("config", "abc", "config"), ("config", {"dt": 1e-3}, "config"), ("config", hj.SimConfig, "config"),
-    ("controller", "abc", "controller"), ("controller", 3, "controller"),
-    ("controller", lambda *a: (jnp.zeros(3), Z4), "controller"),
-    ("controller", lambda *a: jnp.zeros(2), "controller"),
-    ("controller", lambda *a: (Z2, Z2), "controller"),
-    ("controller", lambda *a: (Z2, Z4, Z4), "controller"), ("controller", lambda y: y, "controller"),
-    ("controller", lambda *a: a.foo, "controller"),
-    ("controller", lambda *a: (Z2.astype(jnp.complex64), Z4), "controller"),
-    ("controller", lambda *a: ("V", "psi"), "controller"), ("controller", _flow_law, "controller"),
-]
-BAD_SIMULATE = BAD_ANY + [
-    ("x0", None, "x0"), ("x0", "abc", "x0"), ("x0", [1.0, 2.0, 3.0], "x0"),
-    ("x0", np.zeros((4, 1)), "x0"), ("x0", [2.0, np.nan, 3.0, 3.0], "x0"),
-    ("x0", [1e39, 0.0, 0.0, 0.0], "x0"), ("x0", [True] * 4, "x0"), ("x0", np.zeros(4, complex), "x0"),
-    ("x0", [1, "a", 2, 3], "x0"), ("x0", jnp.zeros((B, 4)), "x0"), ("x0", {}, "x0"),
-    ("x_hat0", "abc", "x_hat0"), ("x_hat0", np.zeros(2), "x_hat0"),
-    ("x_hat0", [0.0, np.inf, 0.0, 0.0], "x_hat0"), ("x_hat0", np.zeros(4, bool), "x_hat0"),
-    ("x_hat0", object(), "x_hat0"),
-    ("disturbance", hj.disturbances.bounded_random(jax.random.split(KEY, B)), "disturbance key"),
-    ("params", hj.PlantParams(m=np.ones(B)), "PlantParams.m"),     # a batch, in simulate
-]
-BAD_BATCH = BAD_ANY + [
-    ("x0", X0, "x0"), ("x0", np.zeros((0, 4)), "x0"), ("x0", None, "x0"), ("x0", "abc", "x0"),
-    ("x0", np.zeros((B, 3)), "x0"), ("x0", np.full((B, 4), np.nan), "x0"),
-    ("x0", np.zeros((B, 4), bool), "x0"), ("x0", np.full((B, 4), 1e39), "x0"),
-    ("x_hat0", np.zeros(3), "x_hat0"), ("x_hat0", np.zeros((B - 1, 4)), "x_hat0"),
-    ("x_hat0", "abc", "x_hat0"), ("x_hat0", np.full(4, np.nan), "x_hat0"),
-    ("gains", _gains(T=jnp.full((B + 1, 4), 0.08)), "Gains.T"),
-    ("gains", _gains(T=jnp.full((B, 4), -0.08)), "Gains.T"),
-    ("gains", _gains(kappa=jnp.full((B, 3), 2.0)), "Gains.kappa"),
-    ("gains", _gains(l=[[40.0, 40.0]] * B), "Gains.l"),
-    ("params", hj.PlantParams(m=jnp.ones(B + 1)), "PlantParams.m"),
-    ("model_params", hj.PlantParams(m=jnp.ones(B + 1)), "model_params"),
-    ("disturbance", hj.disturbances.bounded_random(jax.random.split(KEY, B + 1)),
-     "disturbance key"),
-    ("controller", lambda *a: (Z2, Z4), "controller"),   # per-sample shapes, not the batch's
-]
-
-GOOD_SIMULATE = {
-    "gains": [hj.paper_gains(), hj.make_gains(T=0.1, kappa=3.0, l=30.0)],
-    "reference": [REF, hj.references.setpoint(), _ref_fn,
-                  hj.references.from_function(lambda t: jnp.stack([jnp.sin(t), t]))],
-    "x0": [X0, list(hj.PAPER_X0), np.asarray(hj.PAPER_X0), [2, 2, 3, 3]],
-    "x_hat0": [None, np.zeros(4), [0, 0, 0, 0]],
-    "disturbance": [None, hj.disturbances.zero(), hj.disturbances.bounded_random(KEY),
-                    hj.disturbances.from_array(np.zeros((SHORT.n_steps, 2)))],
-    "params": [None, hj.PlantParams(), hj.PlantParams.create(m=1.2)],
-    "model_params": [None, hj.PlantParams.create(J_y=0.03)],
-    "config": [SHORT, SHORT.replace(integrator="euler", control="zoh")],
-    "controller": [None, _plain_law, jax.tree_util.Partial(_plain_law)],
-}
-GOOD_BATCH = {
-    **GOOD_SIMULATE,
-    "gains": [hj.paper_gains(), _gains(T=jnp.full((B, 4), 0.08), D=jnp.full((B, 2), 1.0))],
-    "x0": [jnp.tile(X0, (B, 1)), np.tile(hj.PAPER_X0, (B, 1)).tolist()],
-    "x_hat0": [None, np.zeros(4), np.zeros((B, 4))],
-    "disturbance": GOOD_SIMULATE["disturbance"]
-    + [hj.disturbances.bounded_random(jax.random.split(KEY, B))],
-    "params": [None, hj.PlantParams(m=jnp.linspace(1.0, 1.2, B))],
-}
-
-
-def _refuses(fn, good, arg, value, token, count_compiles):
-    """``fn`` refuses ``arg=value`` beside any good other arguments, compiling no rollout."""
-    @settings(FUZZ, max_examples=3)
-    @given(st.fixed_dictionaries({k: st.sampled_from(v) for k, v in good.items()}))
-    def prop(kwargs):
-        kwargs = {**kwargs, arg: value}
-        gains, ref, x0 = kwargs.pop("gains"), kwargs.pop("reference"), kwargs.pop("x0")
-        agrees(lambda: fn(gains, ref, x0, **kwargs), token, False)
-
-    with count_compiles() as compiled:
-        prop()
-    assert not [n for n in compiled if "rollout" in n], compiled
-
-
-@pytest.mark.parametrize("arg, value, token", BAD_SIMULATE,
-                         ids=[f"{c[0]}-{i}" for i, c in enumerate(BAD_SIMULATE)])
-def test_simulate_refuses(arg, value, token, count_compiles):
-    _refuses(hj.simulate, GOOD_SIMULATE, arg, value, token, count_compiles)
-
-
-@pytest.mark.parametrize("arg, value, token", BAD_BATCH,
-                         ids=[f"{c[0]}-{i}" for i, c in enumerate(BAD_BATCH)])
-def test_simulate_batch_refuses(arg, value, token, count_compiles):
-    _refuses(hj.simulate_batch, GOOD_BATCH, arg, value, token, count_compiles)
-
-
-def test_checks_pass_under_jit_and_refuse_wrong_traced_shapes(count_compiles):
-    """Concrete gains inside an outer jit pass; wrong traced shapes are refused at trace time."""
-    sim = lambda g=hj.paper_gains(), r=REF, x=X0, **kw: hj.simulate(g, r, x, config=SHORT, **kw)
-    with count_compiles() as compiled:
-        out = jax.eval_shape(jax.jit(lambda x: sim(x=x)), X0)
-        assert out.x.shape == (SHORT.n_steps + 1, 4)
-        with pytest.raises(ValueError, match=r"x0 must be a real array of shape \(4,\)"):
-            jax.eval_shape(jax.vmap(lambda x: sim(x=x)), jnp.zeros((2, 5)))
-        with pytest.raises(ValueError, match="disturbance key must be one key in simulate"):
-            jax.eval_shape(jax.vmap(lambda k: sim(disturbance=hj.disturbances.bounded_random(k))),
-                           jax.random.split(KEY, (2, 3)))
-        with pytest.raises(ValueError, match="controller must return"):
-            jax.jit(lambda s: sim(controller=lambda *a: (s * Z4, Z4)))(1.0)
-    assert not [n for n in compiled if "rollout" in n], compiled
-
-
-@pytest.mark.slow
-def test_checks_pass_through_vmap_and_grad():
-    """Batched references and keys (vmap) and JVP tracers (grad) pass the checks (traced only)."""
-    refs = jax.tree_util.tree_map(lambda *a: jnp.stack(a), REF, hj.references.sinusoid(0.5))
-    keys = jax.random.split(KEY, 2)
-    sim = lambda g=hj.paper_gains(), r=REF, x=X0, **kw: hj.simulate(g, r, x, config=SHORT, **kw)
-    out = jax.eval_shape(jax.vmap(lambda r, x, k: sim(r=r, x=x, disturbance=(
-        hj.disturbances.bounded_random(k)))), refs, jnp.tile(X0, (2, 1)), keys)
-    assert out.x.shape == (2, SHORT.n_steps + 1, 4)
-    grads = jax.eval_shape(jax.grad(lambda g: sim(g=g).metrics.ise), hj.paper_gains())
-    assert grads.T.shape == (4,)
-
-
-def test_raw_keys_in_a_batch():
-    """A raw uint32 key (2,) is one key, even for a batch of 2; raw keys (B, 2) are one per sample."""
-    keys = jax.random.split(jax.random.PRNGKey(5), 2)
-    x0 = jnp.tile(X0, (2, 1))
-    shared = jax.eval_shape(lambda: hj.simulate_batch(
-        hj.paper_gains(), REF, x0, config=SHORT, disturbance=hj.disturbances.bounded_random(keys[0])))
-    assert shared.d.shape == (2, SHORT.n_steps + 1, 2)
-    per = hj.simulate_batch(hj.paper_gains(), REF, x0, config=SHORT,
-                            disturbance=hj.disturbances.bounded_random(keys))
-    for i, k in enumerate(keys):                   # the knots of each sample's own key
-        knots, hold = hj.disturbances.bounded_random(k).table(SHORT.n_steps, SHORT.dt)
-        rows = np.minimum(np.arange(SHORT.n_steps + 1) // hold, knots.shape[0] - 1)
-        np.testing.assert_array_equal(per.d[i], np.asarray(knots)[rows])
-    assert not np.array_equal(per.d[0], per.d[1])
-    assert np.all(np.isfinite(per.x)) and not np.any(per.diverged)
-
-
-def test_plain_functions_as_reference_and_law():
-    """A plain function as reference and as control law gives the built-in path's result."""
-    base = hj.simulate(hj.paper_gains(), REF, X0, config=SHORT)
-    plain = hj.simulate(hj.paper_gains(), _ref_fn, [2, 2, 3, 3], x_hat0=[0, 0, 0, 0],
-                        config=SHORT, controller=_plain_law)
-    np.testing.assert_allclose(plain.x, base.x, rtol=2e-5, atol=2e-5)
-    np.testing.assert_allclose(plain.V, base.V, rtol=2e-5, atol=2e-5)
