@@ -1,4 +1,4 @@
-"""``heli_jax.runtime``: what ``configure_cpu`` sets, and when it leaves things alone.
+"""``heli_jax.runtime``: what ``configure_cpu`` sets, on which platform, and when it leaves things alone.
 
 The subprocess cases run in a fresh interpreter, since the settings only matter
 before JAX starts its backends.
@@ -38,6 +38,35 @@ def test_has_avx512_reads_cpuinfo():
     assert runtime._has_avx512() == expected
 
 
+@pytest.mark.parametrize("platforms, accelerator, expected", [
+    ("cpu", True, True),          # asked for: the CPU, even with a GPU plugin installed
+    ("cuda", False, False),
+    ("cuda,cpu", False, False),   # the first listed is the default backend
+    (" cpu , cuda", True, True),
+    ("", False, True),            # nothing asked: the CPU unless an accelerator is installed
+    ("", True, False),
+])
+def test_cpu_is_platform(monkeypatch, platforms, accelerator, expected):
+    monkeypatch.setattr(runtime, "_accelerator_installed", lambda: accelerator)
+    env = {"JAX_PLATFORMS": platforms} if platforms else {}
+    assert runtime.cpu_is_platform(env) is expected
+
+
+def test_accelerator_installed_finds_plugins(monkeypatch):
+    """A running accelerator backend implies one found; a ``jax_plugins`` entry point is one."""
+    import jax
+    if any(d.platform != "cpu" for d in jax.devices()):
+        assert runtime._accelerator_installed()
+    monkeypatch.setattr(runtime.metadata, "entry_points",
+                        lambda group: ["cuda-plugin"] if group == "jax_plugins" else [])
+    assert runtime._accelerator_installed()
+
+
+def test_no_private_jax_module():
+    import inspect
+    assert "jax._src" not in inspect.getsource(runtime)
+
+
 SNIPPET = """
 import os, jax
 from heli_jax.runtime import configure_cpu
@@ -49,21 +78,27 @@ print(sorted(changes), os.environ.get("NPROC"), same)
 """
 
 
-@pytest.mark.parametrize("env_nproc, before", [
-    (None, ""),                                    # unset, backends not started: set
-    ("2", ""),                                     # the user's NPROC wins
-    (None, "jax.numpy.ones(1).block_until_ready()"),  # too late: no-op
+@pytest.mark.parametrize("env_nproc, platforms, before", [
+    (None, None, ""),                                    # unset, backends not started: set
+    ("2", None, ""),                                     # the user's NPROC wins
+    (None, None, "jax.numpy.ones(1).block_until_ready()"),  # too late: no-op
+    (None, "cpu", ""),                                   # the CPU asked for: set
+    (None, "cuda", ""),                                  # another platform: no-op
+    (None, None, "jax.config.update('jax_platforms', 'tpu')"),  # the same, through jax.config
 ])
-def test_configure_cpu(env_nproc, before):
-    env = {k: v for k, v in os.environ.items() if k not in ("NPROC", "XLA_FLAGS")}
+def test_configure_cpu(env_nproc, platforms, before):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("NPROC", "XLA_FLAGS", "JAX_PLATFORMS")}
     if env_nproc is not None:
         env["NPROC"] = env_nproc
+    if platforms is not None:
+        env["JAX_PLATFORMS"] = platforms
     out = subprocess.run([sys.executable, "-c", SNIPPET.format(before=before)], env=env,
                          capture_output=True, text=True, check=True, timeout=120)
     keys, nproc, consistent = out.stdout.strip().splitlines()[-1].rsplit(" ", 2)
     assert consistent == "True"
     vec = ["XLA_FLAGS"] if runtime._has_avx512() else []
-    if before:                                     # backends running: nothing changes
+    if before or platforms == "cuda":             # started, or not the CPU: nothing changes
         assert keys == "[]" and nproc == "None"
     elif env_nproc is None:
         assert ast.literal_eval(keys) == sorted(["NPROC"] + vec) and nproc == "1"
