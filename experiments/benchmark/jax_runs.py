@@ -6,7 +6,7 @@ measured apart, with ``jit(...).lower(...).compile()``.
 from __future__ import annotations
 
 import os
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
