@@ -313,14 +313,14 @@ def main(out: str = "results/paper", seed: int = 0, t_final: float = 10.0,
 # --------------------------------------------------------------------------- CLI
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = hj.io.ArgumentParser(
         prog="python -m experiments.paper",
         description="Reproduce the paper's Figures 2-11, Theorem 1 and the baseline "
                     "comparison; writes PNGs, metrics.json and comparison.md.")
     p.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0,
-                   help="seed of the disturbance realisations and parameter samples "
-                        "(default: %(default)s)")
+                   help="seed of the disturbance realisations and parameter samples, an "
+                        "integer in [0, 2^32) (default: %(default)s)")
     p.add_argument("--t-final", type=float, default=10.0,
                    help="horizon [s], a whole number of 1 ms steps (default: %(default)s)")
     p.add_argument("--quick", action="store_true",
@@ -341,16 +341,18 @@ def cli(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     configure_cpu()  # before JAX starts: faster loops on CPU (see heli_jax/runtime.py)
     try:
+        hj.scenarios.check_seed(args.seed, "--seed")
         if args.n_disturbances < 1 or args.n_params < 1:
             raise ValueError("--n-disturbances and --n-params must be >= 1")
         if not (args.v_max > 0 and math.isfinite(args.v_max)):
             raise ValueError(f"--v-max must be a finite number > 0, got {args.v_max}")
         hj.SimConfig(t_final=args.t_final)  # validates the horizon
+        prepare_output_dir(args.out)         # before any simulation
         main(out=args.out, seed=args.seed, t_final=args.t_final, quick=args.quick,
              n_disturbances=args.n_disturbances, n_params=args.n_params, v_max=args.v_max,
              progress=not args.no_progress)
     except (ValueError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {hj.io.one_line(e)}", file=sys.stderr)
         return 2
     return 0
 

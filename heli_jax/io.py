@@ -7,9 +7,13 @@
   never half of one; the file gets the mode the umask gives a new file.
 * :func:`to_jsonable` is the one JSON sanitiser: arrays to lists, non-finite
   floats to ``null``.
+* :class:`ArgumentParser` -- the tools' flag parser: a bad flag is one line on
+  stderr and exit status 2, and a flag is never guessed from a prefix;
+  :func:`one_line` makes any error message one line.
 """
 from __future__ import annotations
 
+import argparse
 import csv
 import io
 import json
@@ -25,6 +29,38 @@ import numpy as np
 
 class OutputError(ValueError):
     """An output path that cannot be written (reported as one line, exit code 2)."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` whose errors are one line (``prog: error: ...``), exit 2.
+
+    ``allow_abbrev`` defaults to False: ``--iter`` is an unknown flag, not a
+    silent ``--iterations``.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
+
+
+def one_line(message: Any) -> str:
+    """``message`` with every run of whitespace, line breaks included, made one space.
+
+    A tool's error is one line on stderr even where it quotes a value or a path
+    that holds a line break.
+    """
+    return " ".join(str(message).split())
+
+
+def _no_duplicate_keys(pairs: list) -> dict:
+    keys = [k for k, _ in pairs]
+    twice = sorted({k for k in keys if keys.count(k) > 1})
+    if twice:
+        raise ValueError(f"gives {', '.join(map(repr, twice))} more than once")
+    return dict(pairs)
 
 
 def _umask() -> int:
@@ -130,8 +166,9 @@ def load_config_file(path: str) -> dict:
         if p.suffix.lower() == ".toml":
             data = tomllib.loads(p.read_text())
         else:
-            data = json.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
+            data = json.loads(p.read_text(), object_pairs_hook=_no_duplicate_keys)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError, OSError,
+            ValueError) as e:
         raise ValueError(f"cannot parse config file {path}: {e}") from None
     if not isinstance(data, dict):
         raise ValueError(f"config file {path} must hold a table of settings")

@@ -19,12 +19,12 @@ import argparse
 import dataclasses
 import sys
 
-from .options import TuneOptions, UsageError, field_type, flag
+from .options import ArgumentParser, TuneOptions, UsageError, field_type, flag
 
 
 def build_parser() -> argparse.ArgumentParser:
     """One flag per :class:`TuneOptions` field, plus ``--config``; nothing defaults here."""
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m tuning.optimize", description=__doc__.split("\n\n")[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--config", default=argparse.SUPPRESS,
@@ -66,12 +66,12 @@ def resolve_options(argv: list[str] | None) -> TuneOptions:
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit code (0, 2 on bad input, 130 if interrupted)."""
-    from heli_jax.io import OutputError, prepare_output_dir
+    from heli_jax.io import OutputError, one_line, prepare_output_dir
     try:
         opts = resolve_options(argv)
         prepare_output_dir(opts.out_dir)   # before any simulation (and before JAX starts)
     except (UsageError, OutputError) as e:
-        print(f"tuning.optimize: error: {e}", file=sys.stderr)
+        print(f"tuning.optimize: error: {one_line(e)}", file=sys.stderr)
         return 2
     from heli_jax.runtime import configure_cpu
     configure_cpu()  # before JAX starts: faster loops on CPU (see heli_jax/runtime.py)
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = run(opts)
     except (UsageError, OutputError) as e:   # a checkpoint that does not fit, say
-        print(f"tuning.optimize: error: {e}", file=sys.stderr)
+        print(f"tuning.optimize: error: {one_line(e)}", file=sys.stderr)
         return 2
     return 130 if summary["interrupted"] else 0
 

@@ -13,6 +13,7 @@ and ``resume``: whether a resumed run must have the checkpoint's value
 learning-rate schedule spans the run's iterations: a resumed run continues
 the schedule it started, never a stretched one.
 """
+import argparse
 import dataclasses
 import math
 import types
@@ -23,6 +24,22 @@ CASES = ("tracking", "regulation")   # heli_jax.scenarios.CASES (checked by the 
 
 class UsageError(ValueError):
     """Bad flags, config or input file: reported as one line with exit code 2."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """The tuner's flag parser: errors as one line and exit 2, no prefix guessing.
+
+    The same behaviour as :class:`heli_jax.io.ArgumentParser`, kept free of
+    imports: importing :mod:`heli_jax` starts JAX, which would make ``--help``
+    take seconds.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())}\n")
 
 
 def _opt(default: Any, help: str, *, choices: tuple | None = None, resume: bool = False):
@@ -103,9 +120,9 @@ class TuneOptions:
             raise UsageError(f"{source} must hold a table of settings, "
                              f"got {type(values).__name__}")
         fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - set(fields))
-        if unknown:
-            raise UsageError(f"unknown setting(s) in {source}: {', '.join(unknown)}")
+        unknown = sorted(map(str, set(values) - set(fields)))
+        if unknown:   # repr: a key may hold a line break, and the message is one line
+            raise UsageError(f"unknown setting(s) in {source}: {', '.join(map(repr, unknown))}")
         typed = {k: _checked(fields[k], v, f"{source}: {k}") for k, v in values.items()}
         return cls(**{**typed, **overrides})
 
@@ -191,12 +208,17 @@ def _check_ranges(o: TuneOptions) -> None:
             raise UsageError(f"{flag(k)} must be >= 0, got {getattr(o, k)}")
     if o.v_max is not None and not (math.isfinite(o.v_max) and o.v_max > 0):
         raise UsageError(f"--v-max must be > 0, got {o.v_max}")
+    from heli_jax.scenarios import check_seed
+    try:
+        check_seed(o.seed, "--seed")
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     limit, why = dt_limit()
     if o.dt > limit:
         raise UsageError(f"--dt {o.dt:g} is above the limit {limit:g} s: {why}, so the gain "
                          f"box is empty")
     for k in ("horizon", "eval_horizon"):
         n = getattr(o, k) / o.dt
-        if abs(n - round(n)) > 1e-6 * n or round(n) < 1:
+        if not math.isfinite(n) or abs(n - round(n)) > 1e-6 * n or round(n) < 1:
             raise UsageError(f"{flag(k)}={getattr(o, k)} is not a whole number of "
                              f"steps dt={o.dt}")

@@ -1,4 +1,4 @@
-"""Gradient-free baseline: a (1+1)-evolution strategy with the same rollout budget.
+"""Gradient-free baseline: a (1+1)-evolution strategy on the gradient run's rollout budget.
 
     python -m tuning.search --run results/tuning/tracking
 
@@ -8,7 +8,10 @@ and test sets. Each iteration draws one Gaussian candidate around the incumbent
 and compares the two on the same fresh training batch (paired, so the
 comparison is not drowned by disturbance noise); the step size follows the
 1/5 success rule. Two batches per iteration, so the ES gets
-``rollouts / (2 * batch)`` iterations for the gradient run's ``rollouts``.
+``rollouts // (2 * batch)`` iterations (at least one) for the gradient run's
+``rollouts`` (:func:`es_budget`): the same count when it is a multiple of
+``2 * batch``, else a little fewer (or, below ``2 * batch``, more). The
+report gives both counts and says "same rollouts" only when they are equal.
 Writes ``random_search.json`` next to the run's ``summary.json``.
 """
 from __future__ import annotations
@@ -20,34 +23,63 @@ import sys
 import time
 from pathlib import Path
 
-from .options import TuneOptions, UsageError
+from .options import ArgumentParser, TuneOptions, UsageError
+
+
+def es_budget(rollouts: int, batch: int) -> tuple[int, int]:
+    """``(iterations, rollouts used)`` of the ES for a gradient run's ``rollouts``.
+
+    Each iteration costs two batches of ``batch`` rollouts (incumbent and
+    candidate on the same batch); whole iterations only, at least one.
+    """
+    n_iter = max(1, rollouts // (2 * batch))
+    return n_iter, n_iter * 2 * batch
+
+
+def budget_phrase(used: int, budget: int) -> str:
+    """How the ES's rollout count compares with the gradient run's, for the report line."""
+    if used == budget:
+        return f"the same {used} rollouts each"
+    return (f"{used} rollouts against the gradient run's {budget} "
+            f"({'fewer' if used < budget else 'more'}: whole ES iterations of 2 x batch)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The flags of ``python -m tuning.search``."""
+    p = ArgumentParser(prog="python -m tuning.search", description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--run", default="results/tuning/tracking",
+                   help="directory of a finished tuning.optimize run (its summary.json)")
+    p.add_argument("--sigma", type=float, default=0.3, help="initial step size in log-gain space")
+    p.add_argument("--seed", type=int, default=1,
+                   help="seed of the ES's own proposals, an integer in [0, 2^32)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit code (0, or 2 on bad input)."""
-    p = argparse.ArgumentParser(prog="python -m tuning.search",
-                                description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--run", default="results/tuning/tracking",
-                   help="directory of a finished tuning.optimize run (its summary.json)")
-    p.add_argument("--sigma", type=float, default=0.3, help="initial step size in log-gain space")
-    p.add_argument("--seed", type=int, default=1, help="seed of the ES's own proposals")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    a = p.parse_args(argv)
-    from heli_jax.io import OutputError, prepare_output_dir, write_json
+    a = build_parser().parse_args(argv)
+    from heli_jax.io import OutputError, one_line, prepare_output_dir, write_json
+    from heli_jax.scenarios import check_seed
     try:
+        try:
+            check_seed(a.seed, "--seed")
+        except ValueError as e:
+            raise UsageError(str(e)) from None
         if not (math.isfinite(a.sigma) and a.sigma > 0):
             raise UsageError(f"--sigma must be > 0, got {a.sigma}")
         run_summary, opts = read_run(a.run)
         prepare_output_dir(a.run, flag="--run")   # random_search.json goes there
     except (UsageError, OutputError) as e:
-        print(f"tuning.search: error: {e}", file=sys.stderr)
+        print(f"tuning.search: error: {one_line(e)}", file=sys.stderr)
         return 2
     result = search(run_summary, opts, sigma=a.sigma, seed=a.seed, progress=not a.no_progress)
     write_json(Path(a.run) / "random_search.json", result)
     g, r = run_summary["test"], result["test"]
     print(f"test ISE reduction: gradient {g['ise_reduction']:.2f}x, "
-          f"(1+1)-ES {r['ise_reduction']:.2f}x with {result['rollouts']} rollouts each")
+          f"(1+1)-ES {r['ise_reduction']:.2f}x with "
+          f"{budget_phrase(result['rollouts'], result['budget_rollouts'])}")
     return 0
 
 
@@ -114,7 +146,7 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
         return mean_cost(theta_a), mean_cost(theta_b)
 
     budget = int(run_summary["rollouts"])
-    n_iter = max(1, budget // (2 * opts.batch))
+    n_iter, used = es_budget(budget, opts.batch)
     rng = np.random.default_rng(seed)
     theta = cost.to_log(hj.paper_gains(), box)
     flat_mask = np.concatenate([np.ravel(m) for m in mask]) > 0
@@ -136,7 +168,8 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
 
     evaluate = make_evaluate(problem)
     out = {"method": "(1+1)-ES, 1/5 success rule, paired comparisons",
-           "rollouts": n_iter * 2 * opts.batch, "iterations": n_iter,
+           "rollouts": used, "budget_rollouts": budget,
+           "same_rollouts": used == budget, "iterations": n_iter,
            "success_rate": successes / n_iter, "final_sigma": float(sigma), "wall_time_s": wall,
            "gains": cost.from_log(theta).to_dict()}
     for name, key, n in (("heldout", k_held, opts.heldout), ("test", k_test, opts.test)):

@@ -13,7 +13,7 @@ from .report import markdown, write_results
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = hio.ArgumentParser(
         prog="python -m experiments.benchmark",
         description="Benchmark the heli_jax closed loop against NumPy and SciPy; "
                     "gradient cost, reverse-mode memory, compile times, an op profile. "
@@ -49,7 +49,7 @@ def _check_out_file(path: str) -> None:
 
 
 def _error(message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
+    print(f"error: {hio.one_line(message)}", file=sys.stderr)
     return 2
 
 

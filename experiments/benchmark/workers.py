@@ -42,10 +42,10 @@ _VALUES = {
     "batches": (lambda v: isinstance(v, list) and bool(v) and all(map(_pos_int, v)),
                 "a non-empty list of integers >= 1"),
     "layouts": (lambda v: isinstance(v, list) and bool(v)
-                and set(v) <= {"vmap", "batch_last", "sharded"},
+                and all(x in ("vmap", "batch_last", "sharded") for x in v),
                 "a non-empty list of 'vmap', 'batch_last', 'sharded'"),
-    "t_final": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0,
-                "a number > 0"),
+    "t_final": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+                and 0 < v < float("inf"), "a finite number > 0"),
     "repeats": (_pos_int, "an integer >= 1"),
     "save_every": (_pos_int, "an integer >= 1"),
     "variants": (lambda v: isinstance(v, list) and bool(v) and all(
@@ -64,7 +64,7 @@ def task_error(task: object) -> str | None:
     if not isinstance(task, dict):
         return f"--worker must be a JSON object, got {type(task).__name__}"
     kind = task.get("kind")
-    if kind not in TASK_KEYS:
+    if not isinstance(kind, str) or kind not in TASK_KEYS:
         return f"--worker kind must be one of {', '.join(TASK_KEYS)}, got {kind!r}"
     missing = [k for k in TASK_KEYS[kind] if k not in task]
     if missing:
