@@ -11,6 +11,10 @@ host device per core by default), and writes under ``--out`` (default
 * ``summary.csv`` (one row per gain set and metric), ``worst.csv`` (with the
   command that replays each sample), ``sensitivity.csv``;
 * ``samples_<gains>.npz``: the per-sample scalars (N each) for later analysis;
+* ``resume/``: the resumable state, rewritten after every chunk and removed once
+  the outputs are written (:mod:`heli_jax.mc_checkpoint`). After an interrupt
+  (Ctrl-C: exit status 130) the same command with ``--resume`` continues from
+  the last completed chunk, with the same results as an uninterrupted run;
 * ``envelope.png``, ``histograms.png``, ``comparison.png``
   (:mod:`experiments.monte_carlo_report`).
 
@@ -109,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
       help="output folder, created if needed (default results/monte_carlo)")
     a("--no-plots", action="store_true", help="skip the PNG figures")
     a("--no-progress", action="store_true", help="no progress bar")
+    a("--resume", action="store_true",
+      help="continue an interrupted study from the state in OUT/resume/ (saved after every "
+           "chunk; Ctrl-C exits with status 130) instead of starting over; every flag that "
+           "changes the numbers, and --chunk, must be the same (else exit 2)")
     a("--replay", type=int, default=None, metavar="INDEX",
       help="re-simulate sample INDEX alone with the same flags, print its metrics, write "
            "replay_INDEX.json/.png, and exit (worst.csv gives the full command)")
@@ -181,6 +189,26 @@ def replay_command(spec, config, index: int, gains_entry: str) -> str:
     return "python -m experiments.monte_carlo " + " ".join(shlex.quote(str(f)) for f in flags)
 
 
+def spec_and_config(args):
+    """The :class:`~heli_jax.monte_carlo.MCSpec` and :class:`~heli_jax.SimConfig` the flags name.
+
+    Raises:
+      ValueError: from their validation, naming the field.
+    """
+    import heli_jax as hj
+    from heli_jax import monte_carlo as mc
+    scenario = hj.scenarios.get(args.case)
+    ic = args.ic or list(zip(scenario.ic_low, scenario.ic_high))
+    spec = mc.MCSpec(n=args.n, seed=args.seed, case=args.case,
+                     param_uncertainty=args.param_uncertainty,
+                     ic_low=tuple(lo for lo, _ in ic), ic_high=tuple(hi for _, hi in ic),
+                     disturbance_bound=args.disturbance_bound, band=args.band,
+                     success_by=args.success_by, model=args.model)
+    config = hj.SimConfig(t_final=args.t_final, dt=args.dt, v_max=args.v_max,
+                          integrator=args.integrator)
+    return spec, config
+
+
 def _check_flags(parser, args) -> None:
     """Every check that needs no JAX; a one-line error and exit 2 on the first failure."""
     for name in ("chunk", "sens_groups"):
@@ -189,6 +217,9 @@ def _check_flags(parser, args) -> None:
     for name in ("sens_n", "plots_n", "worst_k"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    if not 0 < args.init_timeout < 1e6:   # nan fails too
+        parser.error(f"--init-timeout must be a number of seconds in (0, 1e6), "
+                     f"got {args.init_timeout}")
     if args.host_devices is not None and args.host_devices < 1:
         parser.error(f"--host-devices must be >= 1, got {args.host_devices}")
     given = [f for f in ("coordinator", "num_processes", "process_id")
@@ -203,6 +234,13 @@ def _write_npz(path, arrays) -> None:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     hio.atomic_write_bytes(path, buf.getvalue())
+
+
+def _remove_if_empty(path) -> None:
+    try:
+        path.rmdir()
+    except OSError:  # absent, or holds other files
+        pass
 
 
 def _replay(args, spec, config, gain_sets, out) -> int:
@@ -262,15 +300,7 @@ def main(argv=None) -> int:
             dispatch.check_distributed(args.coordinator, args.num_processes, args.process_id,
                                        args.init_timeout)
         out = hj.io.prepare_output_dir(args.out)
-        scenario = hj.scenarios.get(args.case)
-        ic = args.ic or list(zip(scenario.ic_low, scenario.ic_high))
-        spec = mc.MCSpec(n=args.n, seed=args.seed, case=args.case,
-                         param_uncertainty=args.param_uncertainty,
-                         ic_low=tuple(lo for lo, _ in ic), ic_high=tuple(hi for _, hi in ic),
-                         disturbance_bound=args.disturbance_bound, band=args.band,
-                         success_by=args.success_by, model=args.model)
-        config = hj.SimConfig(t_final=args.t_final, dt=args.dt, v_max=args.v_max,
-                              integrator=args.integrator)
+        spec, config = spec_and_config(args)
         if args.replay is not None and not 0 <= args.replay < spec.n:
             raise ValueError(f"--replay index must lie in [0, N={spec.n}), got {args.replay}")
     except (ValueError, OSError) as err:
@@ -299,14 +329,20 @@ def main(argv=None) -> int:
         parser.error("no gain set to evaluate")
     if args.replay is not None:
         return _replay(args, spec, config, gain_sets, out)
-    return _study(args, spec, config, gain_sets, out, sens_n, sens_groups, lead)
+    try:
+        return _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"interrupted: the state after the last completed chunk is in "
+                         f"{out / 'resume'}; rerun the same command with --resume\n")
+        return 130
 
 
-def _study(args, spec, config, gain_sets, out, sens_n, sens_groups, lead) -> int:
+def _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead) -> int:
     import jax
     from tqdm import tqdm
     import heli_jax as hj
     from heli_jax import dispatch
+    from heli_jax import mc_checkpoint
     from heli_jax import monte_carlo as mc
     from experiments import monte_carlo_report as rep
 
@@ -320,13 +356,26 @@ def _study(args, spec, config, gain_sets, out, sens_n, sens_groups, lead) -> int
         print(f"{spec.n} samples x {len(gain_sets)} gain set(s), horizon {config.t_final} s, "
               f"{len(devices)} device(s): {jax.devices()[0].platform}", file=sys.stderr)
     t_start = time.perf_counter()
-    studies, summary, worst_rows, sens_rows, run = {}, {}, [], [], {}
+    studies, summary, worst_rows, sens_rows, run, checkpoints = {}, {}, [], [], {}, []
+    # every process keeps its own state (each holds all the gathered results), so a
+    # distributed run resumes without a shared file system
+    suffix = f".p{jax.process_index()}" if jax.process_count() > 1 else ""
     for name, entry, gains in gain_sets:
         cpu0 = time.process_time()
         bar = tqdm(total=spec.n, desc=f"{name}", unit="sample", disable=args.no_progress
                    or not lead, file=sys.stderr)
-        st = mc.evaluate(gains, spec, config, chunk=args.chunk, mesh=mesh, progress=bar.update)
+        ckpt = mc_checkpoint.Checkpoint(out / "resume", name + suffix, resume=args.resume)
+        checkpoints.append(ckpt)
+        try:
+            st = mc.evaluate(gains, spec, config, chunk=args.chunk, mesh=mesh,
+                             progress=bar.update, checkpoint=ckpt)
+        except mc_checkpoint.ResumeMismatch as err:
+            bar.close()
+            parser.error(f"--resume: {err}; rerun without --resume to start over")
         bar.close()
+        if args.resume and lead and ckpt.resumed_from is None:
+            print(f"note: [{name}] no saved state in {out / 'resume'}; started from the first "
+                  "chunk", file=sys.stderr)
         cpu_s = time.process_time() - cpu0
         studies[name] = (st, gains)
         s = rep.summarize(st.stats)
@@ -338,7 +387,8 @@ def _study(args, spec, config, gain_sets, out, sens_n, sens_groups, lead) -> int
         n_steady = spec.n - min(st.chunk, spec.n)
         run[name] = {
             "wall_s": st.wall_s, "cpu_s": cpu_s, "first_chunk_s": st.chunk_s[0],
-            "n_chunks": len(st.chunk_s),
+            "n_chunks": len(st.chunk_s), "resumed_at_chunk": st.first_chunk,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "chunk": st.chunk, "samples_per_s": spec.n / st.wall_s,
             "steps_per_s": spec.n * config.n_steps / st.wall_s,
             "steady_steps_per_s": (n_steady * config.n_steps / sum(steady)) if steady
@@ -365,6 +415,9 @@ def _study(args, spec, config, gain_sets, out, sens_n, sens_groups, lead) -> int
                   f"{run[name]['wall_s']:.1f} s", file=sys.stderr)
     total = time.perf_counter() - t_start
     if not lead:
+        for ckpt in checkpoints:
+            ckpt.remove()
+        _remove_if_empty(out / "resume")
         return 0
 
     hj.io.write_csv(out / "summary.csv", rep.summary_rows(summary), rep.SUMMARY_FIELDS)
@@ -394,6 +447,9 @@ def _study(args, spec, config, gain_sets, out, sens_n, sens_groups, lead) -> int
            "results": summary, "run": measurements}
     hj.io.write_json(out / "summary.json", doc)
     hj.io.write_json(out / "run.json", measurements)
+    for ckpt in checkpoints:  # the outputs now hold everything the state did
+        ckpt.remove()
+    _remove_if_empty(out / "resume")
     print(f"wrote {out}/ (summary.json, run.json, summary.csv, worst.csv"
           f"{', sensitivity.csv' if sens_rows else ''}, samples_*.npz"
           f"{', envelope.png, histograms.png, comparison.png' if not args.no_plots else ''}); "

@@ -1,23 +1,12 @@
-"""Monte Carlo robustness studies of the TSC + NSO loop, chunked and spread over devices.
+"""Monte Carlo robustness studies of the TSC + NSO loop, chunked, spread over devices, resumable.
 
-A study draws ``N`` samples. Sample ``i`` is a pure function of ``(seed, i)``:
-:func:`heli_jax.scenarios.sample_keys` folds ``i`` into ``key(seed)`` and splits
-it into three named subkeys, for
+What a sample is (``MCSpec``, :func:`sample`, :func:`sample_one`) is in
+:mod:`heli_jax.mc_spec`, re-exported here. Sample ``i`` is a pure function of
+``(seed, i)``, so the numbers do not depend on the chunk size or the number of
+devices, and any sample can be replayed alone (:func:`replay`).
 
-* the disturbance: :func:`heli_jax.disturbances.bounded_random` with the
-  scenario's bound and hold (2 rad/s^2, 0.05 s);
-* the initial state: ``x(0) ~ U[ic_low, ic_high]`` per component, by default
-  the scenario's box, the paper's ``(2, 2, 3, 3) +- 0.5``; ``x_hat(0) = 0``;
-* the plant: every Table 1 field but ``g`` times ``1 + X u``, ``u ~ U[-1, 1]``,
-  ``X = param_uncertainty / 100``. The controller and the observer keep the
-  nominal Table 1 model by default (``MCSpec.model="nominal"``, passed as
-  ``model_params``), so the perturbation is a true model error for them.
-
-So the numbers do not depend on the chunk size or the number of devices, and
-any sample can be replayed alone (:func:`replay`).
-
-Per-sample quantities, computed inside the chunk and reduced at once (memory
-is bounded by the chunk, not by ``N``):
+Per-sample quantities, computed inside the chunk and reduced at once (device
+memory is bounded by the chunk, host memory by N scalars per field):
 
 * ``ise``: the online ISE of :class:`heli_jax.Metrics` over the horizon [rad^2 s];
 * ``settling_time``: the first saved time (every 0.01 s) after which both
@@ -41,6 +30,10 @@ steady-state error and peak voltage are bit for bit the same whatever the
 chunk size or device count; ``v_rms`` and ``obs_err`` too where the slice size
 is the same (else within 3.3e-7 relative).
 
+Resume. With a ``checkpoint`` (:class:`heli_jax.mc_checkpoint.Checkpoint`),
+:func:`evaluate` saves its progress after every chunk and continues from the
+last completed one, with results bit for bit those of an uninterrupted run.
+
 Sensitivity. :func:`sensitivity`: ``d mean-ISE / d log p`` for every
 :class:`~heli_jax.PlantParams` field by ``jax.grad``, on samples of the study
 in equal groups, whose spread gives a standard error.
@@ -53,7 +46,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import time
 from typing import Any, Callable, NamedTuple, Sequence
 
@@ -62,197 +54,21 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from . import disturbances as dist_mod
 from . import dispatch
 from . import metrics as hm
-from . import scenarios
 from .controller import control
+from .mc_checkpoint import Progress
+from .mc_spec import (CASES, MODELS, PERTURBED_FIELDS, MCSpec, Sample, _nominal_params,
+                      _sample_jit, model_for, reference_for, sample, sample_one)
 from .params import Gains, PlantParams, SimConfig
 from .rollout import Trajectory, rollout, simulate
 
 __all__ = ["MCSpec", "Sample", "SampleStats", "Study", "sample", "sample_one", "evaluate",
            "replay", "trajectories", "sensitivity", "reference_for", "model_for",
-           "STAT_FIELDS", "PERTURBED_FIELDS", "LANES"]
+           "STAT_FIELDS", "PERTURBED_FIELDS", "LANES", "CASES", "MODELS"]
 
-CASES = scenarios.CASES
-MODELS = ("nominal", "true")
 LANES = 32  # per-device batch granularity (>= the widest SIMD loop body XLA emits)
-PERTURBED_FIELDS = tuple(f for f in PlantParams._fields if f != "g")
 STAT_FIELDS = ("ise", "settling_time", "ss_error", "v_peak", "v_rms", "obs_err")
-
-
-def _finite_number(name: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(v):
-        raise ValueError(f"{name} must be a finite number, got {v!r}")
-    return float(v)
-
-
-@dataclasses.dataclass(frozen=True)
-class MCSpec:
-    """What a study samples and how it judges a sample (hashable, validated).
-
-    Attributes:
-      n: number of samples N (>= 1).
-      seed: base seed; sample ``i`` uses ``fold_in(key(seed), i)``.
-      case: a scenario of :mod:`heli_jax.scenarios`: ``"tracking"`` (sin t, cos t;
-        the paper's Case 2) or ``"regulation"`` (1, 2; Case 1).
-      param_uncertainty: X in percent, 0 <= X < 100; each Table 1 field but g
-        is scaled by ``1 + (X/100) u``, ``u ~ U[-1, 1]``.
-      ic_low, ic_high: (4,) box of x(0) [rad, rad/s, rad, rad/s]; ``low <= high``;
-        ``None``: the scenario's box (``Scenario.ic_low``/``ic_high``).
-      disturbance_bound: bound of the bounded-random disturbance [rad/s^2];
-        ``None``: the scenario's ``dist_bound``.
-      disturbance_hold: its hold time [s]; ``None``: the scenario's ``dist_hold``.
-      band: settling band on ``max(|e_theta|, |e_alpha|)`` [rad].
-      success_by: a sample succeeds if settled by this time [s]; ``None`` means
-        half the horizon.
-      ss_fraction: the steady-state window is the final fraction of the horizon.
-      env_range, env_bin: histogram range and bin width of the envelopes [rad].
-      env_dt: time spacing of the envelopes [s] (rounded to saved points).
-      model: the plant model of the controller and the observer: ``"nominal"``
-        (Table 1, so the perturbed plant is genuinely uncertain to them;
-        default) or ``"true"`` (the sample's own parameters: matched model,
-        only the disturbance and x(0) are unknown). See :func:`model_for`.
-    """
-
-    n: int = 4096
-    seed: int = 0
-    case: str = "tracking"
-    param_uncertainty: float = 10.0
-    ic_low: tuple | None = None
-    ic_high: tuple | None = None
-    disturbance_bound: float | None = None
-    disturbance_hold: float | None = None
-    band: float = 0.05
-    success_by: float | None = None
-    ss_fraction: float = 0.2
-    env_range: tuple = (-3.0, 6.0)
-    env_bin: float = 0.005
-    env_dt: float = 0.05
-    model: str = "nominal"
-
-    def __post_init__(self) -> None:
-        if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 1:
-            raise ValueError(f"MCSpec.n must be an integer >= 1, got {self.n!r}")
-        object.__setattr__(self, "seed", scenarios.check_seed(self.seed, "MCSpec.seed"))
-        for name, choices in (("model", MODELS), ("case", CASES)):
-            if getattr(self, name) not in choices:
-                raise ValueError(f"MCSpec.{name} must be one of {choices}, "
-                                 f"got {getattr(self, name)!r}")
-        sc = scenarios.get(self.case)
-        for name, default in (("ic_low", sc.ic_low), ("ic_high", sc.ic_high),
-                              ("disturbance_bound", sc.dist_bound),
-                              ("disturbance_hold", sc.dist_hold)):
-            if getattr(self, name) is None:
-                object.__setattr__(self, name, default)
-        if not 0 <= _finite_number("MCSpec.param_uncertainty", self.param_uncertainty) < 100:
-            raise ValueError(f"MCSpec.param_uncertainty must lie in [0, 100) percent, "
-                             f"got {self.param_uncertainty}")
-        for name in ("ic_low", "ic_high", "env_range"):
-            v, size = getattr(self, name), 2 if name == "env_range" else 4
-            if not isinstance(v, (tuple, list, np.ndarray)) or len(v) != size:
-                raise ValueError(f"MCSpec.{name} must have {size} entries, got {v!r}")
-            object.__setattr__(self, name, tuple(_finite_number(f"MCSpec.{name}[{j}]", vj)
-                                                 for j, vj in enumerate(v)))
-        for j, (lo, hi) in enumerate(zip(self.ic_low, self.ic_high)):
-            if lo > hi:
-                raise ValueError(f"MCSpec initial-condition range {j} is empty: "
-                                 f"low {lo} > high {hi}")
-        if not self.env_range[0] < self.env_range[1]:
-            raise ValueError(f"MCSpec.env_range is empty: {self.env_range}")
-        for name, low, strict in (("disturbance_bound", 0, False), ("disturbance_hold", 0, True),
-                                  ("band", 0, True), ("env_bin", 0, True), ("env_dt", 0, True),
-                                  ("success_by", 0, False)):
-            v = getattr(self, name)
-            x = None if v is None else _finite_number(f"MCSpec.{name}", v)
-            if x is not None and (x <= low if strict else x < low):
-                raise ValueError(f"MCSpec.{name} must be {'>' if strict else '>='} {low}, "
-                                 f"got {v}")
-        if not 0 < _finite_number("MCSpec.ss_fraction", self.ss_fraction) <= 1:
-            raise ValueError(f"MCSpec.ss_fraction must lie in (0, 1], got {self.ss_fraction}")
-
-    def success_time(self, config: SimConfig) -> float:
-        """The success deadline [s]: ``success_by`` or half the horizon."""
-        return 0.5 * config.t_final if self.success_by is None else float(self.success_by)
-
-    def replace(self, **changes: Any) -> "MCSpec":
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-
-reference_for = scenarios.reference
-
-
-class Sample(NamedTuple):
-    """A batch of Monte Carlo samples, batch axis last (the layout of :func:`rollout`)."""
-
-    index: Any                 # (B,) int32 global sample indices
-    disturbance: Any           # Disturbance-like with a (B,) key
-    x0: Any                    # (4, B) initial plant state
-    params: PlantParams        # fields (B,), g scalar
-
-
-def sample(spec: MCSpec, index: Any, seed: Any = None, dtype: Any = None,
-           nominal: PlantParams | None = None) -> Sample:
-    """Draw the samples with global indices ``index`` (shape (B,)); jittable.
-
-    Args:
-      spec: the :class:`MCSpec`.
-      index: (B,) integer sample indices.
-      seed: base seed (may be traced); ``spec.seed`` by default.
-      dtype: float dtype, the JAX default by default.
-      nominal: the nominal :class:`PlantParams` (Table 1 by default); pass them
-        as traced arguments under jit (see :func:`evaluate`).
-    """
-    dtype = jnp.result_type(float) if dtype is None else dtype
-    index = jnp.asarray(index, jnp.uint32)
-    seed = spec.seed if seed is None else seed
-    k_dist, k_ic, k_par = scenarios.sample_keys(jax.random.key(seed), index)
-    x0 = scenarios.initial_states(k_ic, spec.ic_low, spec.ic_high, dtype).T      # (4, B)
-    u_par = scenarios.uniform(k_par, len(PERTURBED_FIELDS), dtype, -1.0, 1.0).T  # (10, B)
-    x = spec.param_uncertainty / 100.0
-    nominal = PlantParams() if nominal is None else nominal
-    fields = {f: jnp.asarray(getattr(nominal, f), dtype) * (1.0 + x * u_par[j])
-              for j, f in enumerate(PERTURBED_FIELDS)}
-    params = PlantParams(**fields, g=jnp.asarray(nominal.g, dtype))
-    base = dist_mod.bounded_random(k_dist, spec.disturbance_bound, spec.disturbance_hold)
-    return Sample(index=index, disturbance=dist_mod.BatchedDisturbance(base), x0=x0,
-                  params=params)
-
-
-_sample_jit = jax.jit(sample, static_argnums=0)
-
-
-def sample_one(spec: MCSpec, index: int):
-    """Sample ``index`` alone, unbatched: ``(disturbance, x0 (4,), params)``.
-
-    The values are bit-identical to those of the same index inside any batch.
-    """
-    s = _sample_jit(spec, jnp.asarray([index], jnp.uint32))
-    d = dataclasses.replace(s.disturbance.base, key=s.disturbance.base.key[0])
-    params = PlantParams(*(jnp.reshape(v, jnp.shape(v))[0] if jnp.ndim(v) else v
-                           for v in s.params))
-    return d, s.x0[:, 0], params
-
-
-def model_for(spec: MCSpec, nominal: PlantParams | None = None) -> PlantParams | None:
-    """The plant model inside the control law and the observer (``model_params``).
-
-    The ``nominal`` model (Table 1 by default) when ``spec.model == "nominal"``,
-    so each sample's perturbed plant is a true model error for the TSC and the
-    NSO; ``None`` (the sample's own parameters) when ``spec.model == "true"``.
-    """
-    if spec.model == "true":
-        return None
-    return _nominal_params() if nominal is None else nominal
-
-
-def _nominal_params(dtype: Any = None) -> PlantParams:
-    dtype = jnp.result_type(float) if dtype is None else dtype
-    return PlantParams(*(jnp.asarray(v, dtype) for v in PlantParams()))
 
 
 def _settle_stats(traj: Trajectory, spec: MCSpec, config: SimConfig):
@@ -342,15 +158,32 @@ class Study(NamedTuple):
     stats: SampleStats       # per-sample scalars, (N,) each
     env_t: Any               # (n_t,) envelope times [s]
     env_counts: Any          # (n_t, 2, n_bins) histogram counts of theta, alpha
-    wall_s: float            # wall time of the chunk loop (compile included) [s]
-    chunk_s: Any             # wall time of each chunk [s]; the first includes compilation
+    wall_s: float            # wall time of the chunk loop, earlier runs' chunks included [s]
+    chunk_s: Any             # wall time of each chunk [s]; a run's first includes compilation
     n_devices: int
     chunk: int               # samples per chunk (a multiple of the device count)
+    first_chunk: int = 0     # the chunk this call started at (> 0 when resumed)
+
+
+def _settings(gains: Gains, spec: MCSpec, config: SimConfig, chunk: int, per_device: int,
+              save_dt: float, controller: Any) -> dict:
+    """Everything that changes a sample, its numbers or the chunk loop (a resume must match).
+
+    The device count enters only through the per-device slice: ``v_rms`` and
+    ``obs_err`` can move in the last float32 bit with the slice size (see
+    "Devices" above), everything else not at all.
+    """
+    law = "control" if controller is None else getattr(controller, "__name__",
+                                                       type(controller).__name__)
+    return {"n": spec.n, "spec": spec.to_dict(), "config": dataclasses.asdict(config),
+            "gains": gains.to_dict(), "chunk": chunk, "per_device": per_device,
+            "save_dt": save_dt, "controller": law, "dtype": str(jnp.result_type(float)),
+            "platform": jax.default_backend(), "jax": jax.__version__}
 
 
 def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chunk: int = 4096,
              controller: Any = None, mesh: Mesh | None = None, save_dt: float = 0.01,
-             progress: Callable | None = None) -> Study:
+             progress: Callable | None = None, checkpoint: Any = None) -> Study:
     """Run the study ``spec`` for ``gains``, chunk by chunk, spread over ``mesh``'s devices.
 
     Args:
@@ -366,10 +199,20 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
         all of them).
       save_dt: decimation of the saved trajectory inside a chunk [s].
       progress: optional ``callable(n_done)`` called after each chunk (e.g. a
-        tqdm bar's ``update``).
+        tqdm bar's ``update``), and once first with the samples a resume skips.
+      checkpoint: optional object with ``resume(settings) -> Progress | None``
+        (called once, first) and ``save(progress)`` (after every chunk), e.g.
+        :class:`heli_jax.mc_checkpoint.Checkpoint`; the study continues from
+        the :class:`~heli_jax.mc_checkpoint.Progress` that ``resume`` returns.
 
     Returns:
-      A :class:`Study`. Memory is bounded by one chunk plus N scalars per field.
+      A :class:`Study`. Host memory: the N-sample arrays (8 fields, 50 bytes a
+      sample) and the histograms, plus one chunk's results; device memory: one
+      chunk's saved trajectories.
+
+    Raises:
+      ValueError: bad gains or chunk; from ``checkpoint.resume``, saved
+        settings that differ (:class:`heli_jax.mc_checkpoint.ResumeMismatch`).
     """
     if not isinstance(gains, Gains):
         raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
@@ -385,19 +228,26 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
     unit = LANES * n_dev
     chunk = -(-min(int(chunk), spec.n) // unit) * unit
     stride = max(1, int(round(spec.env_dt / (config.dt * config.save_every))))
+    state = None
+    if checkpoint is not None:
+        state = checkpoint.resume(_settings(gains, spec, config, chunk, chunk // n_dev,
+                                            save_dt, controller))
+    if state is None:
+        state = Progress(0, 0, {f: np.empty(spec.n, bool if f in ("diverged", "success")
+                                            else np.float64) for f in SampleStats._fields},
+                         None, [])
+    elif progress is not None:
+        progress(state.done)
+    out, hist, chunk_s = state.stats, state.env_counts, list(state.chunk_s)
     fn = _compiled_chunk(spec, config, stride)
     gains = Gains(*(jnp.asarray(g) for g in gains))
     seed = jnp.asarray(spec.seed, jnp.uint32)
     law = jax.tree_util.Partial(control) if controller is None else controller
     args = (gains, seed, _nominal_params(), law, reference_for(spec.case))
 
-    out = {f: np.empty(spec.n, dtype=bool if f in ("diverged", "success") else np.float64)
-           for f in SampleStats._fields}
-    hist = None
-    chunk_s = []
     t0 = time.perf_counter()
-    for start in range(0, spec.n, chunk):
-        tc = time.perf_counter()
+    for ci in range(state.next_chunk, -(-spec.n // chunk)):
+        tc, start = time.perf_counter(), ci * chunk
         local = dispatch.run_slices(fn, devices, start, chunk // n_dev, spec.n, args)
         k = min(chunk, spec.n - start)
         for i, f in enumerate(SampleStats._fields):
@@ -406,13 +256,15 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
         h = dispatch.sum_over_processes(sum(np.asarray(hh, np.int64) for _, hh in local))
         hist = h if hist is None else hist + h
         chunk_s.append(time.perf_counter() - tc)
+        if checkpoint is not None:
+            checkpoint.save(Progress(ci + 1, start + k, out, hist, chunk_s))
         if progress is not None:
             progress(k)
-    wall = time.perf_counter() - t0
+    wall = time.perf_counter() - t0 + sum(state.chunk_s)
     n_saved = config.n_steps // config.save_every + 1
     env_t = (np.arange(n_saved) * config.dt * config.save_every)[::stride]
     return Study(stats=SampleStats(**out), env_t=env_t, env_counts=hist, wall_s=wall,
-                 chunk_s=chunk_s, n_devices=n_dev, chunk=chunk)
+                 chunk_s=chunk_s, n_devices=n_dev, chunk=chunk, first_chunk=state.next_chunk)
 
 
 def trajectories(gains: Gains, spec: MCSpec, indices: Sequence[int],

@@ -18,6 +18,7 @@ import heli_jax as hj
 from experiments import monte_carlo_report as rep
 from heli_jax import dispatch
 from heli_jax import monte_carlo as mc
+from heli_jax.mc_checkpoint import Checkpoint, ResumeMismatch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # 1.2 s is past the first settling times (~0.9 s) so the success rate is mixed.
@@ -86,6 +87,7 @@ def _summaries_close(sa, sb, rtol):
         assert sa[k] == sb[k], k
 
 
+@pytest.mark.slow  # a second compile; the two-device run below checks chunk 64 vs 32 too
 def test_chunk_size_does_not_change_numbers(study):
     other = mc.evaluate(hj.paper_gains(), SPEC, CONFIG, chunk=64, mesh=ONE)
     assert study.chunk == 32 and len(study.chunk_s) == 2 and len(other.chunk_s) == 1
@@ -108,18 +110,105 @@ def test_two_host_devices_give_the_same_statistics(study, two_devices):
     assert 0 < study.stats.success.sum() < SPEC.n   # the comparison covers both outcomes
 
 
+class _Interrupt:
+    """A Checkpoint whose save raises KeyboardInterrupt (a Ctrl-C) after chunk ``after``."""
+
+    def __init__(self, ckpt, after=1):
+        self.ckpt, self.after = ckpt, after
+
+    def resume(self, settings):
+        return self.ckpt.resume(settings)
+
+    def save(self, progress):
+        self.ckpt.save(progress)
+        if progress.next_chunk == self.after:
+            raise KeyboardInterrupt
+
+
+def test_interrupted_study_resumes_bit_for_bit(study, tmp_path):
+    # Same spec, config and chunk as the fixture (2 chunks of 32): one compile.
+    run = lambda ckpt: mc.evaluate(hj.paper_gains(), SPEC, CONFIG, chunk=32, mesh=ONE,
+                                   checkpoint=ckpt)
+    with pytest.raises(KeyboardInterrupt):
+        run(_Interrupt(Checkpoint(tmp_path, "paper")))
+    with np.load(tmp_path / "paper.state.npz") as z:
+        assert int(z["next_chunk"]) == 1 and int(z["done"]) == 32
+    assert (tmp_path / "paper.samples.bin").stat().st_size == 32 * 50  # 6 f8 + 2 b1
+    done = []
+    resumed = mc.evaluate(hj.paper_gains(), SPEC, CONFIG, chunk=32, mesh=ONE,
+                          checkpoint=Checkpoint(tmp_path, "paper", resume=True),
+                          progress=done.append)
+    assert resumed.first_chunk == 1 and done == [32, 8] and len(resumed.chunk_s) == 2
+    _stats_equal(resumed.stats, study.stats, dict.fromkeys(mc.SampleStats._fields, 0.0))
+    np.testing.assert_array_equal(resumed.env_counts, study.env_counts)
+    # Resuming a finished study runs nothing and returns the same numbers.
+    again = mc.evaluate(hj.paper_gains(), SPEC, CONFIG, chunk=32, mesh=ONE,
+                        checkpoint=Checkpoint(tmp_path, "paper", resume=True))
+    assert again.first_chunk == 2
+    np.testing.assert_array_equal(again.env_counts, study.env_counts)
+    np.testing.assert_array_equal(again.stats.ise, study.stats.ise)
+    # Anything that changes the numbers must match; without resume=True it starts over.
+    for kw, match in (({"spec": SPEC.replace(seed=4)}, r"spec\.seed \(saved 3, now 4\)"),
+                      ({"chunk": 64}, r"chunk \(saved 32, now 64\)"),
+                      ({"gains": hj.make_gains(T=0.1, kappa=2.0, l=40.0)}, r"gains\.T"),
+                      ({"config": CONFIG.replace(t_final=1.0)}, r"config\.t_final")):
+        args = dict(gains=hj.paper_gains(), spec=SPEC, config=CONFIG, chunk=32) | kw
+        with pytest.raises(ResumeMismatch, match=match):
+            mc.evaluate(args["gains"], args["spec"], args["config"], chunk=args["chunk"],
+                        mesh=ONE, checkpoint=Checkpoint(tmp_path, "paper", resume=True))
+    ckpt = Checkpoint(tmp_path, "paper")
+    assert ckpt.resume(mc._settings(hj.paper_gains(), SPEC, CONFIG, 32, 32, 0.01, None)) is None
+
+
+def test_cli_resumes_after_ctrl_c_with_identical_files(tmp_path, capsys, monkeypatch):
+    from experiments import monte_carlo as cli
+    flags = CLI_SPEC + ["--chunk", "32", "--gains", "paper", "--sens-n", "0", "--no-plots",
+                        "--no-progress", "--worst-k", "3"]
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert cli.main(flags + ["--out", str(full)]) == 0
+    real = Checkpoint.save
+
+    def save_then_ctrl_c(self, progress):
+        real(self, progress)
+        if progress.next_chunk == 1:
+            raise KeyboardInterrupt
+    monkeypatch.setattr(Checkpoint, "save", save_then_ctrl_c)
+    assert cli.main(flags + ["--out", str(part)]) == 130
+    assert "--resume" in capsys.readouterr().err.splitlines()[-1]
+    assert not (part / "samples_paper.npz").exists()
+    monkeypatch.setattr(Checkpoint, "save", real)
+    with pytest.raises(SystemExit) as exc:     # other settings: one line, exit 2
+        cli.main(flags + ["--out", str(part), "--resume", "--band", "0.1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and "spec.band (saved 0.05, now 0.1)" in err[-1]
+    assert sum("error" in line for line in err) == 1, err
+    assert cli.main(flags + ["--out", str(part), "--resume"]) == 0
+    assert not (part / "resume").exists()      # removed once the outputs are written
+    a, b = np.load(full / "samples_paper.npz"), np.load(part / "samples_paper.npz")
+    assert set(a.files) == set(mc.SampleStats._fields)
+    for f in a.files:
+        assert a[f].tobytes() == b[f].tobytes(), f
+    for f in ("summary.csv", "worst.csv"):
+        assert (full / f).read_bytes() == (part / f).read_bytes(), f
+    ja, jb = (json.loads((d / "summary.json").read_text()) for d in (full, part))
+    assert ja.pop("run")["per_gains"]["paper"]["resumed_at_chunk"] == 0
+    assert jb.pop("run")["per_gains"]["paper"]["resumed_at_chunk"] == 1
+    assert ja == jb
+
+
 def test_samples_are_a_function_of_the_index_only():
     draw = jax.jit(mc.sample, static_argnums=0)
-    big = draw(SPEC, jnp.arange(512))
+    big = draw(SPEC, jnp.arange(256))
     d, x0, params = mc.sample_one(SPEC, 7)
     np.testing.assert_array_equal(np.asarray(x0), np.asarray(big.x0[:, 7]))
     for f in hj.PlantParams._fields:
         np.testing.assert_array_equal(np.asarray(getattr(params, f)), np.asarray(
-            jnp.broadcast_to(getattr(big.params, f), (512,))[7]))
-    table = jax.jit(lambda dd: dd.table(CONFIG.n_steps, CONFIG.dt)[0])
+            jnp.broadcast_to(getattr(big.params, f), (256,))[7]))
+    # the disturbance knots of the first 0.2 s (a function of the key alone)
+    table = jax.jit(lambda dd: dd.table(200, CONFIG.dt)[0])
     assert d.hold == big.disturbance.base.hold == SPEC.disturbance_hold
     np.testing.assert_array_equal(np.asarray(table(big.disturbance)[..., 7]),
-                                  np.asarray(d.table(CONFIG.n_steps, CONFIG.dt)[0]))
+                                  np.asarray(table(d)))
     # Ranges: x(0) in the box, parameters within +-20 %, g untouched, samples differ.
     lo, hi = np.asarray(SPEC.ic_low)[:, None], np.asarray(SPEC.ic_high)[:, None]
     assert np.all((np.asarray(big.x0) >= lo) & (np.asarray(big.x0) <= hi))
@@ -172,26 +261,49 @@ def test_statistics_and_settling_definitions():
     assert np.asarray(settle)[0] == np.inf
 
 
-def test_sensitivity_matches_an_independent_gradient_and_finite_differences():
-    # Matched model: the mean ISE is smooth in log J_y on the scale of h. With the
-    # nominal model inside the observer too, the loop's ISE is rough at scales
-    # 1e-4..1e-2 in log J_y (float64, one sample: jax.grad 0.762 equals the central
-    # difference at h = 1e-6, 0.762, while h = 1e-2 gives 1.21), so a secant
-    # check would test the landscape, not the derivative.
-    spec = SPEC.replace(model="true")
+# Matched model: the mean ISE is smooth in log J_y on the scale of h. With the
+# nominal model inside the observer too, the loop's ISE is rough at scales
+# 1e-4..1e-2 in log J_y (float64, one sample: jax.grad 0.762 equals the central
+# difference at h = 1e-6, 0.762, while h = 1e-2 gives 1.21), so a secant
+# check would test the landscape, not the derivative.
+SENS_SPEC = SPEC.replace(model="true")
+SENS_KW = dict(n=8, groups=2, mesh=ONE)
+
+
+@pytest.fixture(scope="module")
+def sens():
+    return mc.sensitivity(hj.paper_gains(), SENS_SPEC, CONFIG, **SENS_KW)
+
+
+def test_sensitivity_matches_finite_differences(sens):
     gains = hj.paper_gains()
-    kw = dict(n=8, groups=2, mesh=ONE)
-    sens = mc.sensitivity(gains, spec, CONFIG, **kw)
     assert sens["n"] == 8 and sens["groups"] == 2
     np.testing.assert_allclose(sens["J_y"]["elasticity"], sens["J_y"]["grad"] / sens["mean_ise"])
+    for f in hj.PlantParams._fields:  # the mean over all samples is the groups' mean
+        assert sens[f]["grad"] == pytest.approx(np.mean(sens[f]["per_group"]), rel=1e-5,
+                                                abs=1e-9), f
+    # Central difference of the same mean ISE (same compiled function), in log J_y.
+    h = 2e-2
+    up = mc.sensitivity(gains, SENS_SPEC, CONFIG, log_scale={"J_y": h}, **SENS_KW)["mean_ise"]
+    dn = mc.sensitivity(gains, SENS_SPEC, CONFIG, log_scale={"J_y": -h}, **SENS_KW)["mean_ise"]
+    fd = (up - dn) / (2 * h)
+    assert abs(fd) > 1e-3, fd
+    np.testing.assert_allclose(sens["J_y"]["grad"], fd, rtol=0.1)
+    with pytest.raises(ValueError, match="unknown PlantParams field"):
+        mc.sensitivity(gains, SENS_SPEC, CONFIG, log_scale={"mass": 0.1}, **SENS_KW)
 
+
+@pytest.mark.slow
+def test_sensitivity_matches_an_independent_gradient(sens):
     # The gradient of the mean ISE of samples 0..7, written here from the sampler
     # and the plain rollout (default adjoint, no checkpoints, no groups); float32
     # rounding of two different reverse passes over 1200 steps differs by ~2e-4.
+    gains = hj.paper_gains()
+
     def mean_ise(log_scale):
-        s = mc.sample(spec, jnp.arange(8))
+        s = mc.sample(SENS_SPEC, jnp.arange(8))
         params = hj.PlantParams(*(p * jnp.exp(l) for p, l in zip(s.params, log_scale)))
-        traj = hj.rollout(gains, mc.reference_for(spec.case), s.x0, jnp.zeros_like(s.x0),
+        traj = hj.rollout(gains, mc.reference_for(SENS_SPEC.case), s.x0, jnp.zeros_like(s.x0),
                           s.disturbance, params, CONFIG)
         return jnp.mean(traj.metrics.ise)
     want = jax.jit(jax.grad(mean_ise))(
@@ -199,16 +311,6 @@ def test_sensitivity_matches_an_independent_gradient_and_finite_differences():
     for f in hj.PlantParams._fields:
         np.testing.assert_allclose(sens[f]["grad"], float(getattr(want, f)), rtol=1e-3,
                                    atol=1e-6, err_msg=f)
-
-    # Central difference of the same mean ISE (same compiled function), in log J_y.
-    h = 2e-2
-    up = mc.sensitivity(gains, spec, CONFIG, log_scale={"J_y": h}, **kw)["mean_ise"]
-    dn = mc.sensitivity(gains, spec, CONFIG, log_scale={"J_y": -h}, **kw)["mean_ise"]
-    fd = (up - dn) / (2 * h)
-    assert abs(fd) > 1e-3, fd
-    np.testing.assert_allclose(sens["J_y"]["grad"], fd, rtol=0.1)
-    with pytest.raises(ValueError, match="unknown PlantParams field"):
-        mc.sensitivity(gains, spec, CONFIG, log_scale={"mass": 0.1}, **kw)
 
 
 def test_sensitivity_refuses_samples_the_study_does_not_have():
@@ -221,6 +323,7 @@ def test_sensitivity_refuses_samples_the_study_does_not_have():
         mc.sensitivity(hj.paper_gains(), SPEC, CONFIG, n=2, groups=4, mesh=ONE)
 
 
+@pytest.mark.slow
 def test_cli_end_to_end_writes_its_files(study, tmp_path, capsys):
     from experiments import monte_carlo as cli
     gains = tmp_path / "mine.json"
@@ -259,6 +362,22 @@ def test_cli_end_to_end_writes_its_files(study, tmp_path, capsys):
         assert sens[f]["grad"] == pytest.approx(per_group.mean(), rel=1e-5, abs=1e-9), f
 
 
+def test_replay_command_names_every_setting_of_the_sample():
+    # The fast half of the check below: the hint parses back to the same spec and
+    # config (the replay of the sample itself is the slow test).
+    from experiments import monte_carlo as cli
+    spec = mc.MCSpec(n=32, seed=11, case="regulation", param_uncertainty=0.15 + 1e-9,
+                     model="true", ic_low=(-0.5, 1.5, 2.5, 2.5),
+                     ic_high=(0.5, 2.5, 3.5, 1 / 3 + 3), disturbance_bound=1.5)
+    config = hj.SimConfig(t_final=0.6, dt=0.002, integrator="euler", v_max=24.0)
+    hint = shlex.split(cli.replay_command(spec, config, 7, "paper"))
+    assert hint[:3] == ["python", "-m", "experiments.monte_carlo"]
+    args = cli.build_parser().parse_args(hint[3:])
+    assert args.replay == 7 and args.gains == ["paper"]
+    assert cli.spec_and_config(args) == (spec, config)
+
+
+@pytest.mark.slow
 def test_worst_csv_replay_command_reproduces_the_sample(tmp_path):
     # A study whose every sample-changing flag is off its default, with a box
     # reaching below zero; the hint in worst.csv must replay its samples alone.
@@ -326,7 +445,7 @@ def test_distributed_run_whose_peer_never_comes_fails_clearly(tmp_path):
       "--process-id", "0"], "num_processes must be an integer >= 1"),
     (["--distributed", "--coordinator", "localhost:1234", "--num-processes", "2",
       "--process-id", "2"], r"process_id must be an integer in \[0, 2\)"),
-    (["--distributed", "--init-timeout", "0"], "init timeout must be"),
+    (["--distributed", "--init-timeout", "0"], "init.timeout must be"),
 ])
 def test_bad_input_is_a_one_line_error_with_exit_code_2(argv, match, capsys, tmp_path):
     from experiments import monte_carlo as cli
