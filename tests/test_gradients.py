@@ -122,8 +122,13 @@ def test_grad_matches_central_differences_float64():
 
 
 def test_jacfwd_of_simulate_matches_grad():
-    """Forward mode through the whole closed loop equals reverse mode (float32, 0.5 s)."""
-    cfg = hj.SimConfig(t_final=0.5, save_every=100)
+    """Forward mode through the whole closed loop equals reverse mode (float32, 0.3 s).
+
+    Euler: the check is of the two autodiff modes through the loop, not of the
+    integrator, and its one-stage step compiles four times faster. 0.3 s still
+    crosses the first sat() transitions and sign changes of psi.
+    """
+    cfg = hj.SimConfig(t_final=0.3, save_every=100, integrator="euler")
 
     def ise(T):
         g = hj.paper_gains()._replace(T=T)
