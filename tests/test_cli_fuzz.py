@@ -1,4 +1,4 @@
-"""Fuzz of every command-line tool's flags and config fields: each input works or is refused in one line.
+"""Fuzz of every CLI's flags and config fields: each input works or is refused in one line.
 
 The tools are ``tuning.optimize``, ``tuning.search``, ``experiments.monte_carlo``,
 ``experiments.paper`` and ``experiments.benchmark``. Each ``main(argv)`` runs
@@ -142,8 +142,8 @@ def _tools(root: Path) -> dict:
     return {t.name: t for t in [
         Tool("tuning.optimize", optimize.main, optimize.build_parser(),
              ["--out", out, "--no-progress"], _tuning_value, ("out", "config")),
-        Tool("tuning.search", search.main, search.build_parser(), ["--run", str(root / "run"), "--no-progress"],
-             _search_value, ("run",)),
+        Tool("tuning.search", search.main, search.build_parser(),
+             ["--run", str(root / "run"), "--no-progress"], _search_value, ("run",)),
         Tool("experiments.monte_carlo", mc_cli.main, mc_cli.build_parser(),
              ["--out", out, "--gains", "paper", "--no-progress"], _mc_value, ("out", "gains")),
         Tool("experiments.paper", paper.cli, paper._parser(), ["--out", out, "--no-progress"],
@@ -366,6 +366,14 @@ def test_one_seed_policy_in_config_files(env, value):
     line = assert_refused(code, err, "seed")
     if isinstance(value, int) and not isinstance(value, bool):
         assert SEED_MESSAGE in line
+
+
+def test_monte_carlo_sample_count_fits_the_uint32_sample_index(env):
+    tool = _tools(env)["experiments.monte_carlo"]
+    code, err, rec = call(tool, tool.base + ["--n", str(2 ** 32)])
+    assert code == 0 and _mc_value(rec, "n") == 2 ** 32, err
+    code, err, _ = call(tool, tool.base + ["--n", str(2 ** 32 + 1)])
+    assert "<= 2^32" in assert_refused(code, err, "MCSpec.n")
 
 
 def test_monte_carlo_spec_takes_the_same_seed_policy():
