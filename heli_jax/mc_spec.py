@@ -91,8 +91,11 @@ class MCSpec:
     model: str = "nominal"
 
     def __post_init__(self) -> None:
-        if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 1:
-            raise ValueError(f"MCSpec.n must be an integer >= 1, got {self.n!r}")
+        # sample indices are uint32 (scenarios.sample_keys): a larger N would repeat samples
+        if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) \
+                or not 1 <= self.n <= scenarios.SEED_LIMIT:
+            raise ValueError(f"MCSpec.n must be an integer >= 1 and <= 2^32 (sample indices "
+                             f"are uint32), got {self.n!r}")
         object.__setattr__(self, "seed", scenarios.check_seed(self.seed, "MCSpec.seed"))
         for name, choices in (("model", MODELS), ("case", CASES)):
             if getattr(self, name) not in choices:
