@@ -10,7 +10,8 @@ of one directory, per study ``name``:
   per sample in index order (a NumPy structured dtype). Each save writes only
   the new chunk's records, at their offset, so a save costs O(chunk), not O(N);
 * ``<name>.state.npz``: the settings, the number of samples done, the next
-  chunk index, the envelope histogram counts and the chunk times, written
+  chunk index, the envelope histogram counts and the chunk times (a few MB at
+  most, whatever N), written
   atomically (:func:`heli_jax.io.atomic_write_bytes`) *after* the records are
   on disk. The state is the commit point: records past its ``done`` are
   ignored and rewritten on resume, so an interrupt at any moment leaves a
@@ -104,7 +105,7 @@ class Checkpoint:
             saved = json.loads(str(z["settings"]))
             fmt, done, next_chunk = int(z["format"]), int(z["done"]), int(z["next_chunk"])
             dtype = np.dtype([(f, t) for f, t in json.loads(str(z["record_dtype"]))])
-            counts = np.array(z["env_counts"]) if z["env_counts"].ndim else None
+            counts = z["env_counts"].astype(np.int64) if z["env_counts"].ndim else None
             chunk_s = [float(v) for v in z["chunk_s"]]
         diff = "file format" if fmt != FORMAT else _first_difference(
             saved, json.loads(self._settings))
@@ -143,11 +144,14 @@ class Checkpoint:
             fh.flush()
             os.fsync(fh.fileno())
         buf = _io.BytesIO()
-        counts = np.zeros(()) if progress.env_counts is None else progress.env_counts
-        np.savez_compressed(buf, format=FORMAT, settings=self._settings, done=progress.done,
-                            next_chunk=progress.next_chunk, env_counts=counts,
-                            chunk_s=np.asarray(progress.chunk_s, np.float64),
-                            record_dtype=json.dumps([[f, dtype[f].str] for f in fields]))
+        # as uint32 (exact: a count is at most N < 2^32), uncompressed: compressing the
+        # int64 histograms of a 10 s study (5.8 MB) took 0.1 s a chunk
+        counts = np.zeros(()) if progress.env_counts is None \
+            else np.asarray(progress.env_counts).astype(np.uint32)
+        np.savez(buf, format=FORMAT, settings=self._settings, done=progress.done,
+                 next_chunk=progress.next_chunk, env_counts=counts,
+                 chunk_s=np.asarray(progress.chunk_s, np.float64),
+                 record_dtype=json.dumps([[f, dtype[f].str] for f in fields]))
         hio.atomic_write_bytes(self.state_path, buf.getvalue())
         self._saved = progress.done
 
