@@ -148,10 +148,7 @@ def markdown(res: dict) -> str:
              f"({host['cpu']}, {host['cpu_count']} cores); jax {host['jax']}, jaxlib "
              f"{host['jaxlib']}; load average {res['load_avg_start'][0]:.2f} at start, "
              f"{res['load_avg_end'][0]:.2f} at end{' (--quick)' if res['quick'] else ''}. "
-             f"Workers' XLA_FLAGS: `{host['worker_xla_flags'] or '(none)'}`.", "",
-             f"Forward throughput, million trajectory-steps/s (RK4, dt = {res['plan']['dt']:g} s; "
-             f"JAX over {res['plan']['t_final']:g} s, NumPy over "
-             f"{res['plan']['numpy_steps']} steps):", ""]
+             f"Workers' XLA_FLAGS: `{host['worker_xla_flags'] or '(none)'}`."]
     impls, names = list(FORWARD_IMPLS), FORWARD_IMPLS
     rows = res["forward"] + res["numpy"]
     batches = sorted({r["batch"] for r in rows})
@@ -177,9 +174,12 @@ def markdown(res: dict) -> str:
                     out.append(f"| {label} | {dtype} | " + " | ".join(cells) + " |")
         return out
 
-    lines += table("steps_per_s")
-    lines += ["", "The same per second of process CPU time (all threads; less sensitive to "
-              "other processes' load than wall time):", ""] + table("steps_per_cpu_s")
+    if rows:
+        lines += ["", f"Forward throughput, million trajectory-steps/s (RK4, dt = "
+                  f"{res['plan']['dt']:g} s; JAX over {res['plan']['t_final']:g} s, NumPy over "
+                  f"{res['plan']['numpy_steps']} steps):", ""] + table("steps_per_s")
+        lines += ["", "The same per second of process CPU time (all threads; less sensitive "
+                  "to other processes' load than wall time):", ""] + table("steps_per_cpu_s")
     if res.get("scipy"):
         s = res["scipy"]
         lines += ["", f"SciPy solve_ivp (RK45, rtol {s['rtol']:g}, atol {s['atol']:g}), "
