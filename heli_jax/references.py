@@ -12,6 +12,7 @@ References are pytrees: their numeric fields are arrays, so they can be vmapped
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Callable
 
@@ -22,7 +23,7 @@ import numpy as np
 from .params import concrete, is_real_dtype, numeric, show
 
 __all__ = ["Setpoint", "Sinusoid", "FunctionReference", "setpoint", "sinusoid",
-           "from_function", "check"]
+           "from_function", "check", "as_pytree"]
 
 
 def _vec2(name: str, value: Any) -> jnp.ndarray:
@@ -151,18 +152,37 @@ def check(reference: Any) -> None:
                          f"shape (2,), got {describe(out)}")
 
 
-def traced_shapes(name: str, fn: Callable, *args: Any) -> Any:
-    """``jax.eval_shape(fn, *args)``: shapes only, nothing compiled or run.
+def as_pytree(fn: Any) -> Any:
+    """``fn`` if it is a pytree of arrays (jit traces them), else ``fn`` in a static ``Partial``."""
+    leaves = jax.tree_util.tree_leaves(fn)
+    if any(not (isinstance(v, (jax.Array, np.ndarray, np.generic, float, int, complex))
+                or isinstance(v, jax.core.Tracer)) for v in leaves):
+        # A plain function (a leaf of itself) or an object holding non-arrays: static.
+        return jax.tree_util.Partial(fn)
+    return fn
+
+
+@functools.partial(jax.jit, static_argnames=("static",))
+def _call(fn: Any, args: tuple, static: tuple = ()) -> Any:
+    return fn(*args, *static)
+
+
+def traced_shapes(name: str, fn: Callable, *args: Any, static: tuple = ()) -> Any:
+    """The shapes of ``fn(*args, *static)`` (``jax.eval_shape``): nothing compiled or run.
+
+    ``fn`` travels as a pytree argument of one jitted caller, so a second check of
+    the same function on the same shapes reuses JAX's trace cache. ``static``
+    holds hashable non-array arguments (a :class:`~heli_jax.SimConfig`).
 
     Raises:
       ValueError: naming ``name``, with the first line of whatever tracing ``fn``
         raised (a wrong signature, Python control flow on a tracer...).
     """
     try:
-        return jax.eval_shape(fn, *args)
+        return _call.eval_shape(as_pytree(fn), args, static=static)
     except Exception as err:  # any failure of user code becomes one clear error
         first = (str(err).strip().splitlines() or [""])[0]
-        raise ValueError(f"{name} failed when traced on {describe(args)}: "
+        raise ValueError(f"{name} failed when traced on {describe(args[:3])}: "
                          f"{type(err).__name__}: {first[:200]}") from err
 
 

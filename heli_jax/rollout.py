@@ -37,7 +37,7 @@ from .disturbances import BatchedDisturbance, Disturbance, key_shape, zero
 from .observer import integration_stable, observer_rhs
 from .params import Gains, PlantParams, SimConfig, concrete, is_real_dtype, numeric, show
 from .plant import plant_vf
-from .references import check as check_reference, describe, traced_shapes
+from .references import as_pytree, check as check_reference, describe, traced_shapes
 
 __all__ = ["simulate", "simulate_batch", "rollout", "Trajectory", "Metrics", "Carry"]
 
@@ -283,8 +283,7 @@ def _check_law(law: Any, gains: Any, model: Any, config: SimConfig, dtype: Any,
     y = jax.ShapeDtypeStruct((2,) + batch, dtype)
     x_hat = jax.ShapeDtypeStruct((4,) + batch, dtype)
     ref = (jax.ShapeDtypeStruct((2,), dtype),) * 3
-    out = traced_shapes("controller", lambda y_, xh, r: law(y_, xh, r, gains, model, config),
-                        y, x_hat, ref)
+    out = traced_shapes("controller", law, y, x_hat, ref, gains, model, static=(config,))
 
     def fits(o, k):
         return (isinstance(o, jax.ShapeDtypeStruct) and is_real_dtype(o.dtype)
@@ -324,17 +323,7 @@ def as_law(controller: Any) -> Any:
         raise ValueError("controller must be None or a callable "
                          "law(y, x_hat, ref, gains, params, config) -> (V, psi), "
                          f"got {type(controller).__name__}")
-    return _as_pytree(controller)
-
-
-def _as_pytree(fn: Any) -> Any:
-    """``fn`` if it is a pytree of arrays (jit traces them), else ``fn`` in a static ``Partial``."""
-    leaves = jax.tree_util.tree_leaves(fn)
-    if any(not (isinstance(v, (jax.Array, np.ndarray, np.generic, float, int, complex))
-                or isinstance(v, jax.core.Tracer)) for v in leaves):
-        # A plain function (a leaf of itself) or an object holding non-arrays: static.
-        return jax.tree_util.Partial(fn)
-    return fn
+    return as_pytree(controller)
 
 
 def _validated(gains, reference, disturbance, params, config, model_params, batch):
@@ -363,7 +352,7 @@ def _validated(gains, reference, disturbance, params, config, model_params, batc
         except ValueError as err:
             raise ValueError(f"model_params: {err}") from None
     check_reference(reference)
-    reference = _as_pytree(reference)
+    reference = as_pytree(reference)
     disturbance.validate(batch)
     if disturbance.kind == "array" and disturbance.values.shape[0] != config.n_steps:
         raise ValueError(f"disturbance array must have n_steps={config.n_steps} rows, "
