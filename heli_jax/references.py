@@ -5,6 +5,8 @@
   the paper's Case 2, ``(sin t, cos t)``.
 * :func:`from_function` -- any JAX function ``t -> (2,)``; its first and second
   derivatives come from forward-mode autodiff.
+* :func:`check` -- what :func:`heli_jax.simulate` asks of any reference: a
+  callable tracing to ``(r, r_dot, r_ddot)``, each of shape (2,).
 
 References are pytrees: their numeric fields are arrays, so they can be vmapped
 (a batch of set-points) or differentiated.
@@ -120,7 +122,9 @@ def from_function(fn: Callable[[Any], Any]) -> FunctionReference:
     """Wrap a JAX-traceable ``fn(t) -> array of shape (2,)`` as a reference.
 
     Raises:
-      ValueError: if ``fn`` is not callable or does not return shape (2,).
+      ValueError: if ``fn`` is not callable, does not trace on a scalar time,
+        does not return a float array of shape (2,), or cannot be differentiated
+        twice by ``jax.jvp`` (only shapes are traced: nothing is compiled).
     """
     if not callable(fn):
         raise ValueError(f"reference function must be callable, got {type(fn).__name__}")
