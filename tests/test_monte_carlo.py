@@ -1,4 +1,4 @@
-"""Monte Carlo studies: reproducibility across chunks and devices, sensitivities, replay, end to end, bad input."""
+"""Monte Carlo: the same numbers across chunks, devices and resumes; sensitivity, replay, the CLI."""
 from __future__ import annotations
 
 import json
@@ -190,6 +190,9 @@ def test_cli_resumes_after_ctrl_c_with_identical_files(tmp_path, capsys, monkeyp
         assert a[f].tobytes() == b[f].tobytes(), f
     for f in ("summary.csv", "worst.csv"):
         assert (full / f).read_bytes() == (part / f).read_bytes(), f
+    run = json.loads((part / "run.json").read_text())   # wall time and peak memory
+    assert run["total_wall_s"] > 0 and run["peak_rss_mb"] > 0
+    assert run["per_gains"]["paper"]["wall_s"] > 0 and run["per_gains"]["paper"]["peak_rss_mb"] > 0
     ja, jb = (json.loads((d / "summary.json").read_text()) for d in (full, part))
     assert ja.pop("run")["per_gains"]["paper"]["resumed_at_chunk"] == 0
     assert jb.pop("run")["per_gains"]["paper"]["resumed_at_chunk"] == 1
