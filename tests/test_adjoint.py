@@ -1,4 +1,9 @@
-"""heli_jax.adjoint: the recompute reverse pass on an analytic loop, and equal to JAX's on the closed loop."""
+"""heli_jax.adjoint: the recompute reverse pass on an analytic loop, and equal to JAX's on the closed loop.
+
+The full closed-loop equality (gains, x0 and plant parameters, saturation, checkpointed
+blocks, a batch) takes about a minute on two cores and runs with ``-m slow``; the default
+suite checks the gains on one short trajectory.
+"""
 from __future__ import annotations
 
 import jax
@@ -35,6 +40,26 @@ def test_scan_of_a_linear_map_has_the_analytic_gradient():
         np.testing.assert_allclose(jax.grad(loss)(c0, a), g_c0, rtol=1e-15)
 
 
+def test_recompute_adjoint_equals_autodiff_on_the_gains():
+    """The fast version of the test below: gains only, one trajectory, no saturation or
+    checkpointed blocks (float64, Euler, 50 steps)."""
+    with jax.enable_x64(True):
+        base = hj.SimConfig(t_final=0.05, save_every=50, integrator="euler")
+
+        def loss(g, cfg):
+            return hj.simulate(g, hj.references.sinusoid(), jnp.asarray(X0, jnp.float64),
+                               config=cfg).metrics.ise
+
+        gains = hj.paper_gains(jnp.float64)
+        want = jax.grad(loss)(gains, base)
+        got = jax.grad(loss)(gains, base.replace(adjoint="recompute"))
+    for w, g in zip(want, got):
+        assert np.all(np.isfinite(np.asarray(w)))
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-9, atol=1e-12)
+    assert np.all(np.asarray(want.T) != 0)
+
+
+@pytest.mark.slow
 def test_recompute_adjoint_equals_autodiff_float64():
     """Same discrete gradient as JAX's own scan derivative, to rounding, with respect
     to gains, initial state and plant parameters: a random disturbance, saturation
