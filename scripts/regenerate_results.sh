@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate everything under results/ from the committed code, in order
-# (the Monte Carlo study reads the tuned gains). Wall times go to results/regenerate.log.
+# (the Monte Carlo studies read the tuned gains). Wall times go to results/regenerate.log.
+# Set SKIP_BENCHMARK=1 to leave results/benchmark.json as it is (the benchmark alone takes ~10 min).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 log=results/regenerate.log
@@ -20,4 +21,9 @@ run python -m tuning.optimize --case regulation --no-progress
 run python -m experiments.monte_carlo --no-progress
 run python -m experiments.monte_carlo --case regulation --out results/monte_carlo/regulation --no-progress
 run python -m experiments.monte_carlo --n 100000 --chunk 4096 --out results/monte_carlo/n100000 --no-progress
-run python -m experiments.benchmark
+# Scale: one million samples of the paper's gains at the 10 s horizon, in bounded memory.
+run python -m experiments.monte_carlo --n 1000000 --chunk 8192 --gains paper --sens-n 0 --no-plots \
+  --out results/monte_carlo/n1000000 --no-progress
+if [ -z "${SKIP_BENCHMARK:-}" ]; then
+  run python -m experiments.benchmark
+fi

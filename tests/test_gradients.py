@@ -49,6 +49,7 @@ def _assert_finite_nonzero(grads):
     assert np.all(_leaves(grads)["T"] != 0) and np.all(_leaves(grads)["l"] != 0)
 
 
+@pytest.mark.slow  # over 40 s of compiles on 2 cores; run with -m slow
 def test_long_run_gradients_finite_float32_with_psi_exactly_zero(count_compiles):
     gains = hj.paper_gains()
     (loss, psi), grads = long_tracking_loss(gains)

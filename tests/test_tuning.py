@@ -385,6 +385,7 @@ def test_log_parameterisation_round_trip_and_bounds():
     assert edge.kappa[1] == pytest.approx(edge.kappa[0])
 
 
+@pytest.mark.slow  # over 40 s of compiles on 2 cores; run with -m slow
 def test_float64_run_in_a_subprocess(tmp_path):
     # x64 is process-wide, so the float64 run gets its own interpreter.
     import subprocess
@@ -398,6 +399,7 @@ def test_float64_run_in_a_subprocess(tmp_path):
     assert math.isfinite(s["heldout"]["tuned"]["cost"])
 
 
+@pytest.mark.slow  # over 40 s of compiles on 2 cores; run with -m slow
 def test_per_sample_grads_equal_vmapped_autodiff():
     """The tuner's per-sample gradients (one batch-last rollout, per-sample copies of
     the gains, the recomputing adjoint) equal vmap(grad) of each sample's own
