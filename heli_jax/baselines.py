@@ -1,4 +1,4 @@
-"""Baseline control laws to test the paper's claims against (issue 3).
+"""Baseline control laws to test the paper's claims against.
 
 Each law has the pluggable signature of :func:`heli_jax.control`; its own gains
 are arrays bound in a ``jax.tree_util.Partial`` (so changing them does not
