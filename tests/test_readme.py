@@ -1,6 +1,13 @@
-"""The README's "Use it in your own JAX code" example runs as written."""
+"""The README's "Use it in your own JAX code" example runs as written, and prints what it says.
+
+Each ``print(...)`` line of the example ends in a comment that starts with the
+line it prints (up to a colon); the test checks every one, so the shapes the
+README shows are the shapes a user gets.
+"""
 from __future__ import annotations
 
+import contextlib
+import io
 import pathlib
 import re
 
@@ -32,13 +39,34 @@ def extract_example(text: str, heading: str = HEADING) -> str:
     return code
 
 
+def expected_prints(code: str) -> list[str]:
+    """The output each ``print(...)  # ...`` line of ``code`` promises, in order."""
+    out = []
+    for line in code.splitlines():
+        m = re.match(r"\s*print\(.*\)\s*#\s*(.*)$", line)
+        if m:
+            out.append(m.group(1).split(":")[0].strip())
+    return out
+
+
+def test_expected_prints_parser():
+    code = "x = 1\nprint(a, b)   # (4,) (2,): what they are\nprint(c)  # False\nprint(d)\n"
+    assert expected_prints(code) == ["(4,) (2,)", "False"]
+
+
 def test_readme_example_runs(tmp_path, monkeypatch):
     code = extract_example(README.read_text(encoding="utf-8"))
+    promised = expected_prints(code)
+    assert len(promised) >= 3, "the README example should show what it prints"
     # The example runs in its own namespace, from a scratch directory (so any file
     # it writes stays out of the repo), and may not leave global JAX state behind.
     monkeypatch.chdir(tmp_path)
     x64 = jax.config.jax_enable_x64
+    buf = io.StringIO()
     try:
-        exec(compile(code, f"{README}:{HEADING}", "exec"), {"__name__": "__readme__"})
+        with contextlib.redirect_stdout(buf):
+            exec(compile(code, f"{README}:{HEADING}", "exec"), {"__name__": "__readme__"})
     finally:
         jax.config.update("jax_enable_x64", x64)
+    printed = buf.getvalue().splitlines()
+    assert printed == promised
