@@ -108,7 +108,7 @@ def test_cli_rejects_bad_output_path(tmp_path, capsys):
 
 
 def test_run_benchmark_refuses_empty_sections():
-    with pytest.raises(ValueError, match="no sections"):
+    with pytest.raises(ValueError, match="--sections is empty"):
         bm.run_benchmark(sections=())
 
 

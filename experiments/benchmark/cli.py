@@ -8,7 +8,7 @@ from pathlib import Path
 
 from heli_jax import io as hio
 
-from .driver import SECTIONS, run_benchmark
+from .driver import SECTIONS, check_sections, run_benchmark
 from .report import markdown, write_results
 
 
@@ -74,12 +74,10 @@ def main(argv: list[str] | None = None) -> int:
         hio.write_json(args.out, run_worker(task))
         return 0
     sections = tuple(v.strip() for v in args.sections.split(",") if v.strip())
-    if not sections:
-        return _error(f"--sections is empty; choose from {', '.join(SECTIONS)}")
-    unknown = sorted(set(sections) - set(SECTIONS))
-    if unknown:
-        return _error(f"unknown --sections {', '.join(unknown)}; "
-                      f"choose from {', '.join(SECTIONS)}")
+    try:
+        check_sections(sections)
+    except ValueError as e:
+        return _error(str(e))
     res = run_benchmark(quick=args.quick, host_devices=args.host_devices, sections=sections)
     write_results(res, args.out)
     print(markdown(res))

@@ -85,6 +85,16 @@ def _forward(P: dict, sections: tuple[str, ...], host_devices: int, spawn_fn: Ca
                 res["forward"].append(dict(r, impl="jax-batch_last_v256"))
 
 
+def check_sections(sections: tuple[str, ...]) -> None:
+    """Raise ``ValueError`` if ``sections`` is empty or names an unknown section."""
+    if not sections:
+        raise ValueError(f"--sections is empty; choose from {', '.join(SECTIONS)}")
+    unknown = sorted(set(sections) - set(SECTIONS))
+    if unknown:
+        raise ValueError(f"unknown --sections {', '.join(unknown)}; "
+                         f"choose from {', '.join(SECTIONS)}")
+
+
 def run_benchmark(quick: bool = False, host_devices: int = 2, spawn_fn: Callable = spawn,
                   sections: tuple[str, ...] = SECTIONS, sizes: dict | None = None) -> dict:
     """Run the measurements of ``sections`` and return the results as a JSON-ready dict.
@@ -100,12 +110,7 @@ def run_benchmark(quick: bool = False, host_devices: int = 2, spawn_fn: Callable
     Raises:
       ValueError: if ``sections`` is empty or names an unknown section.
     """
-    if not sections:
-        raise ValueError(f"no sections to run; choose from {', '.join(SECTIONS)}")
-    unknown = sorted(set(sections) - set(SECTIONS))
-    if unknown:
-        raise ValueError(f"unknown sections {', '.join(unknown)}; "
-                         f"choose from {', '.join(SECTIONS)}")
+    check_sections(sections)
     P = dict(plan(quick), **(sizes or {}))
     res: dict[str, Any] = dict(quick=quick, plan=P, sections=list(sections), forward=[],
                                numpy=[], gradient=[], memory=[],
