@@ -297,13 +297,19 @@ def paper_gains(dtype: Any = None) -> Gains:
 
 INTEGRATORS = ("rk4", "euler")
 ANGLES = ("measured", "estimated")
-CONTROL_MODES = ("continuous", "zoh")
+CONTROL_MODES = ("continuous", "zoh", "sampled")
 ADJOINTS = ("autodiff", "recompute")
 MAX_STEPS = 2 ** 31 - 1   # the step counter of the time loop is int32
 
 
 def _is_int(v: Any) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _pair(v: Any, low: float | None) -> bool:
+    """A tuple of two finite numbers, each ``> low`` (``>= 0`` when ``low`` is ``None``)."""
+    return (isinstance(v, tuple) and len(v) == 2 and all(_is_finite_number(x) for x in v)
+            and all((x > low) if low is not None else (x >= 0) for x in v))
 
 
 def _is_finite_number(v: Any) -> bool:
@@ -330,9 +336,26 @@ class SimConfig:
       save_every: keep every n-th step in the :class:`~heli_jax.Trajectory`.
       angles: ``"measured"`` (controller uses the measured angles, default) or
         ``"estimated"`` (uses the observer's angles, as eq. 32 literally writes).
-      control: ``"continuous"`` (control law evaluated at every RK4 stage) or
-        ``"zoh"`` (evaluated once per step and held: sampled-data at rate 1/dt).
-      v_max: actuator saturation |V| <= v_max [V]; ``None`` disables it.
+      control: ``"continuous"`` (control law evaluated at every RK4 stage),
+        ``"zoh"`` (evaluated once per step and held: sampled-data at rate 1/dt)
+        or ``"sampled"``: the digital loop of a real rig. Every
+        ``control_every`` steps the angles are read (through the encoders and
+        the noise below), the law runs and its voltages are held (zero-order
+        hold), and the observer takes one step of length ``control_period``
+        with that reading and those voltages held (see :mod:`heli_jax.rollout`).
+      control_every: the control period in integration steps (``"sampled"``
+        only; 1 elsewhere).
+      v_max: actuator saturation [V]: ``None`` (off), one number for both
+        channels, or ``(v_p, v_y)`` per channel.
+      encoder_step: ``None`` or the angle of one encoder count ``(pitch, yaw)``
+        [rad]; the law and the observer see ``round(angle / step) * step``
+        (``"sampled"`` only).
+      noise_std: ``None`` or the standard deviation of Gaussian noise added to
+        each angle reading, before quantisation ``(pitch, yaw)`` [rad]
+        (``"sampled"`` only; the draws need ``noise_key`` in :func:`heli_jax.simulate`).
+      pitch_range: ``None`` or the rig's pitch range ``(low, high)`` [rad]; the
+        time spent outside it is the metric ``t_out``, and a trajectory with
+        ``t_out > 0`` is counted as a failure (not clipped: the plant has no stops).
       metric_start: the tracking ISE accumulates from this time on [s].
       remat: checkpoint each saved block of ``save_every`` steps in reverse mode,
         trading recomputation for memory on long horizons.
@@ -353,10 +376,14 @@ class SimConfig:
     save_every: int = 1
     angles: str = "measured"
     control: str = "continuous"
-    v_max: float | None = None
+    v_max: float | tuple | None = None
     metric_start: float = 0.0
     remat: bool = False
     adjoint: str = "autodiff"
+    control_every: int = 1
+    encoder_step: tuple | None = None
+    noise_std: tuple | None = None
+    pitch_range: tuple | None = None
 
     def __post_init__(self) -> None:
         for name in ("p", "q"):
@@ -391,14 +418,56 @@ class SimConfig:
         if self.n_steps % self.save_every:
             raise ValueError(f"SimConfig.save_every={self.save_every} must divide the number "
                              f"of steps {self.n_steps}")
-        if self.v_max is not None and not (_is_finite_number(self.v_max) and self.v_max > 0):
-            raise ValueError(f"SimConfig.v_max must be None or a finite number > 0, "
-                             f"got {show(self.v_max)}")
+        if self.v_max is not None and not (
+                (_is_finite_number(self.v_max) and self.v_max > 0) or _pair(self.v_max, 0.0)):
+            raise ValueError(f"SimConfig.v_max must be None, a finite number > 0 or a pair "
+                             f"(v_p, v_y) of them, got {show(self.v_max)}")
+        if not _is_int(self.control_every) or self.control_every < 1:
+            raise ValueError(f"SimConfig.control_every must be an integer >= 1, "
+                             f"got {show(self.control_every)}")
+        sampled_only = {"control_every": self.control_every != 1,
+                        "encoder_step": self.encoder_step is not None,
+                        "noise_std": self.noise_std is not None}
+        for name, used in sampled_only.items():
+            if used and self.control != "sampled":
+                raise ValueError(f"SimConfig.{name} needs control='sampled', "
+                                 f"got control={self.control!r}")
+        if self.n_steps % self.control_every:
+            raise ValueError(f"SimConfig.control_every={self.control_every} must divide the "
+                             f"number of steps {self.n_steps}")
+        if self.encoder_step is not None and not _pair(self.encoder_step, 0.0):
+            raise ValueError(f"SimConfig.encoder_step must be None or a pair (pitch, yaw) of "
+                             f"finite numbers > 0 [rad], got {show(self.encoder_step)}")
+        if self.noise_std is not None and not _pair(self.noise_std, None):
+            raise ValueError(f"SimConfig.noise_std must be None or a pair (pitch, yaw) of "
+                             f"finite numbers >= 0 [rad], got {show(self.noise_std)}")
+        pr = self.pitch_range
+        if pr is not None and not (isinstance(pr, tuple) and len(pr) == 2
+                                   and all(_is_finite_number(v) for v in pr) and pr[0] < pr[1]):
+            raise ValueError(f"SimConfig.pitch_range must be None or a pair (low, high) of "
+                             f"finite numbers with low < high [rad], got {show(pr)}")
         if not (_is_finite_number(self.metric_start) and 0 <= self.metric_start < self.t_final):
             raise ValueError(f"SimConfig.metric_start must lie in [0, t_final), "
                              f"got {show(self.metric_start)}")
         if not isinstance(self.remat, (bool, np.bool_)):
             raise ValueError(f"SimConfig.remat must be a bool, got {show(self.remat)}")
+
+    @property
+    def control_period(self) -> float:
+        """The period of the control law and of the observer's steps [s].
+
+        ``control_every * dt`` for ``"sampled"``; ``dt`` otherwise (the
+        observer is integrated with the plant at every step)."""
+        return self.control_every * self.dt
+
+    @property
+    def v_limits(self) -> tuple | None:
+        """``v_max`` as a per-channel pair ``(v_p, v_y)``, or ``None``."""
+        if self.v_max is None:
+            return None
+        if isinstance(self.v_max, tuple):
+            return tuple(float(v) for v in self.v_max)
+        return (float(self.v_max),) * 2
 
     @property
     def n_steps(self) -> int:
