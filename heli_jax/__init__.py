@@ -15,6 +15,7 @@ from .observer import observer_rhs
 from .params import Gains, PlantParams, SimConfig, make_gains, paper_gains
 from .plant import plant_vf
 from .rollout import Metrics, Trajectory, rollout, simulate, simulate_batch
+from .rig import RIGS, Rig, get_rig, load_rig, save_rig
 
 from .scenarios import PAPER_X0
 
@@ -24,5 +25,6 @@ __all__ = [
     "simulate", "simulate_batch", "rollout", "Trajectory", "Metrics",
     "references", "disturbances", "integrators", "baselines", "metrics", "cost", "monte_carlo",
     "scenarios", "io", "trig",
+    "Rig", "RIGS", "get_rig", "load_rig", "save_rig",
 ]
 __version__ = "0.1.0"
