@@ -16,6 +16,7 @@ from .params import Gains, PlantParams, SimConfig, make_gains, paper_gains
 from .plant import plant_vf
 from .rollout import Metrics, Trajectory, rollout, simulate, simulate_batch
 from .rig import RIGS, Rig, get_rig, load_rig, save_rig
+from . import lqr_i
 
 from .scenarios import PAPER_X0
 
@@ -26,5 +27,6 @@ __all__ = [
     "references", "disturbances", "integrators", "baselines", "metrics", "cost", "monte_carlo",
     "scenarios", "io", "trig",
     "Rig", "RIGS", "get_rig", "load_rig", "save_rig",
+    "lqr_i",
 ]
 __version__ = "0.1.0"

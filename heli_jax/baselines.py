@@ -49,6 +49,12 @@ same for yaw):
   ``Q = diag(1/0.05^2, 1/0.5^2, 1/0.05^2, 1/0.5^2)`` (0.05 rad, 0.5 rad/s) and
   ``R = diag(1/24^2, 1/24^2)`` (24 V, a Quanser-class supply).
 
+* :func:`heli_jax.lqr_i.lqr_i` (its own module, :mod:`heli_jax.lqr_i`) -- the
+  lab's LQR with integral action, Quanser's controller, for the sampled loop of
+  a rig (``SimConfig(control="sampled")``): unlike the laws here it ignores the
+  observer, estimating the rates by filtered differences of the encoder
+  readings, and it is stateful (filter and integrators, with anti-windup).
+
 The macro variables reported as ``psi`` are ``(e_theta, s_theta, e_alpha,
 s_alpha)`` for the SMC and the feedback error ``dx`` for the LQR.
 
