@@ -8,7 +8,8 @@ Cost of one closed-loop sample ``i`` (all terms dimensionless)::
 
     c_i = ISE_i / ISE_ref
         + rho   * (effort_i / t_f) / MSV_ref                      (mean squared voltage)
-        + w_sat * sat_excess_i / (t_f v_max^2)                    (only with saturation)
+        + w_sat * sat_excess_i / (t_f v_max^2)                    (only with saturation;
+                                                                   the largest limit if per channel)
         + w_obs * obs_err_i / OBS_ref                             (optional)
 
 where ``ISE``, ``effort``, ``sat_excess`` and ``obs_err`` are the online
@@ -47,7 +48,8 @@ KAPPA_STIFF = 2.5
 
 def bounds(config: Any) -> Gains:
     """:data:`BOUNDS` with kappa's upper bound capped by RK4 stability for ``config``."""
-    k_hi = min(BOUNDS.kappa[1], KAPPA_STIFF * config.eps_o / config.dt)
+    # The observer steps at the control period in the sampled loop (dt otherwise).
+    k_hi = min(BOUNDS.kappa[1], KAPPA_STIFF * config.eps_o / config.control_period)
     return BOUNDS._replace(kappa=(BOUNDS.kappa[0], k_hi))
 
 
@@ -83,11 +85,15 @@ def project(theta: Gains, box: Gains = BOUNDS) -> Gains:
 
 
 def sample_cost(metrics: Any, refs: CostRefs, weights: CostWeights, t_final: float,
-                v_max: float | None = None) -> Any:
-    """Per-sample cost ``c_i`` from a trajectory's :class:`~heli_jax.Metrics` (see module doc)."""
+                v_max: float | tuple | None = None) -> Any:
+    """Per-sample cost ``c_i`` from a trajectory's :class:`~heli_jax.Metrics` (see module doc).
+
+    ``v_max`` is one limit or a per-channel pair (then the largest scales the term).
+    """
     c = metrics.ise / refs.ise + weights.rho * (metrics.effort / t_final) / refs.msv
     if v_max is not None:
-        c = c + weights.w_sat * metrics.sat_excess / (t_final * v_max ** 2)
+        v = max(v_max) if isinstance(v_max, tuple) else v_max
+        c = c + weights.w_sat * metrics.sat_excess / (t_final * v ** 2)
     return c + weights.w_obs * metrics.obs_err / refs.obs_err
 
 

@@ -15,7 +15,8 @@ channel obeys ``e1' = e2 - a e1``, ``e2' = -l a e1`` (plus bounded terms), with
 ``a = kappa / eps_o``: the eigenvalues ``lambda`` solve ``lambda^2 + a lambda
 + a l = 0`` (:func:`error_modes`). At the paper's gains they are about -144
 and -56 /s; large ``kappa`` or ``l`` make them stiff, and past the integrator's
-stability region (``|R(dt lambda)| > 1``, :func:`heli_jax.integrators.amplification`;
+stability region (``|R(h lambda)| > 1`` with ``h`` the step, ``dt`` or the sampled
+loop's control period; :func:`heli_jax.integrators.amplification`;
 RK4 on the real axis: ``dt |lambda| < 2.785``) the simulated observer error is
 an integration artefact, finite but meaningless. :func:`heli_jax.simulate`
 refuses such gains and the rollout flags them (``Trajectory.unstable``).
@@ -79,5 +80,5 @@ def integration_stable(gains: Gains, config: SimConfig, slack: float = 1e-6):
     differentiated.
     """
     lam = error_modes(jax.lax.stop_gradient(gains), config)
-    r = jnp.abs(integrators.amplification(config.integrator, config.dt * lam))
+    r = jnp.abs(integrators.amplification(config.integrator, config.control_period * lam))
     return jnp.all(r <= 1.0 + slack, axis=(0, 1))

@@ -21,6 +21,27 @@ function is wrapped in a ``Partial``.
 Time loop: an outer scan over saved points and an inner scan over
 ``save_every`` steps, so long horizons need not store every step. The
 :class:`Metrics` are accumulated online at every step (left Riemann sums).
+
+The sampled-data loop (``SimConfig(control="sampled")``), the digital
+controller of a real rig. At every control instant ``t_j = j * control_period``
+(``control_period = control_every * dt``):
+
+1. the angles are read through the sensors (:func:`heli_jax.sensors.measure`:
+   noise, then encoder quantisation);
+2. the law runs on the reading and the observer's estimate ``x_hat_j``; its
+   voltages are clipped per channel and held until ``t_{j+1}`` (zero-order hold);
+3. the observer takes one step of length ``control_period`` of eq. (25) with
+   the reading and the applied voltages held over it: one RK4 step (Euler with
+   ``integrator="euler"``), the discretisation a rig's code runs.
+
+The plant integrates at ``dt`` in between. The observer's discretisation is
+stable when its linear-zone error modes ``lambda`` (:func:`heli_jax.observer.error_modes`,
+rates up to ``kappa / eps_o``) satisfy ``|R(control_period * lambda)| <= 1``
+for the integrator's amplification ``R`` -- the same check as for the
+continuous loop with ``dt`` replaced by the control period; the tuner's ``kappa``
+box is built from it. A stateful law (``init``/``step``, such as the lab's
+LQR+I in :mod:`heli_jax.lqr_i`) keeps its discrete state in the carry and runs
+only here.
 """
 from __future__ import annotations
 
@@ -29,57 +50,17 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from . import adjoint, integrators, trig
-from .controller import control
-from .disturbances import BatchedDisturbance, Disturbance, key_shape, zero
+from . import adjoint, integrators, sensors, trig
+from .disturbances import BatchedDisturbance, Disturbance, key_shape
+from .loop_inputs import (as_law, check_batch, check_law_for, check_noise_key, check_stable,
+                          check_state, is_stateful, validated)
 from .observer import integration_stable, observer_rhs
-from .params import Gains, PlantParams, SimConfig, concrete, is_real_dtype, numeric, show
+from .params import Gains, PlantParams, SimConfig, concrete, numeric
 from .plant import plant_vf
-from .references import as_pytree, check as check_reference, describe, traced_shapes
+from .trajectory import Metrics, Trajectory
 
 __all__ = ["simulate", "simulate_batch", "rollout", "Trajectory", "Metrics", "Carry"]
-
-
-class Metrics(NamedTuple):
-    """Costs accumulated online over the whole horizon (each shape ``batch``)."""
-
-    ise: Any         # int (theta-theta_r)^2 + (alpha-alpha_r)^2 dt over [metric_start, T] [rad^2 s]
-    effort: Any      # int V_p^2 + V_y^2 dt (applied voltages) [V^2 s]
-    obs_err: Any     # int |x - x_hat|^2 dt [mixed rad^2 s, rad^2/s]
-    v_peak: Any      # max_t max(|V_p|, |V_y|) of the commanded voltages [V]
-    sat_excess: Any  # int sum relu(|V_cmd| - v_max)^2 dt, 0 without saturation [V^2 s]
-
-
-class Trajectory(NamedTuple):
-    """A saved closed-loop trajectory; index 0 is the initial condition.
-
-    With ``n = n_steps / save_every + 1`` saved points (and trailing batch axes
-    when :func:`rollout` is given batched inputs):
-    """
-
-    t: Any            # (n,) time [s]
-    x: Any            # (n, 4) plant state (theta, theta_dot, alpha, alpha_dot)
-    x_hat: Any        # (n, 4) observer state
-    V: Any            # (n, 2) applied voltages (after saturation, if any) [V]
-    ref: Any          # (n, 2) reference angles (theta_r, alpha_r) [rad]
-    psi: Any          # (n, 4) macro variables psi_1..psi_4 (eqs. 5-6)
-    d: Any            # (n, 2) disturbance held over the step [rad/s^2]
-    metrics: Metrics  # online costs over the full horizon
-    diverged_at: Any  # () int32: first step whose state is non-finite, -1 if none; 0 if unstable
-
-    @property
-    def diverged(self) -> Any:
-        """True where the trajectory cannot be trusted: a non-finite state, or :attr:`unstable`."""
-        return self.diverged_at >= 0
-
-    @property
-    def unstable(self) -> Any:
-        """True where the gains put the observer's error mode outside the integrator's
-        stability region (:func:`heli_jax.observer.integration_stable`): the run is an
-        integration artefact from step 0, so ``diverged_at`` is 0."""
-        return self.diverged_at == 0
 
 
 class Snapshot(NamedTuple):
@@ -104,6 +85,8 @@ class Carry(NamedTuple):
     diverged_at: Any    # (...) int32 first non-finite step, -1 if none
     first: Snapshot     # outputs of the first step of the current saved block
     d: Any              # (2, ...) disturbance held over step k
+    held: Any = None    # "sampled": (V_cmd, V, psi) held since the last control instant
+    law_state: Any = None  # "sampled": the discrete state of a stateful law
 
 
 def _closed_loop(gains, reference, params, model, config, controller):
@@ -125,11 +108,42 @@ def _closed_loop(gains, reference, params, model, config, controller):
             r_ang = ref[0]
         else:
             V_cmd, psi, r_ang = V_hold
-        V = V_cmd if config.v_max is None else jnp.clip(V_cmd, -config.v_max, config.v_max)
+        V = _saturate(V_cmd, config)
         x_dot = plant_vf(x, V, d, params, sincos=trig.sincos(x[0]))
         xh_dot = observer_rhs(x_hat, y, V, gains, model, config)
         return (x_dot, xh_dot), (V_cmd, V, psi, r_ang)
     return vf
+
+
+def _limits(config: SimConfig, like: Any) -> Any:
+    """The per-channel limits as a (2, 1, ...) column that broadcasts against ``like``."""
+    v = jnp.asarray(config.v_limits, jnp.result_type(like))
+    return jnp.reshape(v, (2,) + (1,) * (jnp.ndim(like) - 1))
+
+
+def _saturate(V: Any, config: SimConfig) -> Any:
+    """The voltages the amplifiers deliver: ``V`` clipped to each channel's limit."""
+    if config.v_max is None:
+        return V
+    lim = _limits(config, V)
+    return jnp.clip(V, -lim, lim)
+
+
+def _excess(V_cmd: Any, config: SimConfig):
+    """``(sum relu(|V_cmd| - v_max)^2, any channel beyond its limit)`` per sample."""
+    if config.v_max is None:
+        return 0.0, 0.0
+    over = jnp.abs(V_cmd) - _limits(config, V_cmd)
+    return (jnp.sum(jnp.maximum(over, 0.0) ** 2, axis=0),
+            jnp.any(over > 0, axis=0).astype(V_cmd.dtype))
+
+
+def _outside(theta: Any, config: SimConfig) -> Any:
+    """1 where the pitch is outside the rig's range, else 0 (0 without a range)."""
+    if config.pitch_range is None:
+        return 0.0
+    low, high = config.pitch_range
+    return ((theta < low) | (theta > high)).astype(theta.dtype)
 
 
 def _as_dtype(tree: Any, dtype: Any) -> Any:
@@ -151,13 +165,14 @@ def _bcast(v: Any, like: Any) -> Any:
 @functools.partial(jax.jit, static_argnames=("config",))
 def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Disturbance,
             params: PlantParams, config: SimConfig, controller: Any = None,
-            model_params: PlantParams | None = None) -> Trajectory:
+            model_params: PlantParams | None = None, noise_key: Any = None) -> Trajectory:
     """Unvalidated closed-loop rollout; see :func:`simulate` for the arguments.
 
-    Accepts trailing batch axes on any array input (broadcast together). The
-    loop runs in the floating dtype of ``x0`` and ``x_hat0``; floating gains,
-    parameters, disturbances and arrays held by the reference or the control
-    law are cast to it (gradients flow back in their own dtype).
+    Accepts trailing batch axes on any array input (broadcast together);
+    ``noise_key`` is one key or one per sample (shape ``batch``). The loop runs
+    in the floating dtype of ``x0`` and ``x_hat0``; floating gains, parameters,
+    disturbances and arrays held by the reference or the control law are cast
+    to it (gradients flow back in their own dtype).
     """
     controller = as_law(controller)
     model = params if model_params is None else model_params
@@ -181,33 +196,87 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     vf = _closed_loop(gains, reference, params, model, config, controller)
     integrator = integrators.get(config.integrator)
     t_metric = config.metric_start
+    batch = x0.shape[1:]
+    sampled = config.control == "sampled"
+    m = config.control_every
+    stateful = is_stateful(controller)
 
     def aux_at(t, x, x_hat, d):
         """What the vector field reports at ``(t, x, x_hat)`` (no integration)."""
         _, aux = vf(t, (x, x_hat), d, None)
         return aux
 
-    def step(carry: Carry, _):
-        k, x, x_hat, acc, div_at, first, d = carry
+    def noise_at(j):
+        """Standard normal draws (2, *batch) for control instant ``j``, or ``None``."""
+        if noise_key is None or config.noise_std is None:
+            return None
+        if key_shape(noise_key) in (None, ()):
+            return sensors.noise_draw(noise_key, j, (2,) + batch, dtype)
+        z = jax.vmap(lambda kk: sensors.noise_draw(kk, j, (2,), dtype))(
+            jnp.reshape(noise_key, (-1,) + noise_key.shape[len(key_shape(noise_key)):]))
+        return jnp.reshape(z.T, (2,) + batch)
+
+    def control_update(k, x, x_hat, law_state):
+        """One control instant of the sampled loop: read, run the law, step the observer."""
         t = k.astype(dtype) * dt
-        if config.control == "zoh":
-            V_cmd0, _, psi0, r0 = aux_at(t, x, x_hat, d)
-            held = (V_cmd0, psi0, r0)
+        y_m = sensors.measure(jnp.stack([x[0], x[2]]), config, noise_at(k // m))
+        ref = _as_dtype(reference(t), dtype)
+        if stateful:
+            V_cmd, psi, law_state = controller.step(law_state, y_m, x_hat, ref, gains, model,
+                                                    config)
         else:
-            held = None
-        stepper = integrator(lambda tt, z: vf(tt, z, d, held), dt)
-        (x_new, xh_new), (V_cmd, V, psi, r_ang) = stepper(t, (x, x_hat))
+            V_cmd, psi = controller(y_m, x_hat, ref, gains, model, config)
+        V_cmd = jnp.broadcast_to(V_cmd, (2,) + batch)
+        psi = jnp.broadcast_to(psi, (4,) + batch)
+        V = _saturate(V_cmd, config)
+        obs = integrator(lambda tt, xh: (observer_rhs(xh, y_m, V, gains, model, config), None),
+                         config.control_period)
+        xh_new, _ = obs(t, x_hat)
+        return (V_cmd, V, psi), xh_new, law_state
+
+    def sampled_step(carry: Carry):
+        """The plant's step at ``dt`` under the held voltages (and a control instant every m)."""
+        if m == 1:
+            held, xh_new, law_state = control_update(carry.k, carry.x, carry.x_hat,
+                                                     carry.law_state)
+        else:
+            held, xh_new, law_state = jax.lax.cond(
+                carry.k % m == 0,
+                lambda: control_update(carry.k, carry.x, carry.x_hat, carry.law_state),
+                lambda: (carry.held, carry.x_hat, carry.law_state))
+        V_cmd, V, psi = held
+        t = carry.k.astype(dtype) * dt
+        plant = integrator(lambda tt, xx: (plant_vf(xx, V, carry.d, params), None), dt)
+        x_new, _ = plant(t, carry.x)
+        r_ang = _as_dtype(reference(t), dtype)[0]
+        return x_new, xh_new, (V_cmd, V, psi, r_ang), held, law_state
+
+    def step(carry: Carry, _):
+        k, x, x_hat, acc, div_at, first, d = carry[:7]
+        t = k.astype(dtype) * dt
+        held, law_state = carry.held, carry.law_state
+        if sampled:
+            x_new, xh_new, (V_cmd, V, psi, r_ang), held, law_state = sampled_step(carry)
+        else:
+            if config.control == "zoh":
+                V_cmd0, _, psi0, r0 = aux_at(t, x, x_hat, d)
+                hold = (V_cmd0, psi0, r0)
+            else:
+                hold = None
+            stepper = integrator(lambda tt, z: vf(tt, z, d, hold), dt)
+            (x_new, xh_new), (V_cmd, V, psi, r_ang) = stepper(t, (x, x_hat))
 
         e2 = (x[0] - r_ang[0]) ** 2 + (x[2] - r_ang[1]) ** 2
         w = (t >= t_metric - 0.5 * dt).astype(dtype)
-        sat_ex = (0.0 if config.v_max is None else
-                  jnp.sum(jnp.maximum(jnp.abs(V_cmd) - config.v_max, 0.0) ** 2, axis=0))
+        sat_ex, sat_on = _excess(V_cmd, config)
         acc = Metrics(
             ise=acc.ise + dt * w * e2,
             effort=acc.effort + dt * jnp.sum(V ** 2, axis=0),
             obs_err=acc.obs_err + dt * jnp.sum((x - x_hat) ** 2, axis=0),
             v_peak=jnp.maximum(acc.v_peak, jnp.max(jnp.abs(V_cmd), axis=0)),
-            sat_excess=acc.sat_excess + dt * sat_ex)
+            sat_excess=acc.sat_excess + dt * sat_ex,
+            sat_time=acc.sat_time + dt * sat_on,
+            t_out=acc.t_out + dt * _outside(x[0], config))
         finite = jnp.all(jnp.isfinite(x_new), axis=0) & jnp.all(jnp.isfinite(xh_new), axis=0)
         div_at = jnp.where((div_at < 0) & ~finite, k + 1, div_at)
         # Keep the outputs of the first step of each saved block (a select, cheap).
@@ -219,7 +288,7 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         # into every stage's loops, and XLA:CPU ran the Monte Carlo loop (one
         # key per sample) at less than half the speed of a shared disturbance.
         d_next = disturbance.at(knots, hold_steps, k + 1)
-        return Carry(k + 1, x_new, xh_new, acc, div_at, first, d_next), None
+        return Carry(k + 1, x_new, xh_new, acc, div_at, first, d_next, held, law_state), None
 
     def block(carry, _):
         if config.adjoint == "recompute":
@@ -231,21 +300,37 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     if config.remat:
         block = jax.checkpoint(block)
 
-    batch = x0.shape[1:]
+    def outputs_at(k, x, x_hat, d, law_state):
+        """``(V, psi, r_angles)`` reported at step ``k`` without advancing the loop."""
+        t = k.astype(dtype) * dt
+        if sampled:
+            (_, V, psi), _, _ = control_update(k, x, x_hat, law_state)
+            return V, psi, _as_dtype(reference(t), dtype)[0]
+        _, V, psi, r = aux_at(t, x, x_hat, d)
+        return V, psi, r
+
     zeros = jnp.zeros(batch, dtype)
-    acc0 = Metrics(zeros, zeros, zeros, zeros, zeros)
-    d0 = disturbance.at(knots, hold_steps, jnp.zeros((), jnp.int32))
-    _, Vapp0, psi0, r0 = aux_at(jnp.zeros((), dtype), x0, x_hat0, d0)
+    acc0 = Metrics(*(zeros,) * len(Metrics._fields))
+    k0 = jnp.zeros((), jnp.int32)
+    d0 = disturbance.at(knots, hold_steps, k0)
+    held0 = law_state0 = None
+    if sampled:
+        if stateful:
+            y0 = sensors.measure(jnp.stack([x0[0], x0[2]]), config, noise_at(k0))
+            law_state0 = controller.init(y0, _as_dtype(reference(jnp.zeros((), dtype)), dtype),
+                                         model, config)
+        held0, _, _ = control_update(k0, x0, x_hat0, law_state0)
+    Vapp0, psi0, r0 = outputs_at(k0, x0, x_hat0, d0, law_state0)
     first0 = Snapshot(jnp.zeros((), dtype), x0, x_hat0, Vapp0 + zeros, _bcast(r0, x0),
                       psi0 + zeros, _bcast(d0, x0))
     # One policy for runs that cannot be trusted: non-finite (first bad step) or,
     # from the start, integrated outside the stability region (step 0).
     div0 = jnp.where(integration_stable(gains, config), -1, 0) + jnp.zeros(batch, jnp.int32)
-    carry0 = Carry(jnp.zeros((), jnp.int32), x0, x_hat0, acc0, div0, first0, d0)
+    carry0 = Carry(k0, x0, x_hat0, acc0, div0, first0, d0, held0, law_state0)
     carry, saved = jax.lax.scan(block, carry0, None, length=n // every)
-    k_end, x_end, xh_end, acc, div_at, _, d_end = carry
+    k_end, x_end, xh_end, acc, div_at, _, d_end = carry[:7]
 
-    _, V_end, psi_end, r_end = aux_at(k_end.astype(dtype) * dt, x_end, xh_end, d_end)
+    V_end, psi_end, r_end = outputs_at(k_end, x_end, xh_end, d_end, carry.law_state)
     last = Snapshot(k_end.astype(dtype) * dt, x_end, xh_end, V_end, _bcast(r_end, x_end),
                     psi_end, _bcast(d_end, x_end))
     t, x, xh, V, ref, psi, d = jax.tree_util.tree_map(
@@ -254,116 +339,10 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
                       diverged_at=div_at)
 
 
-def _check_state(name: str, value: Any, shape: tuple = (4,)) -> None:
-    """A real array of ``shape``, finite in the loop's float dtype (tracers: shape and dtype)."""
-    if isinstance(value, jax.core.Tracer):
-        if value.shape != shape or not is_real_dtype(value.dtype):
-            raise ValueError(f"{name} must be a real array of shape {shape}, "
-                             f"got {describe(value)}")
-        return
-    arr = numeric(name, value)
-    if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {show(arr)}")
-    dtype = jnp.result_type(float)
-    with np.errstate(over="ignore"):
-        if not np.all(np.isfinite(arr.astype(dtype))):
-            raise ValueError(f"{name} must be finite in {np.dtype(dtype).name}, "
-                             f"got {show(arr)}")
-
-
-def _check_law(law: Any, gains: Any, model: Any, config: SimConfig, dtype: Any,
-               batch: tuple = ()) -> None:
-    """The control law must trace to ``(V, psi)`` of shapes (2, *batch) and (4, *batch).
-
-    ``batch`` is the trailing batch shape the rollout calls it with; an axis of
-    length 1 broadcasts.
-    """
-    y = jax.ShapeDtypeStruct((2,) + batch, dtype)
-    x_hat = jax.ShapeDtypeStruct((4,) + batch, dtype)
-    ref = (jax.ShapeDtypeStruct((2,), dtype),) * 3
-    out = traced_shapes("controller", law, y, x_hat, ref, gains, model, static=(config,))
-
-    def fits(o, k):
-        return (isinstance(o, jax.ShapeDtypeStruct) and is_real_dtype(o.dtype)
-                and len(o.shape) == 1 + len(batch) and o.shape[0] == k
-                and all(n in (1, b) for n, b in zip(o.shape[1:], batch)))
-    if not (isinstance(out, (tuple, list)) and len(out) == 2 and fits(out[0], 2)
-            and fits(out[1], 4)):
-        want = f"(V {(2,) + batch}, psi {(4,) + batch})"
-        raise ValueError(f"controller must return {want}, real arrays, got {describe(out)}")
-
-
-def _check_stable(gains: Gains, config: SimConfig) -> None:
-    """Refuse concrete gains whose observer error mode the integrator cannot follow."""
-    kappa, l = concrete(gains.kappa), concrete(gains.l)
-    if kappa is None or l is None:
-        return                                  # traced: the rollout flags it instead
-    with jax.ensure_compile_time_eval():        # concrete gains inside an outer jit
-        ok = np.asarray(integration_stable(Gains(gains.T, kappa, l, gains.D), config))
-    if not np.all(ok):
-        a = np.max(kappa) / config.eps_o
-        raise ValueError(
-            f"Gains.kappa={np.asarray(kappa).tolist()}, Gains.l={np.asarray(l).tolist()}: the "
-            f"observer's error mode (rate up to kappa/eps_o = {a:.4g} /s) is outside the "
-            f"{config.integrator} stability region at dt={config.dt} (RK4 needs dt*rate < "
-            f"2.785 on the real axis); lower kappa or l, or dt")
-
-
-def as_law(controller: Any) -> Any:
-    """``controller`` as a pytree control law (``None`` is the TSC, :func:`heli_jax.control`).
-
-    Raises:
-      ValueError: if it is not callable.
-    """
-    if controller is None:
-        return jax.tree_util.Partial(control)
-    if not callable(controller):
-        raise ValueError("controller must be None or a callable "
-                         "law(y, x_hat, ref, gains, params, config) -> (V, psi), "
-                         f"got {type(controller).__name__}")
-    return as_pytree(controller)
-
-
-def _validated(gains, reference, disturbance, params, config, model_params, batch):
-    """The inputs that :func:`simulate` and :func:`simulate_batch` share, validated.
-
-    ``batch`` is ``()`` for one trajectory, ``(B,)`` for a batch of B.
-    """
-    config = SimConfig() if config is None else config
-    if not isinstance(config, SimConfig):
-        raise ValueError(f"config must be a SimConfig, got {type(config).__name__}")
-    params = PlantParams() if params is None else params
-    if not isinstance(params, PlantParams):
-        raise ValueError(f"params must be a PlantParams, got {type(params).__name__}")
-    if not isinstance(gains, Gains):
-        raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
-    disturbance = zero() if disturbance is None else disturbance
-    if not isinstance(disturbance, Disturbance):
-        raise ValueError(f"disturbance must be a Disturbance, got {type(disturbance).__name__}")
-    params.validate(batch)
-    if model_params is not None:
-        if not isinstance(model_params, PlantParams):
-            raise ValueError(f"model_params must be a PlantParams, "
-                             f"got {type(model_params).__name__}")
-        try:
-            model_params.validate(batch)
-        except ValueError as err:
-            raise ValueError(f"model_params: {err}") from None
-    check_reference(reference)
-    reference = as_pytree(reference)
-    disturbance.validate(batch)
-    if disturbance.kind == "array" and disturbance.values.shape[0] != config.n_steps:
-        raise ValueError(f"disturbance array must have n_steps={config.n_steps} rows, "
-                         f"got {disturbance.values.shape[0]}")
-    return reference, disturbance, params, config
-
-
 def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
              disturbance: Disturbance | None = None, params: PlantParams | None = None,
              config: SimConfig | None = None, controller: Any = None,
-             model_params: PlantParams | None = None) -> Trajectory:
+             model_params: PlantParams | None = None, noise_key: Any = None) -> Trajectory:
     """Simulate the TSC + NSO closed loop on the 2-DOF helicopter: one trajectory.
 
     Args:
@@ -385,6 +364,13 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
       model_params: the plant model inside the control law and the observer
         (eqs. 13, 25: f, g and b1), for studies of model mismatch; ``None``
         means the model is exact (``params``).
+      noise_key: the ``jax.random`` key of the measurement noise, needed
+        exactly when ``config.noise_std`` is set.
+
+    With ``SimConfig(control="sampled")`` the controller may also be a
+    stateful law (methods ``init(y, ref, params, config) -> state`` and
+    ``step(state, y, x_hat, ref, gains, params, config) -> (V, psi, state)``,
+    a pytree such as :func:`heli_jax.lqr_i.lqr_i`), run once per control period.
 
     Returns:
       A :class:`Trajectory` with ``n = n_steps / save_every + 1`` saved points:
@@ -395,36 +381,29 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
     Raises:
       ValueError: on invalid concrete inputs, naming the offending field.
     """
-    reference, disturbance, params, config = _validated(gains, reference, disturbance, params,
+    reference, disturbance, params, config = validated(gains, reference, disturbance, params,
                                                         config, model_params, batch=())
     gains.validate()
-    _check_stable(gains, config)
-    _check_state("x0", x0)
+    check_stable(gains, config)
+    check_state("x0", x0)
     x0 = jnp.asarray(x0, jnp.result_type(float))
     x_hat0 = jnp.zeros_like(x0) if x_hat0 is None else x_hat0
-    _check_state("x_hat0", x_hat0)
+    check_state("x_hat0", x_hat0)
     if isinstance(x_hat0, (list, tuple)):       # the loop's dtype is x0's: no change of values
         x_hat0 = jnp.asarray(x_hat0, x0.dtype)
     law = as_law(controller)
-    _check_law(law, gains, params if model_params is None else model_params, config,
-               jnp.result_type(x0, x_hat0, float))
+    check_law_for(law, gains, params if model_params is None else model_params, config,
+                   jnp.result_type(x0, x_hat0, float))
+    check_noise_key(noise_key, config, ())
     return rollout(gains, reference, x0, x_hat0, disturbance, params, config, law,
-                   model_params)
-
-
-def _check_batch(name: str, value: Any, shapes: list[tuple]) -> tuple:
-    """A real array whose shape is one of ``shapes``, checked like :func:`_check_state`."""
-    shape = value.shape if isinstance(value, jax.core.Tracer) else numeric(name, value).shape
-    if shape not in shapes:
-        raise ValueError(f"{name} must have shape {' or '.join(map(str, shapes))}, got {shape}")
-    _check_state(name, value, shape)
-    return shape
+                   model_params, noise_key)
 
 
 def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
                    disturbance: Disturbance | None = None, params: PlantParams | None = None,
                    config: SimConfig | None = None, controller: Any = None,
-                   model_params: PlantParams | None = None) -> Trajectory:
+                   model_params: PlantParams | None = None,
+                   noise_key: Any = None) -> Trajectory:
     """A batch of closed-loop trajectories, leading batch axis in and out.
 
     The same numbers as ``jax.vmap(simulate)`` (up to rounding), from one
@@ -441,6 +420,8 @@ def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
         one key per sample (``bounded_random(jax.random.split(key, B))``).
       params: :class:`PlantParams` with scalar fields or fields of shape (B,).
       config, controller, model_params: as :func:`simulate`.
+      noise_key: one key (shared) or B keys (one per sample, reproducible
+        sample by sample) for the measurement noise; as :func:`simulate`.
 
     Returns:
       A :class:`Trajectory` with leading batch axis: ``t`` (B, n), ``x`` (B, n, 4),
@@ -450,26 +431,27 @@ def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
     if len(shape) != 2 or shape[1] != 4 or shape[0] < 1:
         raise ValueError(f"x0 must have shape (B, 4) with B >= 1, got {shape}")
     n = shape[0]
-    reference, disturbance, params, config = _validated(gains, reference, disturbance, params,
+    reference, disturbance, params, config = validated(gains, reference, disturbance, params,
                                                         config, model_params, batch=(n,))
-    _check_state("x0", x0, shape)
+    check_state("x0", x0, shape)
     x0 = jnp.asarray(x0, jnp.result_type(float)) if concrete(x0) is not None else x0
     if x_hat0 is None:
         x_hat0 = jnp.zeros_like(x0)
     else:
-        _check_batch("x_hat0", x_hat0, [(4,), (n, 4)])
+        check_batch("x_hat0", x_hat0, [(4,), (n, 4)])
         x_hat0 = jnp.broadcast_to(x_hat0, jnp.shape(x0))
     gains.validate(batch=n)
-    _check_stable(gains, config)
+    check_stable(gains, config)
     g = Gains(*(jnp.asarray(v) for v in gains))
     g = Gains(*(v.T if jnp.ndim(v) == 2 else v[:, None] for v in g))  # (k, B) or (k, 1)
     if disturbance.key is not None and key_shape(disturbance.key) == (n,):
         disturbance = BatchedDisturbance(disturbance)
     law = as_law(controller)
-    _check_law(law, g, params if model_params is None else model_params, config,
-               jnp.result_type(x0, x_hat0, float), batch=(n,))
+    check_law_for(law, g, params if model_params is None else model_params, config,
+                   jnp.result_type(x0, x_hat0, float), batch=(n,))
+    check_noise_key(noise_key, config, (n,))
     tr = rollout(g, reference, x0.T, x_hat0.T, disturbance, params, config, law,
-                 model_params)
+                 model_params, noise_key)
     lead = lambda a: jnp.moveaxis(a, -1, 0)            # (n, c, B) -> (B, n, c)
     return Trajectory(t=jnp.broadcast_to(tr.t, (n,) + tr.t.shape), x=lead(tr.x),
                       x_hat=lead(tr.x_hat), V=lead(tr.V), ref=lead(tr.ref), psi=lead(tr.psi),
