@@ -251,7 +251,8 @@ class LQRI(NamedTuple):
         Args:
           state: :class:`LQRIState` from :meth:`init` or the previous step.
           y: the reading (theta, alpha) [rad], (2, ...).
-          x_hat, gains: unused (the lab controller has no observer).
+          x_hat, gains: unused (the lab controller has no observer, so
+            ``SimConfig.angles`` does not apply either).
           ref: ``(r, r_dot, r_ddot)``, each (2,) or (2, ...).
           params: the model for the feedforward.
           config: its ``control_period`` is ``T``; its ``v_limits`` gate the integrators.
