@@ -1,11 +1,26 @@
-"""The scenarios every tool runs: the paper's cases, their x(0), and the one sample drawer.
+"""The scenarios every tool runs: the paper's and the rig's cases, their x(0), and the one sample drawer.
 
 A :class:`Scenario` names a reference, a nominal initial state, the box its
-random initial states are drawn from and the bounded random disturbance of
-Section 4. The paper's two cases are :data:`SCENARIOS` ``"regulation"`` (its
-Case 1, set-point (1, 2) rad) and ``"tracking"`` (its Case 2, (sin t, cos t));
-the tuner, the Monte Carlo engine, the paper experiment and the benchmark all
-take them from here, under these names.
+random initial states are drawn from, where the observer starts, and the
+bounded random disturbance of Section 4. The paper's two cases are
+:data:`SCENARIOS` ``"regulation"`` (its Case 1, set-point (1, 2) rad) and
+``"tracking"`` (its Case 2, (sin t, cos t)); the tuner, the Monte Carlo engine,
+the paper experiment and the benchmark all take them from here, under these
+names.
+
+The rig cases (``rig=True``) are the same tasks scaled to a real rig's pitch
+stops (the Quanser 2-DOF Helicopter's +-0.70 rad): ``"rig-tracking"``,
+``theta_r = 0.35 sin t`` (about +-20 deg) and ``alpha_r = cos t``, and
+``"rig-regulation"``, the set-point (0.3, 1.0) rad. The helicopter starts at
+rest on its lower pitch stop, x(0) = :data:`RIG_X0` = (-0.7, 0, 0, 0), and a
+rig's observer cannot start from the true state: it starts from the first
+encoder reading with zero rates (:func:`initial_estimates`;
+:meth:`Scenario.observer_start` gives every tool the right start per case).
+The random initial states fill :data:`RIG_IC_BOX`: pitch within 0.1 rad above
+the stop, yaw within +-0.3 rad, yaw rate within +-0.1 rad/s, and a pitch rate
+in [0, 0.1] rad/s -- never downwards, because a beam resting on its stop cannot
+be moving into it, and a downward start would leave the pitch range (a failure
+of every summary) before any controller could act.
 
 Random samples. Sample ``i`` of a draw from ``key`` is a pure function of
 ``fold_in(key, i)``, split at once into three named subkeys: the disturbance,
@@ -22,12 +37,16 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from . import references
+from . import references, sensors
 
-__all__ = ["Scenario", "SCENARIOS", "CASES", "PAPER_X0", "SEED_LIMIT", "get", "reference",
-           "check_seed", "sample_keys", "uniform", "initial_states"]
+__all__ = ["Scenario", "SCENARIOS", "CASES", "PAPER_CASES", "RIG_CASES", "PAPER_X0", "RIG_X0",
+           "RIG_IC_BOX", "SEED_LIMIT", "get", "reference", "check_seed", "sample_keys",
+           "uniform", "initial_states", "initial_estimates"]
 
 PAPER_X0 = (2.0, 2.0, 3.0, 3.0)  # Section 4's x(0) = (theta, theta_dot, alpha, alpha_dot)
+RIG_X0 = (-0.7, 0.0, 0.0, 0.0)   # at rest on the lower pitch stop [rad, rad/s, rad, rad/s]
+# (low, high) of the rig cases' random x(0): inside the stops, never moving into the lower one.
+RIG_IC_BOX = ((-0.70, 0.0, -0.3, -0.1), (-0.60, 0.1, 0.3, 0.1))
 SEED_LIMIT = 2 ** 32             # a seed is an integer in [0, 2^32): what jax.random.key takes
 
 
@@ -41,11 +60,15 @@ class Scenario:
       kind: ``"setpoint"`` or ``"sinusoid"``: the reference family.
       ref_args: the reference factory's arguments (:mod:`heli_jax.references`).
       x0: nominal initial plant state (4,) [rad, rad/s, rad, rad/s].
-      ic_spread: random initial states are ``x0 + U(-ic_spread, ic_spread)``
-        per component.
+      ic_spread: without ``ic_box``, random initial states are
+        ``x0 + U(-ic_spread, ic_spread)`` per component.
+      ic_box: ``None`` or the explicit box ``(low, high)`` (each (4,)) of the
+        random initial states; it replaces ``ic_spread``.
       dist_bound: bound of the piecewise-constant random disturbance [rad/s^2].
       dist_hold: its hold time [s].
       paper_case: the paper's case number, or ``None`` for a scenario of ours.
+      rig: a rig case: the observer starts from the first encoder reading
+        (:meth:`observer_start`), and the task fits a real rig's stops.
     """
 
     name: str
@@ -57,6 +80,8 @@ class Scenario:
     dist_bound: float = 2.0
     dist_hold: float = 0.05
     paper_case: int | None = None
+    ic_box: tuple | None = None
+    rig: bool = False
 
     def reference(self):
         """A fresh reference object (a pytree of arrays, so it can be traced)."""
@@ -66,11 +91,27 @@ class Scenario:
 
     @property
     def ic_low(self) -> tuple:
+        """Lower corner (4,) of the random initial states' box."""
+        if self.ic_box is not None:
+            return tuple(self.ic_box[0])
         return tuple(v - self.ic_spread for v in self.x0)
 
     @property
     def ic_high(self) -> tuple:
+        """Upper corner (4,) of the random initial states' box."""
+        if self.ic_box is not None:
+            return tuple(self.ic_box[1])
         return tuple(v + self.ic_spread for v in self.x0)
+
+    def observer_start(self, x0: Any, config: Any) -> jnp.ndarray:
+        """The observer's initial state for plant states ``x0`` (4,) or (B, 4).
+
+        The paper's cases start it at zero (Section 4); a rig case from the
+        first encoder reading with zero rates (:func:`initial_estimates`).
+        """
+        if self.rig:
+            return initial_estimates(x0, config)
+        return jnp.zeros_like(jnp.asarray(x0, jnp.result_type(x0, float)))
 
 
 SCENARIOS = {
@@ -78,8 +119,16 @@ SCENARIOS = {
                          paper_case=2),
     "regulation": Scenario("regulation", "Case 1: regulation to (θ, α) = (1, 2) rad",
                            "setpoint", (1.0, 2.0), paper_case=1),
+    "rig-tracking": Scenario("rig-tracking", "Rig: tracking (0.35 sin t, cos t) from the stop",
+                             "sinusoid", ((0.35, 1.0),), x0=RIG_X0, ic_box=RIG_IC_BOX,
+                             rig=True),
+    "rig-regulation": Scenario("rig-regulation",
+                               "Rig: regulation to (θ, α) = (0.3, 1) rad from the stop",
+                               "setpoint", (0.3, 1.0), x0=RIG_X0, ic_box=RIG_IC_BOX, rig=True),
 }
 CASES = tuple(SCENARIOS)
+PAPER_CASES = tuple(n for n, sc in SCENARIOS.items() if sc.paper_case is not None)
+RIG_CASES = tuple(n for n, sc in SCENARIOS.items() if sc.rig)
 
 
 def get(name: str) -> Scenario:
@@ -140,3 +189,24 @@ def initial_states(keys: Any, low: Any, high: Any, dtype: Any = None):
     dtype = jnp.result_type(float) if dtype is None else dtype
     lo, hi = jnp.asarray(low, dtype), jnp.asarray(high, dtype)
     return lo + (hi - lo) * uniform(keys, 4, dtype)
+
+
+def initial_estimates(x0: Any, config: Any) -> jnp.ndarray:
+    """The observer's start on a rig: the first encoder reading, zero rates.
+
+    A rig's code knows nothing at start-up but the encoders. The angles of
+    ``x0`` are read through :func:`heli_jax.sensors.measure` without noise
+    (quantised to counts when ``config.encoder_step`` is set, exact
+    otherwise); the rate estimates start at zero.
+
+    Args:
+      x0: plant states (4,) or (B, 4) (theta, theta_dot, alpha, alpha_dot).
+      config: the loop's :class:`~heli_jax.SimConfig`.
+
+    Returns:
+      ``(y_theta, 0, y_alpha, 0)`` shaped like ``x0``.
+    """
+    x0 = jnp.asarray(x0, jnp.result_type(x0, float))
+    y = sensors.measure(jnp.stack([x0[..., 0], x0[..., 2]]), config)    # (2, ...)
+    z = jnp.zeros_like(y[0])
+    return jnp.stack([y[0], z, y[1], z], axis=-1)

@@ -1,4 +1,4 @@
-"""heli_jax.scenarios: the paper's cases under one naming, and the sampler as a pure function of (key, index)."""
+"""heli_jax.scenarios: the paper's and the rig's cases under one naming, and the sampler as a pure function of (key, index)."""
 from __future__ import annotations
 
 import jax
@@ -11,7 +11,9 @@ from heli_jax import scenarios
 
 
 def test_the_papers_cases():
-    assert set(scenarios.CASES) == {"regulation", "tracking"}
+    assert scenarios.CASES == ("tracking", "regulation", "rig-tracking", "rig-regulation")
+    assert scenarios.PAPER_CASES == ("tracking", "regulation")
+    assert scenarios.RIG_CASES == ("rig-tracking", "rig-regulation")
     reg, trk = scenarios.get("regulation"), scenarios.get("tracking")
     assert (reg.paper_case, trk.paper_case) == (1, 2)
     assert reg.title.startswith("Case 1") and trk.title.startswith("Case 2")
@@ -21,8 +23,72 @@ def test_the_papers_cases():
     assert hash(reg) == hash(scenarios.get("regulation"))
     assert reg.ic_low == tuple(v - reg.ic_spread for v in hj.PAPER_X0)
     assert reg.ic_high == tuple(v + reg.ic_spread for v in hj.PAPER_X0)
-    with pytest.raises(ValueError, match="unknown case 'case1'; choose from tracking, regulation"):
+    assert reg.ic_box is None and not reg.rig and not trk.rig
+    with pytest.raises(ValueError, match="unknown case 'case1'; choose from tracking, regulation, "
+                                         "rig-tracking, rig-regulation"):
         scenarios.get("case1")
+
+
+def test_the_rig_cases():
+    rig = hj.get_rig("quanser_2dof")
+    low, high = rig.pitch_range
+    for name in scenarios.RIG_CASES:
+        sc = scenarios.get(name)
+        assert sc.rig and sc.paper_case is None and sc.name == name
+        assert sc.x0 == scenarios.RIG_X0 == (-0.7, 0.0, 0.0, 0.0)
+        assert (sc.dist_bound, sc.dist_hold) == (2.0, 0.05)     # the paper's disturbance
+        assert low <= sc.x0[0] <= high                           # on the lower stop, not beyond
+        assert (sc.ic_low, sc.ic_high) == scenarios.RIG_IC_BOX
+        assert low <= sc.ic_low[0] < sc.ic_high[0] <= high       # the box stays inside the stops
+        assert sc.ic_low[1] >= 0.0                               # never moving into the lower stop
+        assert all(lo <= v <= hi for lo, v, hi in zip(sc.ic_low, sc.x0, sc.ic_high))
+
+
+@pytest.mark.parametrize("name, want", [
+    ("rig-regulation", lambda t: ([0.3, 1.0], [0.0, 0.0], [0.0, 0.0])),
+    ("rig-tracking", lambda t: ([0.35 * np.sin(t), np.cos(t)], [0.35 * np.cos(t), -np.sin(t)],
+                                [-0.35 * np.sin(t), -np.cos(t)])),
+])
+def test_rig_references(name, want):
+    ref = scenarios.reference(name)
+    for t in (0.0, 0.4, 3.0):
+        for got, w in zip(ref(t), want(t)):
+            np.testing.assert_allclose(np.asarray(got), w, rtol=1e-6, atol=1e-6)
+
+
+def test_rig_samples_stay_inside_the_box_and_the_stops():
+    sc = scenarios.get("rig-tracking")
+    _, kx, _ = scenarios.sample_keys(KEY, jnp.arange(256))
+    x0 = np.asarray(scenarios.initial_states(kx, sc.ic_low, sc.ic_high))
+    lo, hi = np.array(sc.ic_low), np.array(sc.ic_high)
+    assert np.all((x0 >= lo) & (x0 <= hi))
+    assert np.all(np.ptp(x0, axis=0) > 0.9 * (hi - lo))      # and fill it
+    low, high = hj.get_rig("quanser_2dof").pitch_range
+    assert np.all((x0[:, 0] >= low) & (x0[:, 0] <= high))
+
+
+def test_observer_starts_from_the_first_encoder_reading():
+    rig = hj.get_rig("quanser_2dof")
+    config = rig.config(hj.SimConfig())
+    step_p, step_y = rig.encoder_step
+    x0 = np.array([[-0.7, 0.05, 0.2, -0.1], [-0.61, 0.0, -0.29, 0.1]], np.float32)
+    got = np.asarray(scenarios.initial_estimates(x0, config))
+    assert got.shape == (2, 4)
+    np.testing.assert_array_equal(got[:, [1, 3]], 0.0)           # rates start at zero
+    # The reading in whole counts, the nearest count to the true angle.
+    np.testing.assert_allclose(got[:, 0], np.round(x0[:, 0] / step_p) * step_p, rtol=1e-6)
+    np.testing.assert_allclose(got[:, 2], np.round(x0[:, 2] / step_y) * step_y, rtol=1e-6)
+    assert np.all(np.abs(got[:, 0] - x0[:, 0]) <= 0.5 * step_p * (1 + 1e-5))
+    # One state (4,) works too; without encoders the reading is exact.
+    one = np.asarray(scenarios.initial_estimates(x0[0], config))
+    np.testing.assert_array_equal(one, got[0])
+    exact = np.asarray(scenarios.initial_estimates(x0, rig.config(hj.SimConfig(), encoders=False)))
+    np.testing.assert_array_equal(exact, x0 * np.array([1, 0, 1, 0], np.float32))
+    # Scenario.observer_start: the rig cases read the encoders, the paper's start at zero.
+    np.testing.assert_array_equal(
+        np.asarray(scenarios.get("rig-tracking").observer_start(x0, config)), got)
+    np.testing.assert_array_equal(
+        np.asarray(scenarios.get("tracking").observer_start(x0, config)), np.zeros((2, 4)))
 
 
 @pytest.mark.parametrize("name, want", [
