@@ -1,6 +1,7 @@
 """Tune the TSC + NSO gains by gradient descent through the closed loop (command line).
 
     python -m tuning.optimize --case tracking
+    python -m tuning.optimize --rig quanser_2dof --case rig-tracking
 
 Tunes ``T_1..T_4``, ``kappa_1, kappa_2``, ``l_1, l_2`` (and ``D_2, D_4`` with
 ``--tune-D``) in log space with optax Adam, on fresh batches of disturbance
@@ -9,6 +10,11 @@ Gains are selected on a held-out set (never trained on) and reported on it and
 on a second, untouched test set. Outputs go to ``results/tuning/<case>/``:
 ``gains.json``, ``history.csv``, ``summary.json``, ``trajectories.png``,
 ``cost.png`` and a resumable ``checkpoint.npz``. Ctrl-C saves the best gains so far.
+
+On a rig (``--rig NAME`` or ``--rig-file PATH``) the loop is the rig's
+(voltage limits, encoders, the sampled-data loop at its rate, its pitch range),
+the lab's LQR+I is reported beside the paper's and the tuned gains, and the
+outputs go to ``results/rig/<rig>/<case>/`` with a ``table.md``.
 
 The flags are the fields of :class:`tuning.options.TuneOptions`; the run is
 :func:`tuning.run.run`; the design is described in ``docs/tuning.md``.
@@ -61,7 +67,7 @@ def resolve_options(argv: list[str] | None) -> TuneOptions:
         except ValueError as e:
             raise UsageError(str(e)) from None
         return TuneOptions.from_mapping(file_values, f"config file {path}", **flags)
-    return TuneOptions(**flags)
+    return TuneOptions.create(**flags)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,6 +12,15 @@ and ``resume``: whether a resumed run must have the checkpoint's value
 (:data:`RESUME_KEYS`). ``iterations`` is a resume key because the
 learning-rate schedule spans the run's iterations: a resumed run continues
 the schedule it started, never a stretched one.
+
+Rigs. ``--rig NAME`` (a preset of :data:`heli_jax.rig.RIGS`, ``paper`` when
+neither is given) or ``--rig-file PATH`` (a TOML or JSON rig file) picks the
+helicopter; :attr:`TuneOptions.rig_spec` is the validated
+:class:`heli_jax.Rig`. A rig with hardware (limits, encoders, a loop rate)
+runs the rig cases (``--case`` defaults to ``rig-tracking`` there), and a run
+of a rig case takes the defaults of :data:`RIG_DEFAULTS` for every setting it
+does not give (:meth:`TuneOptions.create`): a short training window whose cost
+starts after the voltage-limited transient, sized for the runtime target.
 """
 import argparse
 import dataclasses
@@ -19,7 +28,15 @@ import math
 import types
 from typing import Any, Mapping
 
-CASES = ("tracking", "regulation")   # heli_jax.scenarios.CASES (checked by the tests)
+CASES = ("tracking", "regulation", "rig-tracking", "rig-regulation")  # heli_jax.scenarios.CASES
+RIG_CASES = ("rig-tracking", "rig-regulation")                        # (checked by the tests)
+RIGS = ("paper", "quanser_2dof")     # heli_jax.rig.RIGS (checked by the tests)
+# The settings of a run of a rig case that a user does not give (docs/tuning.md,
+# "Tuning on a rig"): the cost's tracking term starts at 1 s, after the
+# voltage-limited climb from the stop (the issue's targets are on the error
+# after it); training sees [0, 3 s], 40 steps, and no finite-difference check
+# (a second gradient compile): about 3 minutes on two cores, mostly compiling.
+RIG_DEFAULTS = {"horizon": 3.0, "metric_start": 1.0, "iterations": 40, "fd_check": "none"}
 
 
 class UsageError(ValueError):
@@ -51,8 +68,16 @@ def _opt(default: Any, help: str, *, choices: tuple | None = None, resume: bool 
 class TuneOptions:
     """Every setting of a tuning run (see ``python -m tuning.optimize --help``)."""
 
-    case: str = _opt("tracking", "paper case: tracking (Case 2, sin t / cos t) or regulation "
-                     "(Case 1, set-point (1, 2))", choices=CASES, resume=True)
+    case: str = _opt("tracking", "case: tracking (the paper's Case 2, sin t / cos t), regulation "
+                     "(Case 1, set-point (1, 2)), rig-tracking (0.35 sin t / cos t from the "
+                     "lower stop) or rig-regulation (set-point (0.3, 1) from the stop); "
+                     "rig-tracking by default with a rig that has hardware",
+                     choices=CASES, resume=True)
+    rig: str | None = _opt(None, "rig preset (heli_jax.rig.RIGS): paper (Table 1, no hardware; "
+                           "the default) or quanser_2dof; its limits, encoders, pitch range "
+                           "and loop rate set the loop", choices=RIGS, resume=True)
+    rig_file: str | None = _opt(None, "rig file (TOML or JSON, see docs/rigs.md) instead of "
+                                "--rig", resume=True)
     iterations: int = _opt(120, "number of optimiser steps (the schedule spans them)",
                            resume=True)
     lr: float = _opt(0.08, "Adam learning rate in log-gain space (0.08 ~ 8 % per step)",
@@ -67,6 +92,8 @@ class TuneOptions:
                      "from it", resume=True)
     horizon: float = _opt(4.0, "training horizon [s] (a truncated window of the 10 s task)",
                           resume=True)
+    metric_start: float = _opt(0.0, "the cost's tracking ISE starts at this time [s] (2 on the "
+                               "rig cases: after the voltage-limited transient)", resume=True)
     eval_horizon: float = _opt(10.0, "held-out / test horizon [s]", resume=True)
     dt: float = _opt(1e-3, "integration step [s] (RK4); at most 5 eps_o (0.05 s), where the "
                      "kappa cap 2.5 eps_o/dt meets kappa's floor", resume=True)
@@ -82,8 +109,8 @@ class TuneOptions:
                           choices=("clip", "mean"), resume=True)
     clip_factor: float = _opt(3.0, "per-sample gradients are clipped to this x the median "
                               "norm", resume=True)
-    ic_spread: float = _opt(0.5, "initial states: paper x(0) + U(-s, s) per component",
-                            resume=True)
+    ic_spread: float = _opt(0.5, "initial states: paper x(0) + U(-s, s) per component (the "
+                            "paper's cases; a rig case draws from its own box)", resume=True)
     dist_bound: float = _opt(2.0, "bound of the piecewise-constant random disturbance "
                              "[rad/s^2]", resume=True)
     precision: str = _opt("float32", "floating-point precision", choices=("float32", "float64"),
@@ -94,7 +121,8 @@ class TuneOptions:
                          "the held-out cost: at the start, at start and end, or never",
                          choices=("none", "start", "both"))
     fd_step: float = _opt(0.02, "finite-difference step in log-gain space")
-    out: str | None = _opt(None, "output directory (default results/tuning/<case>[_vmax<V>])")
+    out: str | None = _opt(None, "output directory (default results/tuning/<case>[_vmax<V>]; "
+                           "results/rig/<rig>/<case>[_vmax<V>] on a rig other than paper)")
     resume: bool = _opt(False, "continue from <out>/checkpoint.npz (the resume settings, "
                         "iterations included, must match)")
     progress: bool = _opt(True, "show a progress bar (--no-progress to hide)")
@@ -102,7 +130,36 @@ class TuneOptions:
     def __post_init__(self):
         for f in dataclasses.fields(self):
             object.__setattr__(self, f.name, _checked(f, getattr(self, f.name), flag(f.name)))
+        object.__setattr__(self, "_rig", _resolve_rig(self))
         _check_ranges(self)
+
+    @classmethod
+    def create(cls, **values: Any) -> "TuneOptions":
+        """Options from typed ``values``, with the rig defaults filled in.
+
+        With a rig other than ``paper`` and no ``case``, the case is
+        ``rig-tracking``; a run of a rig case takes :data:`RIG_DEFAULTS` for the
+        settings missing from ``values``. Otherwise the field defaults apply,
+        so the paper's runs are unchanged.
+        """
+        values = dict(values)
+        rig = values.get("rig")
+        if "case" not in values and (values.get("rig_file") is not None
+                                     or rig not in (None, "paper")):
+            values["case"] = "rig-tracking"
+        if values.get("case") in RIG_CASES:
+            values = {**RIG_DEFAULTS, **values}
+        return cls(**values)
+
+    @property
+    def rig_spec(self):
+        """The validated :class:`heli_jax.Rig` of ``--rig`` / ``--rig-file``."""
+        return self._rig
+
+    @property
+    def rig_name(self) -> str:
+        """The rig's name (``paper`` by default)."""
+        return self._rig.name
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any], source: str = "config file",
@@ -124,14 +181,19 @@ class TuneOptions:
         if unknown:   # repr: a key may hold a line break, and the message is one line
             raise UsageError(f"unknown setting(s) in {source}: {', '.join(map(repr, unknown))}")
         typed = {k: _checked(fields[k], v, f"{source}: {k}") for k, v in values.items()}
-        return cls(**{**typed, **overrides})
+        return cls.create(**{**typed, **overrides})
 
     @property
     def out_dir(self) -> str:
-        """``out``, or the default ``results/tuning/<case>[_vmax<V>]``."""
+        """``out``, or the default ``results/tuning/<case>[_vmax<V>]``.
+
+        On a rig other than ``paper``: ``results/rig/<rig name>/<case>[_vmax<V>]``.
+        """
         if self.out is not None:
             return self.out
         suffix = "" if self.v_max is None else f"_vmax{self.v_max:g}"
+        if self.rig_name != "paper":
+            return f"results/rig/{self.rig_name}/{self.case}{suffix}"
         return f"results/tuning/{self.case}{suffix}"
 
     def resume_settings(self) -> dict:
@@ -195,15 +257,50 @@ def dt_limit() -> tuple[float, str]:
                                    f"floor {floor:g} (eps_o = {eps_o:g})")
 
 
+def _resolve_rig(o: TuneOptions):
+    """The :class:`heli_jax.Rig` of ``o`` (loaded and validated); UsageError otherwise."""
+    from heli_jax import rig as hr
+    if o.rig is not None and o.rig_file is not None:
+        raise UsageError(f"--rig and --rig-file are exclusive, got --rig {o.rig} and "
+                         f"--rig-file {o.rig_file}")
+    try:
+        if o.rig_file is not None:
+            return hr.load_rig(o.rig_file)
+        return hr.get_rig("paper" if o.rig is None else o.rig)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def _check_rig(o: TuneOptions) -> None:
+    """The case must fit the rig, and --v-max must not contradict its limits."""
+    from heli_jax import scenarios
+    rig, sc = o.rig_spec, scenarios.get(o.case)
+    if o.v_max is not None and rig.v_max is not None:
+        raise UsageError(f"--v-max {o.v_max:g} conflicts with rig {rig.name}'s own limits "
+                         f"{rig.v_max}; leave --v-max out (or use a rig file without v_max)")
+    if rig.pitch_range is not None:
+        low, high = rig.pitch_range
+        lo = sc.ic_low[0] if sc.ic_box is not None else sc.x0[0] - o.ic_spread
+        hi = sc.ic_high[0] if sc.ic_box is not None else sc.x0[0] + o.ic_spread
+        if not low <= lo <= hi <= high:
+            raise UsageError(f"--case {o.case} starts with pitch in [{lo:g}, {hi:g}] rad, outside "
+                             f"rig {rig.name}'s pitch range [{low:g}, {high:g}]; choose one of "
+                             f"the rig cases {', '.join(scenarios.RIG_CASES)}")
+    if sc.ic_box is not None and o.ic_spread != 0.5:
+        raise UsageError(f"--ic-spread applies to the paper's cases; --case {o.case} draws "
+                         f"x(0) from its own box {sc.ic_low} .. {sc.ic_high}")
+
+
 def _check_ranges(o: TuneOptions) -> None:
     """Range checks; raise :class:`UsageError` naming the flag."""
     for k in ("iterations", "batch", "heldout", "test", "eval_every", "checkpoint_every"):
         if getattr(o, k) < 1:
             raise UsageError(f"{flag(k)} must be >= 1, got {getattr(o, k)}")
+    _check_rig(o)
     for k in ("lr", "horizon", "eval_horizon", "dt", "clip_factor", "fd_step"):
         if not (math.isfinite(getattr(o, k)) and getattr(o, k) > 0):
             raise UsageError(f"{flag(k)} must be > 0, got {getattr(o, k)}")
-    for k in ("rho", "w_obs", "w_sat", "ic_spread", "dist_bound"):
+    for k in ("rho", "w_obs", "w_sat", "ic_spread", "dist_bound", "metric_start"):
         if not (math.isfinite(getattr(o, k)) and getattr(o, k) >= 0):
             raise UsageError(f"{flag(k)} must be >= 0, got {getattr(o, k)}")
     if o.v_max is not None and not (math.isfinite(o.v_max) and o.v_max > 0):
@@ -222,3 +319,12 @@ def _check_ranges(o: TuneOptions) -> None:
         if not math.isfinite(n) or abs(n - round(n)) > 1e-6 * n or round(n) < 1:
             raise UsageError(f"{flag(k)}={getattr(o, k)} is not a whole number of "
                              f"steps dt={o.dt}")
+        if not o.metric_start < getattr(o, k):
+            raise UsageError(f"--metric-start {o.metric_start:g} must be below {flag(k)} "
+                             f"{getattr(o, k):g}")
+    from heli_jax import SimConfig
+    try:        # e.g. a loop rate that is no whole number of steps dt
+        o.rig_spec.config(SimConfig(dt=o.dt, t_final=o.horizon))
+        o.rig_spec.config(SimConfig(dt=o.dt, t_final=o.eval_horizon))
+    except ValueError as e:
+        raise UsageError(str(e)) from None

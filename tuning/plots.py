@@ -14,11 +14,18 @@ import numpy as np  # noqa: E402
 from heli_jax.io import save_figure  # noqa: E402
 
 
-def trajectories(path: Path, paper: Any, tuned: Any, case: str, sample: int = 0) -> None:
-    """Pitch, yaw, tracking errors and voltages of one held-out sample, paper vs tuned."""
+def trajectories(path: Path, paper: Any, tuned: Any, case: str, sample: int = 0,
+                 lab: Any = None) -> None:
+    """Pitch, yaw, tracking errors and voltages of one held-out sample, paper vs tuned.
+
+    ``lab``: the lab's LQR+I on the same sample (a rig run), drawn as a third line.
+    """
     fig, ax = plt.subplots(2, 2, figsize=(12, 7), sharex=True)
     t = np.asarray(paper.t[sample])
-    for name, tr, style in (("paper gains", paper, "C0"), ("tuned gains", tuned, "C3")):
+    runs = [("paper gains", paper, "C0"), ("tuned gains", tuned, "C3")]
+    if lab is not None:
+        runs.append(("LQR+I (lab)", lab, "C2"))
+    for name, tr, style in runs:
         x, ref, V = (np.asarray(a[sample]) for a in (tr.x, tr.ref, tr.V))
         ax[0, 0].plot(t, x[:, 0], style, label=name)
         ax[0, 1].plot(t, x[:, 2], style, label=name)
@@ -33,12 +40,12 @@ def trajectories(path: Path, paper: Any, tuned: Any, case: str, sample: int = 0)
     ax[0, 1].set(ylabel="yaw α [rad]", title=f"{case}: yaw")
     ax[1, 0].set(ylabel="max(|θ-θ_r|, |α-α_r|) [rad]", xlabel="t [s]", title="tracking error")
     ax[1, 1].set(ylabel="voltage [V]", xlabel="t [s]", title="control voltages")
-    vmax = max(np.abs(np.asarray(tr.V[sample])).max() for tr in (paper, tuned))
+    vmax = max(np.abs(np.asarray(tr.V[sample])).max() for _, tr, _ in runs)
     ax[1, 1].set_yscale("symlog", linthresh=max(1.0, 0.02 * vmax))
     for a in ax.flat:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    fig.suptitle("held-out sample 0: paper gains vs tuned gains")
+    fig.suptitle("held-out sample 0: " + " vs ".join(name for name, _, _ in runs))
     save_figure(fig, path)
     plt.close(fig)
 

@@ -10,6 +10,14 @@ held in the optimiser state (``inject_hyperparams``), wrapped in
 ``apply_if_finite`` (a step whose aggregated gradient is not finite is
 skipped and counted), followed by ``optax.projections.projection_box`` onto
 the log-gain box.
+
+On a rig (:attr:`Problem.rig`, a :class:`heli_jax.Rig`) the plant is the
+rig's, every config is ``rig.config(base)`` (its voltage limits, encoders,
+sampled-data loop and pitch range), the observer starts where the case says
+(:meth:`heli_jax.scenarios.Scenario.observer_start`: the first encoder reading
+on the rig cases) and :func:`summarize` adds the rig's figures (RMS error from
+2 s on, steady-state error in counts, per-channel delivered voltages, time
+saturated, failures). The paper rig changes nothing.
 """
 from __future__ import annotations
 
@@ -29,6 +37,7 @@ from heli_jax import metrics as hm
 CASES = hj.scenarios.CASES
 SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 1 rad step)
 SS_WINDOW = 2.0     # [s] steady-state error: mean |e| over the last 2 s, worse channel
+RMS_START = 2.0     # [s] the rig's RMS tracking error is taken from here on (after the transient)
 
 
 reference = hj.scenarios.reference
@@ -56,6 +65,33 @@ class Problem:
     clip_factor: float = 3.0
     estimator: str = "clip"       # "clip" (median-clipped mean) or "mean"
     remat: bool = True
+    metric_start: float = 0.0     # the cost's tracking ISE starts here [s]
+    rig: Any = None               # a heli_jax.Rig (hashable); None: the paper rig
+
+    @property
+    def rig_spec(self) -> hj.Rig:
+        return hj.get_rig("paper") if self.rig is None else self.rig
+
+    @property
+    def on_rig(self) -> bool:
+        """True when the rig has hardware (limits, encoders, a range or a loop rate)."""
+        r = self.rig_spec
+        return any(v is not None for v in (r.v_max, r.encoder_counts, r.pitch_range,
+                                           r.control_rate))
+
+    @property
+    def params(self) -> hj.PlantParams:
+        """The simulated plant (and the controller's model): the rig's eq. (1) constants."""
+        return self.rig_spec.params
+
+    @property
+    def scenario(self):
+        return hj.scenarios.get(self.case)
+
+    def _config(self, base: hj.SimConfig) -> hj.SimConfig:
+        if self.metric_start:
+            base = base.replace(metric_start=self.metric_start)
+        return self.rig_spec.config(base)   # the paper rig: ``base`` itself
 
     @property
     def train_config(self) -> hj.SimConfig:
@@ -64,22 +100,24 @@ class Problem:
         # and checkpoint blocks of 100 steps so reverse-mode memory stays small.
         # The tuner only runs reverse mode, so it takes the faster adjoint.
         every = 100 if (self.remat and n % 100 == 0) else n
-        return hj.SimConfig(dt=self.dt, t_final=self.horizon, save_every=every,
-                            v_max=self.v_max, remat=self.remat and every < n,
-                            adjoint="recompute")
+        return self._config(hj.SimConfig(dt=self.dt, t_final=self.horizon, save_every=every,
+                                         v_max=self.v_max, remat=self.remat and every < n,
+                                         adjoint="recompute"))
 
     @property
     def eval_config(self) -> hj.SimConfig:
         n = int(round(self.eval_horizon / self.dt))
         every = 10 if n % 10 == 0 else 1
-        return hj.SimConfig(dt=self.dt, t_final=self.eval_horizon, save_every=every,
-                            v_max=self.v_max)
+        return self._config(hj.SimConfig(dt=self.dt, t_final=self.eval_horizon,
+                                         save_every=every, v_max=self.v_max))
 
     @classmethod
     def from_options(cls, opts: Any) -> "Problem":
         """The problem a :class:`tuning.options.TuneOptions` describes."""
-        return cls(**{f.name: getattr(opts, f.name) for f in dataclasses.fields(cls)
-                      if f.name != "remat"})
+        values = {f.name: getattr(opts, f.name) for f in dataclasses.fields(cls)
+                  if f.name not in ("remat", "rig")}
+        rig = opts.rig_spec
+        return cls(**values, rig=None if rig == hj.get_rig("paper") else rig)
 
     @property
     def box(self) -> hj.Gains:
@@ -120,26 +158,69 @@ def sample_batch(key: Any, n: int, problem: Problem) -> Batch:
 
     Drawn by :mod:`heli_jax.scenarios` (sample ``j`` from ``fold_in(key, j)``),
     the same sampler the Monte Carlo engine uses; x(0) is the case's nominal
-    state ``+ U(-ic_spread, ic_spread)`` per component.
+    state ``+ U(-ic_spread, ic_spread)`` per component, or uniform in the
+    case's own box (the rig cases).
     """
     sc = hj.scenarios.get(problem.case)
     k_dist, k_ic, _ = hj.scenarios.sample_keys(key, jnp.arange(n))
+    if sc.ic_box is not None:
+        return Batch(x0=hj.scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high), keys=k_dist)
     lo = jnp.asarray(sc.x0) - problem.ic_spread
     x0 = hj.scenarios.initial_states(k_ic, lo, lo + 2 * problem.ic_spread)
     return Batch(x0=x0, keys=k_dist)
 
 
-def _rollout(gains, x0, key, problem: Problem, config: hj.SimConfig):
+def _rollout(gains, x0, key, problem: Problem, config: hj.SimConfig, controller=None):
     dist = hj.disturbances.bounded_random(key, problem.dist_bound)
-    return hj.rollout(gains, reference(problem.case), x0, jnp.zeros_like(x0), dist,
-                      hj.PlantParams(), config)
+    return hj.rollout(gains, reference(problem.case), x0,
+                      problem.scenario.observer_start(x0, config), dist, problem.params,
+                      config, controller)
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
-def batch_metrics(gains: hj.Gains, batch: Batch, problem: Problem, config: hj.SimConfig):
-    """Per-sample :class:`heli_jax.Metrics` of ``gains`` on ``batch``."""
-    return jax.vmap(lambda x0, k: _rollout(gains, x0, k, problem, config).metrics)(
+def batch_metrics(gains: hj.Gains, batch: Batch, problem: Problem, config: hj.SimConfig,
+                  controller: Any = None):
+    """Per-sample :class:`heli_jax.Metrics` of ``gains`` (or of ``controller``) on ``batch``."""
+    return jax.vmap(lambda x0, k: _rollout(gains, x0, k, problem, config, controller).metrics)(
         batch.x0, batch.keys)
+
+
+def lab_controller(problem: Problem):
+    """The lab's LQR+I for the problem's rig (:func:`heli_jax.lqr_i.lqr_i`), or ``None``.
+
+    It runs only in the sampled loop, so only on a rig with a loop rate or encoders.
+    """
+    if problem.eval_config.control != "sampled":
+        return None
+    return hj.lqr_i.lqr_i(problem.params)
+
+
+def refs_from_metrics(m: Any, config: hj.SimConfig) -> cost.CostRefs:
+    """The normalisation constants of per-sample metrics ``m`` (the paper gains' batch means)."""
+    return cost.CostRefs(ise=float(jnp.mean(m.ise)),
+                         msv=float(jnp.mean(m.effort)) / config.t_final,
+                         obs_err=float(jnp.mean(m.obs_err)))
+
+
+def calibrate_with_step(step: Any, theta: hj.Gains, opt_state: Any, key: Any,
+                        dtype: Any) -> cost.CostRefs:
+    """:func:`calibrate` on the training batch of ``key``, through the compiled tuner step.
+
+    The step's mean cost with unit normalisations and weights that select one
+    term is that term's batch mean (a huge ISE normalisation silences the ISE
+    term). Three calls of an already compiled step replace the compile of a
+    forward rollout of their own (about 20 s of a rig run's budget). The
+    update they compute is discarded.
+    """
+    big = 1e30                                 # ISE / big: below float32's resolution of 1
+    def mean(refs, weights):
+        args = [cost.CostRefs(*(jnp.asarray(v, dtype) for v in refs)),
+                cost.CostWeights(*(jnp.asarray(v, dtype) for v in weights))]
+        return float(step(theta, opt_state, key, *args)[2].cost)
+    ise = mean((1.0, 1.0, 1.0), (0.0, 0.0, 0.0))
+    msv = mean((big, 1.0, 1.0), (1.0, 0.0, 0.0))
+    obs = mean((big, 1.0, 1.0), (0.0, 0.0, 1.0))
+    return cost.CostRefs(ise=ise, msv=msv, obs_err=obs)
 
 
 def calibrate(batch: Batch, problem: Problem, config: hj.SimConfig) -> cost.CostRefs:
@@ -195,10 +276,11 @@ def _batch_costs(theta_b, batch, refs, weights, problem):
     """Per-sample costs (B,) of one batch-last rollout; ``theta_b`` leaves are (n_i, B)."""
     config = problem.train_config
     x0 = batch.x0.T                                                   # (4, B)
+    x_hat0 = problem.scenario.observer_start(batch.x0, config).T
     dist = hj.disturbances.BatchedDisturbance(
         hj.disturbances.bounded_random(batch.keys, problem.dist_bound))
-    tr = hj.rollout(cost.from_log(theta_b), reference(problem.case), x0, jnp.zeros_like(x0),
-                    dist, hj.PlantParams(), config)
+    tr = hj.rollout(cost.from_log(theta_b), reference(problem.case), x0, x_hat0,
+                    dist, problem.params, config)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max)
     return jnp.sum(c), c
 
@@ -258,12 +340,16 @@ def per_sample_grads(theta, key, refs, weights, problem: Problem, batch_size: in
 
 @functools.lru_cache(maxsize=None)
 def make_evaluate(problem: Problem):
-    """Jitted held-out evaluation: per-sample metrics and the saved trajectories."""
+    """Jitted held-out evaluation: per-sample metrics and the saved trajectories.
+
+    ``evaluate(gains, batch, controller=None)``; ``controller`` is another law
+    (the lab's LQR+I), a pytree argument: its arrays are traced.
+    """
     config = problem.eval_config
 
     @jax.jit
-    def evaluate(gains, batch):
-        return jax.vmap(lambda x0, k: _rollout(gains, x0, k, problem, config))(
+    def evaluate(gains, batch, controller=None):
+        return jax.vmap(lambda x0, k: _rollout(gains, x0, k, problem, config, controller))(
             batch.x0, batch.keys)
 
     return evaluate
@@ -293,6 +379,42 @@ def summarize(traj: hj.Trajectory, refs: cost.CostRefs, weights: cost.CostWeight
         "settled_fraction": float(np.mean(np.isfinite(ts))),
         "ss_error": float(np.mean(ss)),
         "diverged": int(np.sum(np.asarray(traj.diverged_at) >= 0)),
+    } | (_rig_figures(traj, t, err, V, problem) if problem.on_rig else {})
+
+
+def quantisation_floor(problem: Problem) -> list | None:
+    """The RMS error of an ideal quantiser, ``step / sqrt(12)`` per channel [rad], or ``None``."""
+    step = problem.rig_spec.encoder_step
+    return None if step is None else [s / np.sqrt(12.0) for s in step]
+
+
+def _rig_figures(traj, t, err, V, problem: Problem) -> dict:
+    """What a rig user reads off a batch: the issue's figures, per channel where it matters.
+
+    Set-level values: the quadratic mean over the samples for RMS quantities,
+    the mean for the others, the worst for ``*_worst``; ``err`` is (n, 2, B).
+    """
+    cfg = problem.eval_config
+    rms2 = np.asarray(hm.rms(t, err, RMS_START))                       # (2, B)
+    ss = np.asarray(hm.steady_state_error(t, err, SS_WINDOW))          # (2, B)
+    step = problem.rig_spec.encoder_step
+    counts = np.max(ss / np.asarray(step)[:, None], axis=0) if step is not None else None
+    Vabs = np.abs(V)                                                   # (B, n, 2) delivered
+    return {
+        # The tracking ISE from t = 0 (the ``ise`` above is the cost's, from metric_start),
+        # trapezoidal on the saved grid.
+        "ise_whole": float(np.mean(np.sum(np.asarray(hm.ise(t, err)), axis=0))),
+        "rms_error_2s": np.sqrt(np.mean(rms2 ** 2, axis=1)).tolist(),
+        "ss_error_channels": np.mean(ss, axis=1).tolist(),
+        "ss_error_counts": None if counts is None else float(np.mean(counts)),
+        "ss_error_counts_worst": None if counts is None else float(np.max(counts)),
+        "rms_voltage_channels": np.sqrt(np.mean(V ** 2, axis=(0, 1))).tolist(),
+        "rms_voltage_channels_2s": np.sqrt(np.mean(V[:, t >= RMS_START - 1e-9] ** 2,
+                                                   axis=(0, 1))).tolist(),
+        "peak_voltage_channels": np.max(Vabs, axis=(0, 1)).tolist(),
+        "sat_fraction": float(np.mean(np.asarray(traj.metrics.sat_time)) / cfg.t_final),
+        "failures": int(np.sum(np.asarray(traj.failed))),
+        "left_range": int(np.sum(np.asarray(traj.left_range))),
     }
 
 

@@ -9,7 +9,9 @@ optimiser steps. Whatever stops these two (the last step, Ctrl-C, an error),
 :func:`save` then writes ``checkpoint.npz``, ``gains.json`` (the best gains
 so far) and ``history.csv``. :func:`report` evaluates the best gains on the
 held-out and test sets and writes ``summary.json`` and the figures; Ctrl-C
-there leaves the saved files as they are.
+there leaves the saved files as they are. On a rig the lab's LQR+I runs on the
+same samples and loop beside the paper's and the tuned gains, and
+:mod:`tuning.rig_report` writes ``table.md`` and prints the side-by-side table.
 
 The checkpoint stores each array under its pytree path
 (``jax.tree_util.keystr``), so a state whose layout changed (a new optax, say)
@@ -82,6 +84,8 @@ class Context:
     step_refs: Any = None
     weights: Any = None
     paper: Any = None           # (held-out summary, trajectories) of the paper's gains
+    lab_law: Any = None         # the lab's LQR+I on a rig with a sampled loop, else None
+    lab: Any = None             # (held-out summary, trajectories) of the LQR+I
 
     def heldout(self, theta, batch=None, refs=None) -> tuple[dict, Any]:
         """Summary and trajectories of ``theta`` on ``batch`` (default: the held-out set)."""
@@ -90,6 +94,15 @@ class Context:
         batch = self.held if batch is None else batch
         refs = self.held_refs if refs is None else refs
         traj = self.evaluate(cost.from_log(theta), batch)
+        return tp.summarize(traj, refs, self.weights, self.problem), traj
+
+    def lab_heldout(self, batch=None, refs=None) -> tuple[dict, Any]:
+        """Summary and trajectories of the lab's LQR+I on ``batch`` (same samples, same loop)."""
+        import heli_jax as hj
+        from . import problem as tp
+        batch = self.held if batch is None else batch
+        refs = self.held_refs if refs is None else refs
+        traj = self.evaluate(hj.paper_gains(), batch, self.lab_law)   # the gains are unused
         return tp.summarize(traj, refs, self.weights, self.problem), traj
 
 
@@ -173,12 +186,22 @@ def start(ctx: Context, state: State) -> None:
 
     opts, problem = ctx.opts, ctx.problem
     ctx.held = tp.sample_batch(ctx.keys["heldout"], opts.heldout, problem)
-    cal = tp.sample_batch(ctx.keys["calibration"], opts.batch, problem)
-    ctx.refs = tp.calibrate(cal, problem, problem.train_config)
-    ctx.held_refs = tp.calibrate(ctx.held, problem, problem.eval_config)
+    if problem.on_rig:
+        # The same numbers as calibrate() without its two compiles (the budget of a rig run):
+        # the training batch through the compiled step, the held-out through evaluate.
+        ctx.refs = tp.calibrate_with_step(ctx.step, ctx.theta0, state.opt_state,
+                                          ctx.keys["calibration"], ctx.dtype)
+        ctx.held_refs = _refs_of(ctx, ctx.held)
+    else:
+        cal = tp.sample_batch(ctx.keys["calibration"], opts.batch, problem)
+        ctx.refs = tp.calibrate(cal, problem, problem.train_config)
+        ctx.held_refs = tp.calibrate(ctx.held, problem, problem.eval_config)
     ctx.weights = tp.cost_weights(opts, ctx.dtype)
     ctx.step_refs = cost.CostRefs(*(jnp.asarray(v, ctx.dtype) for v in ctx.refs))
     ctx.paper = ctx.heldout(ctx.theta0)
+    ctx.lab_law = tp.lab_controller(problem)
+    if ctx.lab_law is not None:
+        ctx.lab = ctx.lab_heldout()
     if state.iteration == 0:
         if opts.fd_check != "none":
             state.diagnostics["start"] = _gradient_check(ctx, ctx.theta0)
@@ -218,8 +241,9 @@ def loop(ctx: Context, state: State) -> None:
             if (it + 1) % opts.eval_every == 0 or it + 1 == opts.iterations:
                 s, _ = ctx.heldout(theta)
                 row["heldout_cost"] = s["cost"]
+                ise = f"{s['ise']:.4g}" if ctx.problem.on_rig else f"{s['ise']:.4f}"
                 tqdm.write(f"iteration {it + 1}: held-out cost {s['cost']:.4f}, "
-                           f"ISE {s['ise']:.4f}, RMS |V| {s['rms_voltage']:.1f} V")
+                           f"ISE {ise}, RMS |V| {s['rms_voltage']:.1f} V")
                 if math.isfinite(s["cost"]) and s["cost"] < state.best_heldout \
                         and _finite(cost.from_log(theta)):
                     state.best_heldout, state.best_theta = s["cost"], theta
@@ -243,9 +267,10 @@ def save(ctx: Context, state: State) -> None:
     save_checkpoint(ctx.out / "checkpoint.npz", state, ctx.opts)
     best = cost.from_log(state.best_theta)
     if _finite(best):
+        rig = {} if not ctx.problem.on_rig else {"rig": ctx.opts.rig_name}
         write_json(ctx.out / "gains.json",
                    dict(best.to_dict(), case=ctx.opts.case, source="tuning.optimize",
-                        iteration=state.best_iteration, heldout_cost=state.best_heldout))
+                        iteration=state.best_iteration, heldout_cost=state.best_heldout, **rig))
     write_csv(ctx.out / "history.csv", state.history, HISTORY_FIELDS)
 
 
@@ -253,7 +278,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
     """Best gains vs the paper's on the held-out and test sets; ``summary.json`` and figures."""
     import heli_jax as hj
     from heli_jax import cost
-    from . import plots
+    from . import plots, rig_report
     from . import problem as tp
 
     opts, problem = ctx.opts, ctx.problem
@@ -263,9 +288,14 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
     if opts.fd_check == "both" and not interrupted:
         state.diagnostics["end"] = _gradient_check(ctx, state.theta)
     test = tp.sample_batch(ctx.keys["test"], opts.test, problem)
-    test_refs = tp.calibrate(test, problem, problem.eval_config)
+    test_refs = (_refs_of(ctx, test) if problem.on_rig
+                 else tp.calibrate(test, problem, problem.eval_config))
     test_paper, _ = ctx.heldout(ctx.theta0, test, test_refs)
     test_tuned, _ = ctx.heldout(best_theta, test, test_refs)
+    lab_held = lab_test = lab_traj = None
+    if ctx.lab is not None:
+        lab_held, lab_traj = ctx.lab
+        lab_test, _ = ctx.lab_heldout(test, test_refs)
 
     norms = np.asarray(state.norm_samples)
     norms = norms[np.isfinite(norms)]
@@ -279,8 +309,8 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
         "device": f"{dev[0].platform}:{dev[0].device_kind} x{len(dev)}",
         "gains": {"paper": hj.paper_gains().to_dict(),
                   "tuned": cost.from_log(best_theta).to_dict()},
-        "heldout": _compare(paper_summary, tuned_summary),
-        "test": _compare(test_paper, test_tuned),
+        "heldout": _compare(paper_summary, tuned_summary, lab_held),
+        "test": _compare(test_paper, test_tuned, lab_test),
         "gradient": {
             "estimator": opts.estimator, "clip_factor": opts.clip_factor,
             "per_sample_norm": {q: float(np.percentile(norms, p)) if norms.size else None
@@ -295,16 +325,37 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
                  "train_refs": ctx.refs._asdict(), "heldout_refs": ctx.held_refs._asdict()},
         "settings": opts.to_dict(),
     }
+    if problem.on_rig:
+        summary["rig"] = opts.rig_spec.to_dict()
+        summary["quantisation_floor"] = tp.quantisation_floor(problem)
+        summary["loop"] = rig_report.loop_settings(problem)
     write_json(ctx.out / "summary.json", summary)
-    plots.trajectories(ctx.out / "trajectories.png", paper_traj, tuned_traj, opts.case)
+    plots.trajectories(ctx.out / "trajectories.png", paper_traj, tuned_traj, opts.case,
+                       lab=lab_traj)
     plots.cost_history(ctx.out / "cost.png", state.history)
-    _print_summary(summary, ctx.out)
+    if problem.on_rig:
+        rig_report.write_table(ctx.out / "table.md", summary)
+        rig_report.print_table(summary, ctx.out)
+    else:
+        _print_summary(summary, ctx.out)
     return summary
 
 
-def _compare(paper: dict, tuned: dict) -> dict:
-    return {"paper": paper, "tuned": tuned, "ise_reduction": paper["ise"] / tuned["ise"],
-            "rms_voltage_ratio": tuned["rms_voltage"] / paper["rms_voltage"]}
+def _refs_of(ctx: Context, batch: Any):
+    """The paper gains' normalisation on ``batch``, from the compiled evaluation."""
+    import heli_jax as hj
+    from . import problem as tp
+    traj = ctx.evaluate(hj.paper_gains(), batch)
+    return tp.refs_from_metrics(traj.metrics, ctx.problem.eval_config)
+
+
+def _compare(paper: dict, tuned: dict, lab: dict | None = None) -> dict:
+    out = {"paper": paper, "tuned": tuned, "ise_reduction": paper["ise"] / tuned["ise"],
+           "rms_voltage_ratio": tuned["rms_voltage"] / paper["rms_voltage"]}
+    if lab is not None:
+        from .rig_report import compare_rig
+        out.update(compare_rig(paper, tuned, lab))
+    return out
 
 
 def _gradient_check(ctx: Context, theta: Any) -> dict:
@@ -354,8 +405,10 @@ def load_checkpoint(path: Path, template: State, opts: TuneOptions) -> State:
                               f"delete it or start without --resume") from None
     if fmt != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a tuner checkpoint of this format ({fmt!r})")
-    diff = [f"{flag(k)} {settings.get(k)!r}, not {v!r}"
-            for k, v in opts.resume_settings().items() if settings.get(k) != v]
+    # A setting newer than the checkpoint was made with its default then.
+    defaults = {f.name: f.default for f in dataclasses.fields(TuneOptions)}
+    diff = [f"{flag(k)} {settings.get(k, defaults[k])!r}, not {v!r}"
+            for k, v in opts.resume_settings().items() if settings.get(k, defaults[k]) != v]
     if diff:
         why = (" (iterations is a resume key: the learning-rate schedule spans them)"
                if settings.get("iterations") != opts.iterations else "")

@@ -1,0 +1,136 @@
+"""The rig run's side-by-side report: paper gains, tuned gains and the lab's LQR+I, held-out and test.
+
+:func:`compare_rig` adds the ratios the rig targets are stated in to a
+``summary.json`` comparison; :func:`write_table` writes them as ``table.md``
+and :func:`print_table` prints the same table. Every figure comes from
+:func:`tuning.problem.summarize` (the metrics of :mod:`heli_jax.metrics`), so
+the three controllers are measured on the same samples, in the same loop,
+by the same code.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from heli_jax.io import atomic_write_bytes
+
+CONTROLLERS = (("paper", "paper gains"), ("tuned", "tuned gains"), ("lqr_i", "LQR+I (lab)"))
+SETS = (("heldout", "held-out"), ("test", "test"))
+
+
+def _ratios(a: list, b: list) -> list:
+    return [x / y if y else math.inf for x, y in zip(a, b)]
+
+
+def compare_rig(paper: dict, tuned: dict, lab: dict) -> dict:
+    """The rig's entries of one set's comparison: the LQR+I and the ratios of the targets.
+
+    ``*_reduction`` is the other controller's value over the tuned gains' (above
+    1: the tuned gains are better); ``*_ratio`` is the tuned gains' over the other's
+    (at most 1: no more voltage).
+    """
+    return {
+        "lqr_i": lab,
+        "ise_reduction_vs_lqr_i": lab["ise_whole"] / tuned["ise_whole"],
+        "ise_whole_reduction": paper["ise_whole"] / tuned["ise_whole"],
+        "rms_voltage_ratio_vs_lqr_i": tuned["rms_voltage"] / lab["rms_voltage"],
+        "rms_voltage_channels_ratio_vs_lqr_i": _ratios(tuned["rms_voltage_channels"],
+                                                       lab["rms_voltage_channels"]),
+        "rms_voltage_channels_ratio": _ratios(tuned["rms_voltage_channels"],
+                                              paper["rms_voltage_channels"]),
+        "rms_error_2s_reduction": _ratios(paper["rms_error_2s"], tuned["rms_error_2s"]),
+        "rms_error_2s_reduction_vs_lqr_i": _ratios(lab["rms_error_2s"], tuned["rms_error_2s"]),
+    }
+
+
+def loop_settings(problem: Any) -> dict:
+    """The loop every controller ran in (the evaluation config), as plain values."""
+    cfg = problem.eval_config
+    return {"dt": cfg.dt, "control": cfg.control, "control_period": cfg.control_period,
+            "v_limits": cfg.v_limits, "encoder_step": cfg.encoder_step,
+            "pitch_range": cfg.pitch_range, "eval_horizon": cfg.t_final,
+            "train_horizon": problem.train_config.t_final,
+            "cost_metric_start": problem.metric_start}
+
+
+def _rows(s: dict) -> list[tuple[str, Any]]:
+    """``(label, value of one controller's summary -> str)`` for every row of the table."""
+    ms = lambda v: f"{1e3 * v:.3g}"                             # rad -> mrad
+    ch = lambda key, j, f=lambda v: f"{v:.3g}": (lambda d: f(d[key][j]))
+    counts = lambda d: ("n/a" if d["ss_error_counts"] is None else
+                        f"{d['ss_error_counts']:.2f} ({d['ss_error_counts_worst']:.2f})")
+    return [
+        ("cost (paper gains = 1 + ρ + sat.)", lambda d: f"{d['cost']:.4g}"),
+        ("ISE, whole horizon [rad² s]", lambda d: f"{d['ise_whole']:.4g}"),
+        ("ISE from the cost's start [rad² s]", lambda d: f"{d['ise']:.4g}"),
+        ("RMS error from 2 s, θ [mrad]", ch("rms_error_2s", 0, ms)),
+        ("RMS error from 2 s, α [mrad]", ch("rms_error_2s", 1, ms)),
+        ("steady-state error, worst channel [counts] mean (worst)", counts),
+        ("RMS delivered V_p [V]", ch("rms_voltage_channels", 0)),
+        ("RMS delivered V_y [V]", ch("rms_voltage_channels", 1)),
+        ("RMS delivered V_p from 2 s [V]", ch("rms_voltage_channels_2s", 0)),
+        ("RMS delivered V_y from 2 s [V]", ch("rms_voltage_channels_2s", 1)),
+        ("peak delivered V_p [V]", ch("peak_voltage_channels", 0)),
+        ("peak delivered V_y [V]", ch("peak_voltage_channels", 1)),
+        ("time saturated [%]", lambda d: f"{100 * d['sat_fraction']:.2f}"),
+        ("failures (diverged or left the pitch range)", lambda d: str(d["failures"])),
+    ]
+
+
+def table_lines(s: dict) -> list[str]:
+    """The markdown table of a rig run's ``summary.json`` ``s``, and the target lines."""
+    head = ["| metric |"] + [f" {sl} {cl} |" for sk, sl in SETS for _, cl in CONTROLLERS]
+    lines = ["".join(head), "|---|" + "---:|" * (len(SETS) * len(CONTROLLERS))]
+    for label, fmt in _rows(s):
+        cells = [fmt(s[sk][ck]) for sk, _ in SETS for ck, _ in CONTROLLERS]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    floor = s.get("quantisation_floor")
+    t = s["test"]
+    lines += [
+        "",
+        f"Rig {s['rig']['name']}, case {s['case']}; loop: {_loop_phrase(s['loop'])}.",
+        "Quantisation floor (step/√12): " + (
+            "none (no encoders)" if floor is None else
+            f"θ {1e3 * floor[0]:.3g} mrad, α {1e3 * floor[1]:.3g} mrad") + ".",
+        f"Test set: ISE {t['ise_reduction_vs_lqr_i']:.2f}x below LQR+I's at "
+        f"{_pair(t['rms_voltage_channels_ratio_vs_lqr_i'])}x its RMS voltage per channel; "
+        f"RMS error from 2 s {_pair(t['rms_error_2s_reduction'])}x below the paper gains' at "
+        f"{_pair(t['rms_voltage_channels_ratio'])}x their RMS voltage per channel; "
+        f"cost {t['tuned']['cost']:.4g} against the paper gains' {t['paper']['cost']:.4g}.",
+    ]
+    return lines
+
+
+def _pair(v: list) -> str:
+    return "(" + ", ".join(f"{x:.2f}" for x in v) + ")"
+
+
+def _loop_phrase(loop: dict) -> str:
+    parts = [f"dt {loop['dt']:g} s", f"{loop['control']} control every "
+             f"{loop['control_period']:g} s"]
+    if loop["v_limits"] is not None:
+        parts.append("limits ±{:g}/±{:g} V".format(*loop["v_limits"]))
+    if loop["encoder_step"] is not None:
+        parts.append("encoders {:.3g}/{:.3g} mrad".format(*(1e3 * v for v in loop["encoder_step"])))
+    if loop["pitch_range"] is not None:
+        parts.append("pitch range [{:g}, {:g}] rad".format(*loop["pitch_range"]))
+    parts.append(f"{loop['eval_horizon']:g} s evaluation, training on {loop['train_horizon']:g} s "
+                 f"with the cost's ISE from {loop['cost_metric_start']:g} s")
+    return ", ".join(parts)
+
+
+def write_table(path: Path, s: dict) -> None:
+    """``table.md``: the side-by-side table of a rig run (atomically written)."""
+    text = "\n".join([f"# {s['case']} on {s['rig']['name']}: paper gains, tuned gains, LQR+I",
+                      ""] + table_lines(s)) + "\n"
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def print_table(s: dict, out: Path) -> None:
+    """The table on the terminal, after the run's one-line header."""
+    print(f"\n{s['case']} on {s['rig']['name']}: {s['iterations_done']} iterations in "
+          f"{s['wall_time_s']:.0f} s (best at {s['best_iteration']})")
+    for line in table_lines(s):
+        print(line)
+    print(f"results written to {out}/")
