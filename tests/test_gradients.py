@@ -87,21 +87,21 @@ def test_long_run_gradients_finite_float64():
 SHORT = hj.SimConfig(t_final=0.5, save_every=500)
 
 
-def short_tracking_loss(gains):
-    traj = hj.simulate(gains, hj.references.sinusoid(), jnp.asarray(X0, gains.T.dtype),
-                       config=SHORT)
-    return traj.metrics.ise
+def _short_value_and_grad(config):
+    """jit(value_and_grad(ISE of the tracking case under ``config``)): one compile serves
+    the gradient and every finite-difference evaluation (20 sequential 500-step calls
+    cost less than compiling a separate forward pass)."""
+    def loss(gains):
+        traj = hj.simulate(gains, hj.references.sinusoid(), jnp.asarray(X0, gains.T.dtype),
+                           config=config)
+        return traj.metrics.ise
+    return jax.jit(jax.value_and_grad(loss))
 
 
-# One compile serves the gradient and every finite-difference evaluation (20
-# sequential 500-step calls cost less than compiling a separate forward pass).
-short_value_and_grad = jax.jit(jax.value_and_grad(short_tracking_loss))
-
-
-def test_grad_matches_central_differences_float64():
+def _check_grad_against_central_differences(value_and_grad):
     with jax.enable_x64(True):
         gains = hj.paper_gains()
-        _, grads = short_value_and_grad(gains)
+        _, grads = value_and_grad(gains)
         grads = _leaves(grads)
         fd = {}
         for name, value in _leaves(gains).items():
@@ -109,17 +109,35 @@ def test_grad_matches_central_differences_float64():
             fd[name] = np.zeros_like(value)
             for i in range(value.size):
                 # Relative step 1e-6: truncation (curvature at the kinks) and
-                # rounding errors both stay near 1e-6 relative (measured: max
+                # rounding errors both stay near 1e-6 relative (measured, RK4: max
                 # relative error 4.7e-6 at step 1e-6; 3.4e-4 at 1e-5, 2e-5 at 1e-7).
                 h = 1e-6 * abs(value[i])
                 up, down = value.copy(), value.copy()
                 up[i] += h
                 down[i] -= h
-                f_up, _ = short_value_and_grad(gains._replace(**{name: jnp.asarray(up)}))
-                f_down, _ = short_value_and_grad(gains._replace(**{name: jnp.asarray(down)}))
+                f_up, _ = value_and_grad(gains._replace(**{name: jnp.asarray(up)}))
+                f_down, _ = value_and_grad(gains._replace(**{name: jnp.asarray(down)}))
                 fd[name][i] = (float(f_up) - float(f_down)) / (2 * h)
     for name in grads:
         np.testing.assert_allclose(grads[name], fd[name], rtol=1e-4, atol=1e-7, err_msg=name)
+
+
+def test_grad_matches_central_differences_float64():
+    """Reverse mode through the closed loop equals central differences, float64, Euler.
+
+    Euler: the check is of the reverse pass through the loop's kinks (sat(), the
+    sign changes of psi), which Euler crosses as RK4 does, and its float64
+    value_and_grad compiles in about a quarter of RK4's time (measured 9 s vs 34 s
+    of CPU). The RK4 case is the slow twin below; the default suite still takes
+    RK4 reverse mode through the loop in float32 (test_tuning's training steps).
+    """
+    _check_grad_against_central_differences(
+        _short_value_and_grad(SHORT.replace(integrator="euler")))
+
+
+@pytest.mark.slow  # a 35-45 s float64 RK4 value_and_grad compile; the Euler twin is the default
+def test_grad_matches_central_differences_float64_rk4():
+    _check_grad_against_central_differences(_short_value_and_grad(SHORT))
 
 
 def test_jacfwd_of_simulate_matches_grad():
