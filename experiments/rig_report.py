@@ -1,0 +1,251 @@
+"""Tables, targets and figures of the rig study (``python -m experiments.rig``); no physics here.
+
+Columns, per case, controller and encoder setting, over the test set (failed
+runs -- diverged or out of the pitch range -- are counted and left out of the
+rest):
+
+* ``ISE`` -- mean of the online :attr:`heli_jax.Metrics.ise` over the horizon [rad^2 s];
+* ``ISE 0-2 s / bound`` -- mean ISE over the transient window (trapezoidal on
+  the saved steps) over the mean lower bound of :mod:`experiments.rig_bound`;
+* ``RMS e`` -- RMS tracking error per channel from 2 s on, pooled over the
+  samples (the root of the mean square) [mrad], beside the quantisation
+  floor ``step / sqrt(12)`` of the encoders;
+* ``settle`` -- mean settling time into an absolute 0.02 rad band, worse
+  channel, over the samples that settle (their share in brackets) [s];
+* ``ss`` -- steady-state error: mean ``|e|`` over the last 2 s, worse channel,
+  mean over the samples [mrad] and in encoder counts (each channel's error
+  over its step; the worse one);
+* ``RMS V``, ``peak V`` -- RMS and peak *delivered* ``|V|`` per channel (pitch /
+  yaw; RMS pooled, peak the largest) [V]; ``RMS |V|`` -- the project's one
+  RMS voltage (:func:`heli_jax.metrics.rms_voltage`, both channels), the
+  figure the targets compare;
+* ``sat`` -- fraction of the horizon with some channel's command beyond its limit;
+* ``chatter`` -- chattering index per channel from 2 s on [V/s];
+* ``fail`` -- failed runs (:attr:`heli_jax.Trajectory.failed`).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+LABELS = {"paper": "paper gains (TSC + NSO)", "tuned": "tuned gains (TSC + NSO)",
+          "lqr_i": "lab LQR+I"}
+ENC = {"encoders_on": "on", "encoders_off": "off"}
+TABLE_FIELDS = ["case", "controller", "encoders", "n", "failed", "ise", "ise_transient",
+                "bound", "bound_ratio", "rms_error_theta", "rms_error_alpha",
+                "quant_floor_theta", "quant_floor_alpha", "settling_time", "settled_fraction",
+                "ss_error_max", "ss_counts_max", "v_rms_p", "v_rms_y", "rms_voltage", "v_peak_p",
+                "v_peak_y", "sat_fraction", "chattering_p", "chattering_y"]
+MC_FIELDS = ["case", "controller", "n", "param_uncertainty", "failed", "ise_mean", "ise_median",
+             "ise_p95", "ise_worst", "ss_error_mean", "ss_error_p95", "rms_voltage", "wall_s"]
+
+
+def table_rows(res: dict) -> list[dict]:
+    """One flat row per case, controller and encoder setting (``table.csv``)."""
+    rows = []
+    for case, c in res["cases"].items():
+        for name, by_enc in c["controllers"].items():
+            for enc, s in by_enc.items():
+                rows.append(dict(
+                    case=case, controller=name, encoders=ENC[enc], n=s["n"], failed=s["failed"],
+                    ise=s["ise"], ise_transient=s["ise_transient"], bound=c["bound"]["mean"],
+                    bound_ratio=s.get("bound_ratio"), rms_error_theta=s["rms_error"][0],
+                    rms_error_alpha=s["rms_error"][1],
+                    quant_floor_theta=s["quantisation_floor"][0],
+                    quant_floor_alpha=s["quantisation_floor"][1],
+                    settling_time=s["settling_time"], settled_fraction=s["settled_fraction"],
+                    ss_error_max=s["ss_error_max"], ss_counts_max=s.get("ss_counts_max"),
+                    v_rms_p=s["v_rms"][0], v_rms_y=s["v_rms"][1], rms_voltage=s["rms_voltage"],
+                    v_peak_p=s["v_peak"][0], v_peak_y=s["v_peak"][1],
+                    sat_fraction=s["sat_fraction"], chattering_p=s["chattering"][0],
+                    chattering_y=s["chattering"][1]))
+    return rows
+
+
+def _get(res, case, name, enc="encoders_on"):
+    return res["cases"].get(case, {}).get("controllers", {}).get(name, {}).get(enc)
+
+
+def targets(res: dict) -> dict:
+    """The issue's targets on ``rig-tracking`` with encoders, from the computed summaries."""
+    out: dict = {}
+    for case in res["cases"]:
+        tuned, paper, lab = (_get(res, case, n) for n in ("tuned", "paper", "lqr_i"))
+        t: dict = {}
+        if tuned is None:
+            t["note"] = "no tuned gains: the targets that compare them are not evaluated"
+        else:
+            if lab is not None:
+                t["ise_lqr_i_over_tuned"] = lab["ise"] / tuned["ise"]
+                t["ise_met_2x"] = t["ise_lqr_i_over_tuned"] >= 2.0
+                t["ise_met_3x"] = t["ise_lqr_i_over_tuned"] >= 3.0
+                t["rms_voltage_tuned_vs_lqr_i"] = [tuned["rms_voltage"], lab["rms_voltage"]]
+                t["no_more_voltage_than_lqr_i"] = tuned["rms_voltage"] <= lab["rms_voltage"]
+            if paper is not None:
+                t["rms_error_paper_over_tuned"] = (paper["rms_error_total"]
+                                                   / tuned["rms_error_total"])
+                t["rms_error_met_1_5x"] = t["rms_error_paper_over_tuned"] >= 1.5
+                t["rms_error_met_2x"] = t["rms_error_paper_over_tuned"] >= 2.0
+                t["rms_voltage_tuned_vs_paper"] = [tuned["rms_voltage"], paper["rms_voltage"]]
+                t["no_more_voltage_than_paper"] = tuned["rms_voltage"] <= paper["rms_voltage"]
+            if "ss_counts_max" in tuned:
+                t["ss_counts_tuned_mean_worst"] = [tuned["ss_counts_max"],
+                                                   tuned["ss_counts_worst"]]
+                t["ss_within_2_counts"] = tuned["ss_counts_worst"] <= 2.0
+        out[case] = t
+    return out
+
+
+def _f(v, fmt="{:.3g}", scale=1.0):
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–" if v is None else ("∞" if v > 0 else "nan")
+    return fmt.format(v * scale)
+
+
+def _pair(v, fmt="{:.3g}", scale=1.0):
+    return " / ".join(_f(x, fmt, scale) for x in v) if v is not None else "–"
+
+
+def case_table(res: dict, case: str) -> str:
+    """The markdown table of one case."""
+    c = res["cases"][case]
+    w = f"{c['bound']['window_s']:g}"
+    head = (f"| controller | enc | ISE [rad²s] | ISE 0–{w} s / bound | RMS e θ / α from {w} s "
+            "[mrad] "
+            "(floor) | settle [s] | ss [mrad] / [counts] | RMS V p / y [V] | RMS \\|V\\| [V] | "
+            "peak V p / y [V] | sat | chatter p / y [V/s] | fail |")
+    lines = [head, "|" + "---|" * 13]
+    for name, by_enc in c["controllers"].items():
+        for enc, s in by_enc.items():
+            floor = (f" ({_pair(s['quantisation_floor'], '{:.2f}', 1e3)})"
+                     if ENC[enc] == "on" else "")
+            ss = _f(s["ss_error_max"], "{:.2f}", 1e3)
+            if "ss_counts_max" in s:
+                ss += f" / {_f(s['ss_counts_max'], '{:.2f}')}"
+            settle = f"{_f(s['settling_time'], '{:.2f}')} ({s['settled_fraction']:.0%})"
+            lines.append(
+                f"| {LABELS[name]} | {ENC[enc]} | {_f(s['ise'], '{:.4f}')} | "
+                f"{_f(s.get('bound_ratio'), '{:.2f}')} | "
+                f"{_pair(s['rms_error'], '{:.2f}', 1e3)}{floor} | {settle} | {ss} | "
+                f"{_pair(s['v_rms'], '{:.2f}')} | {_f(s['rms_voltage'], '{:.2f}')} | "
+                f"{_pair(s['v_peak'], '{:.1f}')} | {_f(s['sat_fraction'], '{:.1%}')} | "
+                f"{_pair(s['chattering'], '{:.3g}')} | {s['failed']}/{s['n']} |")
+    return "\n".join(lines)
+
+
+def report(res: dict) -> str:
+    """``report.md``: settings, one table per case, the bound, the targets, the Monte Carlo."""
+    st = res["settings"]
+    rig = st["rig"]
+    L = [f"# Rig study: {rig['name']}", "",
+         f"Generated by `{st['command']}` (seed {st['seed']}, {st['n_test']} test samples per "
+         f"case, horizon {st['t_final']:g} s, dt {st['dt'] * 1e3:g} ms; "
+         f"{st['simulate_s']:.0f} s of simulation, {st['total_s']:.0f} s in all).", "",
+         f"Rig: {rig['source']}. Limits ±{rig['v_max'][0]:g} V (pitch), ±{rig['v_max'][1]:g} V "
+         f"(yaw); encoders {rig['encoder_counts']} counts/rev; pitch range {rig['pitch_range']} "
+         f"rad; loop {rig['control_rate']} Hz. Volt convention: {rig['units']}.", ""]
+    for n in st["notes"]:
+        L += [f"*Note:* {n}.", ""]
+    L += ["Column definitions: `experiments/rig_report.py`. The encoders-off rows read exact "
+          "angles in the same sampled loop. Failed runs (diverged or outside the pitch range) "
+          "are counted and left out of the other columns.", ""]
+    for case, c in res["cases"].items():
+        b = c["bound"]
+        L += [f"## {case}: {c['title']}", "", case_table(res, case), "",
+              f"ISE lower bound over [0, {b['window_s']:g}] s (mean over the test set): "
+              f"**{b['mean']:.4f}** rad²s (pitch {b['mean_per_channel'][0]:.4f}, yaw "
+              f"{b['mean_per_channel'][1]:.4f}), with |θ̇| ≤ {b['W']:.2f} and "
+              f"|α̇| ≤ {b['Omega']:.2f} rad/s (the largest over every run above, +1 %). "
+              "Derivation: `experiments/rig_bound.py`.", ""]
+        holds = all(s.get("bound_holds", True) for by in c["controllers"].values()
+                    for s in by.values())
+        L += [f"Every non-failed run's transient ISE is above its sample's bound: "
+              f"{'yes' if holds else 'NO'}.", ""]
+    L += ["## Targets (encoders on)", ""]
+    for case, t in res["targets"].items():
+        L += [f"**{case}**", ""]
+        if "note" in t:
+            L += [f"- {t['note']}", ""]
+            continue
+        if "ise_lqr_i_over_tuned" in t:
+            L.append(f"- ISE of LQR+I over the tuned gains' ISE: {t['ise_lqr_i_over_tuned']:.2f}× "
+                     f"(target ≥ 2×: {'met' if t['ise_met_2x'] else 'not met'}; goal 3×: "
+                     f"{'met' if t['ise_met_3x'] else 'not met'}); RMS |V| tuned "
+                     f"{t['rms_voltage_tuned_vs_lqr_i'][0]:.2f} V vs LQR+I "
+                     f"{t['rms_voltage_tuned_vs_lqr_i'][1]:.2f} V.")
+        if "rms_error_paper_over_tuned" in t:
+            L.append(f"- RMS error from 2 s, paper's over tuned: "
+                     f"{t['rms_error_paper_over_tuned']:.2f}× (target ≥ 1.5×: "
+                     f"{'met' if t['rms_error_met_1_5x'] else 'not met'}; goal 2×: "
+                     f"{'met' if t['rms_error_met_2x'] else 'not met'}); RMS |V| tuned "
+                     f"{t['rms_voltage_tuned_vs_paper'][0]:.2f} V vs paper "
+                     f"{t['rms_voltage_tuned_vs_paper'][1]:.2f} V.")
+        if "ss_counts_tuned_mean_worst" in t:
+            m, w = t["ss_counts_tuned_mean_worst"]
+            L.append(f"- Tuned steady-state error, worse channel: {m:.2f} counts on average, "
+                     f"{w:.2f} in the worst sample (target ≤ 2: "
+                     f"{'met' if t['ss_within_2_counts'] else 'not met'}).")
+        L.append("- The test-set cost of the tuned against the paper's gains is the tuner's "
+                 "number (its `table.md` beside `gains.json`).")
+        L.append("")
+    if res["monte_carlo"]:
+        L += [f"## Monte Carlo: ±{res['monte_carlo'][0]['param_uncertainty']:g} % on every rig "
+              "parameter but g (controllers on the nominal model, encoders on)", "",
+              "| case | controller | N | fail | ISE mean | median | P95 | worst | ss mean [mrad] "
+              "| ss P95 [mrad] | RMS \\|V\\| [V] | wall [s] |", "|" + "---|" * 12]
+        for r in res["monte_carlo"]:
+            L.append(f"| {r['case']} | {LABELS[r['controller']]} | {r['n']} | {r['failed']} | "
+                     f"{_f(r['ise_mean'], '{:.4f}')} | {_f(r['ise_median'], '{:.4f}')} | "
+                     f"{_f(r['ise_p95'], '{:.4f}')} | {_f(r['ise_worst'], '{:.4f}')} | "
+                     f"{_f(r['ss_error_mean'], '{:.2f}', 1e3)} | "
+                     f"{_f(r['ss_error_p95'], '{:.2f}', 1e3)} | {_f(r['rms_voltage'], '{:.2f}')} | "
+                     f"{r['wall_s']:.1f} |")
+        L += ["", "Wall times are of the simulation alone on this machine; the loop is compiled "
+              "once, for the test set, before them.", ""]
+    if st.get("figures"):
+        L += ["## Figures", ""] + [f"![{f}]({f})" for f in st["figures"]] + [""]
+    return "\n".join(L)
+
+
+COLORS = {"paper": "C0", "tuned": "C2", "lqr_i": "C1"}
+
+
+def plots(out: Path, trajs: dict, rig, dpi: int = 110) -> list[str]:
+    """``trajectories_<case>.png``: sample 0 (encoders on), angles and delivered voltages."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from heli_jax.io import save_figure
+    files = []
+    for case, by_name in trajs.items():
+        if not by_name:
+            continue
+        fig, ax = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True)
+        ref = next(iter(by_name.values()))
+        t = ref.t[0]
+        for j, (sym, lim) in enumerate(((r"\theta", rig.v_max[0]), (r"\alpha", rig.v_max[1]))):
+            a = ax[0, j]
+            a.plot(t, ref.ref[0, :, j], "k--", lw=1, label="reference")
+            for name, tr in by_name.items():
+                a.plot(t, tr.x[0, :, 2 * j], color=COLORS[name], lw=1.2, label=LABELS[name])
+                ax[1, j].plot(t, tr.V[0, :, j], color=COLORS[name], lw=0.8)
+            if j == 0 and rig.pitch_range is not None:
+                for v in rig.pitch_range:
+                    a.axhline(v, color="0.5", lw=0.8, ls=":")
+            a.set_ylabel(f"${sym}$ [rad]")
+            a.grid(alpha=0.3)
+            v = ax[1, j]
+            for s in (-1, 1):
+                v.axhline(s * lim, color="r", lw=0.8, ls=":")
+            v.set_ylabel(f"delivered $V_{'p' if j == 0 else 'y'}$ [V]")
+            v.set_xlabel("t [s]")
+            v.grid(alpha=0.3)
+        ax[0, 0].legend(fontsize=8, loc="lower right")
+        fig.suptitle(f"{rig.name}, {case}: test sample 0, encoders on "
+                     f"(dotted: pitch range, voltage limits)")
+        name = f"trajectories_{case}.png"
+        save_figure(fig, out / name, dpi=dpi)
+        plt.close(fig)
+        files.append(name)
+    return files
