@@ -59,6 +59,7 @@ def summarize(stats: mc.SampleStats) -> dict:
     out["success_rate"] = float(np.mean(stats.success))
     out["n_success"] = int(np.sum(stats.success))
     out["n_diverged"] = int(np.sum(stats.diverged))
+    out["n_left_range"] = int(np.sum(stats.left_range))  # left the rig's pitch range: failures
     out["n"] = int(len(stats.ise))
     return out
 
@@ -66,9 +67,10 @@ def summarize(stats: mc.SampleStats) -> dict:
 def worst_samples(stats: mc.SampleStats, k: int = 5, by: str = "ise") -> list:
     """The ``k`` worst samples by ``by`` (diverged ones first): index and every field."""
     v = np.where(np.isfinite(getattr(stats, by)), getattr(stats, by), np.inf)
-    order = np.lexsort((-v, ~stats.diverged))[:k] if k > 0 else []
+    order = np.lexsort((-v, ~(stats.diverged | stats.left_range)))[:k] if k > 0 else []
     return [dict(index=int(i), **{f: float(getattr(stats, f)[i]) for f in mc.STAT_FIELDS},
-                 diverged=bool(stats.diverged[i]), success=bool(stats.success[i]))
+                 diverged=bool(stats.diverged[i]), left_range=bool(stats.left_range[i]),
+                 success=bool(stats.success[i]))
             for i in order]
 
 

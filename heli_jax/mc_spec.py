@@ -68,6 +68,8 @@ class MCSpec:
       ss_fraction: the steady-state window is the final fraction of the horizon.
       env_range, env_bin: histogram range and bin width of the envelopes [rad].
       env_dt: time spacing of the envelopes [s] (rounded to saved points).
+      plant: the nominal plant, the 11 :class:`PlantParams` values in field
+        order (``tuple(rig.params)`` for a rig); ``None``: Table 1.
       model: the plant model of the controller and the observer: ``"nominal"``
         (Table 1, so the perturbed plant is genuinely uncertain to them;
         default) or ``"true"`` (the sample's own parameters: matched model,
@@ -89,6 +91,7 @@ class MCSpec:
     env_bin: float = 0.005
     env_dt: float = 0.05
     model: str = "nominal"
+    plant: tuple | None = None
 
     def __post_init__(self) -> None:
         # sample indices are uint32 (scenarios.sample_keys): a larger N would repeat samples
@@ -130,6 +133,15 @@ class MCSpec:
             if x is not None and (x <= low if strict else x < low):
                 raise ValueError(f"MCSpec.{name} must be {'>' if strict else '>='} {low}, "
                                  f"got {v}")
+        if self.plant is not None:
+            if not isinstance(self.plant, (tuple, list)) or len(self.plant) != len(
+                    PlantParams._fields):
+                raise ValueError(f"MCSpec.plant must be the {len(PlantParams._fields)} "
+                                 f"PlantParams values in field order, got {self.plant!r}")
+            plant = tuple(_finite_number(f"MCSpec.plant.{f}", v)
+                          for f, v in zip(PlantParams._fields, self.plant))
+            PlantParams(*plant).validate(())
+            object.__setattr__(self, "plant", plant)
         if not 0 < _finite_number("MCSpec.ss_fraction", self.ss_fraction) <= 1:
             raise ValueError(f"MCSpec.ss_fraction must lie in (0, 1], got {self.ss_fraction}")
 
@@ -165,7 +177,7 @@ def sample(spec: MCSpec, index: Any, seed: Any = None, dtype: Any = None,
       index: (B,) integer sample indices.
       seed: base seed (may be traced); ``spec.seed`` by default.
       dtype: float dtype, the JAX default by default.
-      nominal: the nominal :class:`PlantParams` (Table 1 by default); pass them
+      nominal: the nominal :class:`PlantParams` (``spec.plant``, Table 1 by default); pass them
         as traced arguments under jit (see :func:`evaluate`).
     """
     dtype = jnp.result_type(float) if dtype is None else dtype
@@ -175,7 +187,7 @@ def sample(spec: MCSpec, index: Any, seed: Any = None, dtype: Any = None,
     x0 = scenarios.initial_states(k_ic, spec.ic_low, spec.ic_high, dtype).T      # (4, B)
     u_par = scenarios.uniform(k_par, len(PERTURBED_FIELDS), dtype, -1.0, 1.0).T  # (10, B)
     x = spec.param_uncertainty / 100.0
-    nominal = PlantParams() if nominal is None else nominal
+    nominal = _nominal_params(spec, dtype) if nominal is None else nominal
     fields = {f: jnp.asarray(getattr(nominal, f), dtype) * (1.0 + x * u_par[j])
               for j, f in enumerate(PERTURBED_FIELDS)}
     params = PlantParams(**fields, g=jnp.asarray(nominal.g, dtype))
@@ -208,9 +220,11 @@ def model_for(spec: MCSpec, nominal: PlantParams | None = None) -> PlantParams |
     """
     if spec.model == "true":
         return None
-    return _nominal_params() if nominal is None else nominal
+    return _nominal_params(spec) if nominal is None else nominal
 
 
-def _nominal_params(dtype: Any = None) -> PlantParams:
+def _nominal_params(spec: MCSpec | None = None, dtype: Any = None) -> PlantParams:
+    """The study's nominal plant as arrays: ``spec.plant``, or Table 1."""
     dtype = jnp.result_type(float) if dtype is None else dtype
-    return PlantParams(*(jnp.asarray(v, dtype) for v in PlantParams()))
+    values = PlantParams() if spec is None or spec.plant is None else spec.plant
+    return PlantParams(*(jnp.asarray(v, dtype) for v in values))

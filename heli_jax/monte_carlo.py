@@ -54,7 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from . import dispatch
+from . import dispatch, scenarios
 from . import metrics as hm
 from .controller import control
 from .mc_checkpoint import Progress
@@ -110,7 +110,13 @@ class SampleStats(NamedTuple):
     v_rms: Any
     obs_err: Any
     diverged: Any
+    left_range: Any
     success: Any
+
+
+def _x_hat0(spec: MCSpec, x0: Any, config: SimConfig) -> Any:
+    """The observer's start for batch-last plant states ``x0`` (4, B): the scenario's."""
+    return scenarios.get(spec.case).observer_start(x0.T, config).T
 
 
 def _chunk_fn(spec: MCSpec, config: SimConfig, stride: int):
@@ -125,17 +131,18 @@ def _chunk_fn(spec: MCSpec, config: SimConfig, stride: int):
 
     def body(gains, seed, nominal, law, reference, index, mask):
         s = sample(spec, index, seed, nominal=nominal)
-        x_hat0 = jnp.zeros_like(s.x0)
-        traj = rollout(gains, reference, s.x0, x_hat0, s.disturbance, s.params, config,
-                       law, model_for(spec, nominal))
+        traj = rollout(gains, reference, s.x0, _x_hat0(spec, s.x0, config), s.disturbance,
+                       s.params, config, law, model_for(spec, nominal))
         m = traj.metrics
         settling, ss = _settle_stats(traj, spec, config)
         diverged = traj.diverged_at >= 0
         finite = ~diverged & jnp.isfinite(m.ise)
+        # A run that left the rig's pitch range is a failure, whatever it did after.
         stats = SampleStats(
             ise=m.ise, settling_time=settling, ss_error=ss, v_peak=m.v_peak,
             v_rms=hm.rms_voltage(m.effort, config.t_final), obs_err=m.obs_err,
-            diverged=~finite, success=finite & (settling <= t_success + 1e-9))
+            diverged=~finite, left_range=traj.left_range,
+            success=finite & ~traj.left_range & (settling <= t_success + 1e-9))
         return stats, _env_hist(traj, spec, stride, mask)
     return body
 
@@ -206,7 +213,7 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
         the :class:`~heli_jax.mc_checkpoint.Progress` that ``resume`` returns.
 
     Returns:
-      A :class:`Study`. Host memory: the N-sample arrays (8 fields, 50 bytes a
+      A :class:`Study`. Host memory: the N-sample arrays (9 fields, 51 bytes a
       sample) and the histograms, plus one chunk's results; device memory: one
       chunk's saved trajectories.
 
@@ -233,7 +240,8 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
         state = checkpoint.resume(_settings(gains, spec, config, chunk, chunk // n_dev,
                                             save_dt, controller))
     if state is None:
-        state = Progress(0, 0, {f: np.empty(spec.n, bool if f in ("diverged", "success")
+        state = Progress(0, 0, {f: np.empty(spec.n, bool if f in ("diverged", "left_range",
+                                                                  "success")
                                             else np.float64) for f in SampleStats._fields},
                          None, [])
     elif progress is not None:
@@ -243,7 +251,7 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
     gains = Gains(*(jnp.asarray(g) for g in gains))
     seed = jnp.asarray(spec.seed, jnp.uint32)
     law = jax.tree_util.Partial(control) if controller is None else controller
-    args = (gains, seed, _nominal_params(), law, reference_for(spec.case))
+    args = (gains, seed, _nominal_params(spec), law, reference_for(spec.case))
 
     t0 = time.perf_counter()
     for ci in range(state.next_chunk, -(-spec.n // chunk)):
@@ -277,7 +285,7 @@ def trajectories(gains: Gains, spec: MCSpec, indices: Sequence[int],
     config = _saved_config(SimConfig() if config is None else config, save_dt)
     s = _sample_jit(spec, jnp.asarray(np.asarray(indices, np.uint32)))
     traj = rollout(Gains(*(jnp.asarray(g) for g in gains)), reference_for(spec.case), s.x0,
-                   jnp.zeros_like(s.x0), s.disturbance, s.params, config,
+                   _x_hat0(spec, s.x0, config), s.disturbance, s.params, config,
                    controller, model_for(spec))
     return jax.tree_util.tree_map(np.asarray, traj)
 
@@ -296,8 +304,10 @@ def replay(gains: Gains, spec: MCSpec, index: int, config: SimConfig | None = No
         raise ValueError(f"replay index must be an integer in [0, {spec.n}), got {index!r}")
     d, x0, params = sample_one(spec, int(index))
     config = _saved_config(SimConfig() if config is None else config, save_dt)
-    return simulate(gains, reference_for(spec.case), x0, disturbance=d, params=params,
-                    config=config, controller=controller, model_params=model_for(spec))
+    return simulate(gains, reference_for(spec.case), x0,
+                    x_hat0=scenarios.get(spec.case).observer_start(x0, config), disturbance=d,
+                    params=params, config=config, controller=controller,
+                    model_params=model_for(spec))
 
 
 @functools.lru_cache(maxsize=8)
@@ -308,8 +318,8 @@ def _compiled_sensitivity(spec: MCSpec, config: SimConfig):
         def total_ise(ls):
             s = sample(spec, index, seed, nominal=nominal)
             params = PlantParams(*(p * jnp.exp(l) for p, l in zip(s.params, ls)))
-            traj = rollout(gains, reference, s.x0, jnp.zeros_like(s.x0), s.disturbance,
-                           params, config, law, model)
+            traj = rollout(gains, reference, s.x0, _x_hat0(spec, s.x0, config),
+                           s.disturbance, params, config, law, model)
             ise = traj.metrics.ise
             ok = mask & jnp.isfinite(ise)
             return jnp.sum(jnp.where(ok, ise, 0.0)), jnp.sum(ok)
@@ -377,7 +387,7 @@ def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, 
     seed = jnp.asarray(spec.seed, jnp.uint32)
     scales = PlantParams(*(jnp.asarray(log_scale.get(f, 0.0), jnp.result_type(float))
                            for f in PlantParams._fields))
-    args = (scales, gains, seed, _nominal_params(), law, reference_for(spec.case))
+    args = (scales, gains, seed, _nominal_params(spec), law, reference_for(spec.case))
     rows = []
     for gi in range(groups):
         start = offset + gi * size

@@ -133,7 +133,7 @@ def test_interrupted_study_resumes_bit_for_bit(study, tmp_path):
         run(_Interrupt(Checkpoint(tmp_path, "paper")))
     with np.load(tmp_path / "paper.state.npz") as z:
         assert int(z["next_chunk"]) == 1 and int(z["done"]) == 32
-    assert (tmp_path / "paper.samples.bin").stat().st_size == 32 * 50  # 6 f8 + 2 b1
+    assert (tmp_path / "paper.samples.bin").stat().st_size == 32 * 51  # 6 f8 + 3 b1
     done = []
     resumed = mc.evaluate(hj.paper_gains(), SPEC, CONFIG, chunk=32, mesh=ONE,
                           checkpoint=Checkpoint(tmp_path, "paper", resume=True),
@@ -216,12 +216,15 @@ def test_statistics_and_settling_definitions():
                            settling_time=np.array([0.5, np.inf, 1.0, np.inf]),
                            ss_error=np.zeros(4), v_peak=np.ones(4), v_rms=np.ones(4),
                            obs_err=np.ones(4), diverged=np.array([False, False, False, True]),
+                           left_range=np.array([False, True, False, False]),
                            success=np.array([True, False, True, False]))
     s = rep.summarize(stats)
     assert s["ise"]["mean"] == 2.0 and s["ise"]["worst"] == np.inf
     assert s["ise"]["worst_index"] == 3 and s["ise"]["n_nonfinite"] == 1
     assert s["ise"]["median"] == 2.0 and s["success_rate"] == 0.5 and s["n_diverged"] == 1
-    assert [r["index"] for r in rep.worst_samples(stats, k=2)] == [3, 2]
+    assert s["n_left_range"] == 1
+    # failures first (diverged or out of range), then by ISE
+    assert [r["index"] for r in rep.worst_samples(stats, k=3)] == [3, 1, 2]
     # Settling time: an error that leaves the band last at t = 0.3 settles at the next point.
     t = np.arange(6) * 0.1
     e = np.array([1.0, 0.2, 0.01, 0.2, 0.01, 0.0])
