@@ -7,26 +7,24 @@ State Observer for 2-DOF Helicopter System" (equation numbers refer to it).
     import jax, heli_jax as hj
     traj = hj.simulate(hj.paper_gains(), hj.references.sinusoid(), x0=[2., 2., 3., 3.])
 """
-from . import (baselines, cost, disturbances, integrators, io, metrics, monte_carlo, references,
-               scenarios, trig)
+from . import (baselines, cost, disturbances, integrators, io, lqr_i, metrics, monte_carlo,
+               references, scenarios, sensors, trig)
 from .controller import (control, linear_law, sat, settling_time_bound, synergetic_control,
                          terminal_law)
 from .observer import observer_rhs
 from .params import Gains, PlantParams, SimConfig, make_gains, paper_gains
 from .plant import plant_vf
-from .rollout import Metrics, Trajectory, rollout, simulate, simulate_batch
 from .rig import RIGS, Rig, get_rig, load_rig, save_rig
-from . import lqr_i
-
+from .rollout import Metrics, Trajectory, rollout, simulate, simulate_batch
 from .scenarios import PAPER_X0
 
 __all__ = [
     "Gains", "PlantParams", "SimConfig", "make_gains", "paper_gains", "PAPER_X0",
-    "plant_vf", "control", "synergetic_control", "terminal_law", "linear_law", "sat", "settling_time_bound", "observer_rhs",
+    "plant_vf", "control", "synergetic_control", "terminal_law", "linear_law", "sat",
+    "settling_time_bound", "observer_rhs",
     "simulate", "simulate_batch", "rollout", "Trajectory", "Metrics",
-    "references", "disturbances", "integrators", "baselines", "metrics", "cost", "monte_carlo",
-    "scenarios", "io", "trig",
+    "references", "disturbances", "integrators", "baselines", "lqr_i", "metrics", "cost",
+    "monte_carlo", "scenarios", "sensors", "io", "trig",
     "Rig", "RIGS", "get_rig", "load_rig", "save_rig",
-    "lqr_i",
 ]
 __version__ = "0.1.0"
