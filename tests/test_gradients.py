@@ -154,6 +154,8 @@ def test_jacfwd_of_simulate_matches_grad():
         return hj.simulate(g, hj.references.sinusoid(), hj.PAPER_X0, config=cfg).metrics.ise
 
     T = jnp.full(4, 0.08)
-    fwd, rev = jax.jacfwd(ise)(T), jax.grad(ise)(T)
+    # Both modes in one jit: one compile instead of one per mode and per pass
+    # (measured 17 s of CPU instead of 28 s; the same numbers).
+    fwd, rev = jax.jit(lambda T: (jax.jacfwd(ise)(T), jax.grad(ise)(T)))(T)
     assert np.all(np.isfinite(np.asarray(fwd))) and float(jnp.max(jnp.abs(fwd))) > 0.1
     np.testing.assert_allclose(fwd, rev, rtol=1e-3)
