@@ -25,16 +25,15 @@ atomically):
   delivered voltages against the limits, sample 0, encoders on.
 
 The ISE lower bound of the voltage-limited start is :mod:`experiments.rig_bound`.
-The Monte Carlo of the tuned gains and of LQR+I draws ``--mc-n`` samples of
-:func:`heli_jax.mc_spec.sample` (sample ``i`` shares its x(0) and disturbance
-with test sample ``i``; every rig parameter but g is scaled by ``1 + 0.1 u``)
-and runs them with :func:`heli_jax.simulate_batch`; the controllers keep the
-nominal rig model. Definitions of every column are in
+The Monte Carlo of the tuned gains and of LQR+I is the project's engine,
+:func:`heli_jax.monte_carlo.evaluate`, on the rig's loop: ``--mc-n`` samples
+(sample ``i`` shares its x(0) and disturbance with test sample ``i``; every rig
+parameter but g is scaled by ``1 + 0.1 u``), the controllers on the nominal
+rig model. Definitions of every column are in
 :mod:`experiments.rig_report`.
 """
 from __future__ import annotations
 
-import functools
 import math
 import os
 import sys
@@ -95,18 +94,11 @@ def controllers(rig, tuned_dir, notes: list) -> dict:
 def simulate(gains, law, case, x0, dist, x_hat0, rig, config):
     """One controller on the test set: a NumPy :class:`heli_jax.Trajectory` (leading batch)."""
     import jax
-    import jax.numpy as jnp
     import numpy as np
     import heli_jax as hj
     from .paper_setup import reference   # a set-point as a sinusoid: one compile for both cases
-    n = len(x0)
-    # The plant per sample and the model apart, as in the Monte Carlo: one compiled loop.
-    f32 = jnp.result_type(float)     # strongly typed, like the Monte Carlo's draws
-    params = hj.PlantParams(*(jnp.full(n, v, f32) if f != "g" else jnp.asarray(v, f32)
-                              for f, v in rig.params._asdict().items()))
     tr = hj.simulate_batch(gains, reference(case), x0, x_hat0=x_hat0, disturbance=dist,
-                           params=params, config=config, controller=law,
-                           model_params=rig.params)
+                           params=rig.params, config=config, controller=law)
     tr = jax.tree_util.tree_map(np.asarray, tr)
     return tr
 
@@ -192,64 +184,31 @@ def add_bound(case_runs: dict, x0, case, rig, config) -> dict:
             np.mean(b["per_channel"], axis=0).tolist(), "push": b["push"]}
 
 
-@functools.lru_cache(maxsize=None)
-def _draw():
-    """:func:`heli_jax.mc_spec.sample`, jitted once for every study."""
-    import jax
-    from heli_jax import mc_spec
-    return jax.jit(mc_spec.sample, static_argnums=0)
+def monte_carlo(case, name, gains, law, n, seed, rig, config) -> dict:
+    """``n`` samples of the +-10 % study for one controller, by :func:`heli_jax.monte_carlo.evaluate`.
 
-
-def monte_carlo(case, name, gains, law, n, seed, rig, config, chunk: int) -> dict:
-    """``n`` samples of the +-10 % study for one controller, by :func:`heli_jax.simulate_batch`.
-
-    Run in chunks of ``chunk`` samples (the test set's size, with the same
-    config and input layout as :func:`simulate`), so that the compiled loop of
-    the test set serves the study too; the last chunk is filled up with further
-    samples of the same seed, which are then dropped.
+    The engine's sampler and statistics (:mod:`heli_jax.mc_spec`): the rig's
+    plant as the nominal one (``MCSpec.plant``), the controllers on that
+    nominal model, the scenario's observer start, pitch-range exits failures.
     """
-    import jax
-    import jax.numpy as jnp
     import numpy as np
-    import heli_jax as hj
-    from heli_jax import mc_spec
-    from heli_jax import metrics as hm
-    from .paper_setup import reference
-    n_chunks = -(-n // chunk)
-    spec = mc_spec.MCSpec(n=n_chunks * chunk, seed=seed, case=case,
-                          param_uncertainty=MC_UNCERTAINTY)
-    nominal = hj.PlantParams(*(jnp.asarray(v) for v in rig.params))
-    draw = _draw()
-    sc = hj.scenarios.get(case)
-    _, ss_win = windows(config.t_final)
-    cols = {k: [] for k in ("ise", "ss", "vr", "failed")}
-    t0 = time.perf_counter()
-    for i in range(n_chunks):
-        s = draw(spec, jnp.arange(i * chunk, (i + 1) * chunk), nominal=nominal)
-        x0 = s.x0.T
-        tr = hj.simulate_batch(gains, reference(case), x0,
-                               x_hat0=sc.observer_start(x0, config),
-                               disturbance=s.disturbance.base, params=s.params, config=config,
-                               controller=law, model_params=rig.params)
-        tr = jax.tree_util.tree_map(np.asarray, tr)
-        e = hm.tracking_error(tr)
-        e = np.where(np.isfinite(e), e, np.inf)
-        cols["ise"].append(np.asarray(tr.metrics.ise))
-        cols["ss"].append(np.max(hm.steady_state_error(tr.t, e, ss_win), axis=-1))
-        cols["vr"].append(hm.rms_voltage(np.asarray(tr.metrics.effort), config.t_final))
-        cols["failed"].append(np.asarray(tr.failed))
-    wall = time.perf_counter() - t0
-    ise, ss, vr, failed = (np.concatenate(cols[k])[:n] for k in ("ise", "ss", "vr", "failed"))
+    from heli_jax import monte_carlo as mc
+    spec = mc.MCSpec(n=n, seed=seed, case=case, param_uncertainty=MC_UNCERTAINTY,
+                     plant=tuple(rig.params))
+    st = mc.evaluate(gains, spec, config, chunk=min(n, 512), controller=law)
+    s = st.stats
+    failed = np.asarray(s.diverged) | np.asarray(s.left_range)
     ok = ~failed
-    q = lambda a, p: float(np.percentile(a[ok], p)) if ok.any() else None
+    q = lambda a, p: float(np.percentile(np.asarray(a)[ok], p)) if ok.any() else None
+    mean = lambda a: float(np.mean(np.asarray(a)[ok])) if ok.any() else None
     return dict(controller=name, case=case, n=n, failed=int(failed.sum()),
-                ise_mean=float(np.mean(ise[ok])) if ok.any() else None,
-                ise_median=q(ise, 50), ise_p95=q(ise, 95),
-                ise_worst=float(np.max(ise[ok])) if ok.any() else None,
-                ss_error_mean=float(np.mean(ss[ok])) if ok.any() else None,
-                ss_error_p95=q(ss, 95),
-                rms_voltage=float(np.sqrt(np.mean(vr[ok] ** 2))) if ok.any() else None,
-                wall_s=wall, param_uncertainty=MC_UNCERTAINTY)
+                ise_mean=mean(s.ise), ise_median=q(s.ise, 50), ise_p95=q(s.ise, 95),
+                ise_worst=q(s.ise, 100), ss_error_mean=mean(s.ss_error),
+                ss_error_p95=q(s.ss_error, 95),
+                rms_voltage=float(np.sqrt(np.mean(np.asarray(s.v_rms)[ok] ** 2)))
+                if ok.any() else None,
+                wall_s=st.wall_s, first_chunk_s=st.chunk_s[0],
+                param_uncertainty=MC_UNCERTAINTY)
 
 
 def benchmark(rig, seed: int = 0, repeats: int = 3) -> dict:
@@ -341,8 +300,8 @@ def main(rig=None, out=None, n_test: int = 128, seed: int = 0, mc_n: int = 500,
         for name in MC_CONTROLLERS:
             for case, (gains, law) in laws.get(name, {}).items():
                 bar.set_postfix_str(f"Monte Carlo {case} {name}")
-                mc_rows.append(monte_carlo(case, name, gains, law, mc_n, seed, rig, configs[True],
-                                           chunk=n_test))
+                mc_rows.append(monte_carlo(case, name, gains, law, mc_n, seed, rig,
+                                           configs[True]))
                 bar.update()
     bar.close()
     res["monte_carlo"] = mc_rows

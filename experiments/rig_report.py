@@ -38,7 +38,8 @@ TABLE_FIELDS = ["case", "controller", "encoders", "n", "failed", "ise", "ise_tra
                 "ss_error_max", "ss_counts_max", "v_rms_p", "v_rms_y", "rms_voltage", "v_peak_p",
                 "v_peak_y", "sat_fraction", "chattering_p", "chattering_y"]
 MC_FIELDS = ["case", "controller", "n", "param_uncertainty", "failed", "ise_mean", "ise_median",
-             "ise_p95", "ise_worst", "ss_error_mean", "ss_error_p95", "rms_voltage", "wall_s"]
+             "ise_p95", "ise_worst", "ss_error_mean", "ss_error_p95", "rms_voltage", "wall_s",
+             "first_chunk_s"]
 
 
 def table_rows(res: dict) -> list[dict]:
@@ -201,8 +202,9 @@ def report(res: dict) -> str:
                      f"{_f(r['ss_error_mean'], '{:.2f}', 1e3)} | "
                      f"{_f(r['ss_error_p95'], '{:.2f}', 1e3)} | {_f(r['rms_voltage'], '{:.2f}')} | "
                      f"{r['wall_s']:.1f} |")
-        L += ["", "Wall times are of the simulation alone on this machine; the loop is compiled "
-              "once, for the test set, before them.", ""]
+        L += ["", "Wall times are the engine's chunk loop on this machine (one device); the "
+              "first study of each controller includes its compile "
+              "(`first_chunk_s` in `results.json`).", ""]
     if st.get("figures"):
         L += ["## Figures", ""] + [f"![{f}]({f})" for f in st["figures"]] + [""]
     return "\n".join(L)

@@ -90,20 +90,25 @@ def test_push_bounds_of_the_quanser_rig():
         rb.push_bounds(p, None, 2.0, q.pitch_range, 0.0, 0.0)
 
 
-def test_end_to_end_writes_every_output(tmp_path):
-    """n-test 2, a 0.4 s horizon: every file, the tuned column where gains exist, the bound."""
+def _tiny_run(tmp_path, mc_n: int):
+    """n-test 2, a 0.4 s horizon, tuned gains (the paper's values) for rig-tracking only."""
     import heli_jax as hj
     tuned = tmp_path / "tuned"
     (tuned / "rig-tracking").mkdir(parents=True)
     (tuned / "rig-tracking" / "gains.json").write_text(json.dumps(hj.paper_gains().to_dict()))
     out = tmp_path / "out"
-    rc = rig.cli(["--n-test", "2", "--t-final", "0.4", "--mc-n", "2", "--out", str(out),
+    rc = rig.cli(["--n-test", "2", "--t-final", "0.4", "--mc-n", str(mc_n), "--out", str(out),
                   "--tuned-dir", str(tuned), "--no-progress"])
     assert rc == 0
     for f in ("report.md", "results.json", "table.csv", "monte_carlo.csv",
               "trajectories_rig-tracking.png", "trajectories_rig-regulation.png"):
         assert (out / f).stat().st_size > 0, f
-    res = json.loads((out / "results.json").read_text())
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_end_to_end_writes_every_output(tmp_path):
+    """Every file; the tuned column where gains exist, a note where not; the bound holds."""
+    out, res = _tiny_run(tmp_path, mc_n=0)
     assert set(res["cases"]["rig-tracking"]["controllers"]) == {"paper", "tuned", "lqr_i"}
     assert set(res["cases"]["rig-regulation"]["controllers"]) == {"paper", "lqr_i"}
     assert any("rig-regulation" in n for n in res["settings"]["notes"])
@@ -115,10 +120,20 @@ def test_end_to_end_writes_every_output(tmp_path):
                 assert s["v_peak"][0] <= 24.0 + 1e-4 and s["v_peak"][1] <= 15.0 + 1e-4
     tr = res["cases"]["rig-tracking"]["controllers"]
     assert tr["tuned"]["encoders_on"]["ise"] == pytest.approx(tr["paper"]["encoders_on"]["ise"])
-    assert {(r["case"], r["controller"]) for r in res["monte_carlo"]} == {
-        ("rig-tracking", "tuned"), ("rig-tracking", "lqr_i"), ("rig-regulation", "lqr_i")}
+    assert "ise_lqr_i_over_tuned" in res["targets"]["rig-tracking"]
+    assert "note" in res["targets"]["rig-regulation"]
     rows = (out / "table.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + 2 * (3 + 2)
+
+
+@pytest.mark.slow
+def test_end_to_end_monte_carlo(tmp_path):
+    """The +-10 % study of the tuned gains and LQR+I through the engine, per case."""
+    out, res = _tiny_run(tmp_path, mc_n=2)
+    assert {(r["case"], r["controller"]) for r in res["monte_carlo"]} == {
+        ("rig-tracking", "tuned"), ("rig-tracking", "lqr_i"), ("rig-regulation", "lqr_i")}
+    assert all(r["failed"] == 0 and r["ise_mean"] > 0 for r in res["monte_carlo"])
+    assert len((out / "monte_carlo.csv").read_text().strip().splitlines()) == 4
 
 
 @pytest.mark.parametrize("content, match", [
