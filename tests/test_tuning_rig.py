@@ -91,6 +91,7 @@ def test_rig_problem_runs_the_rigs_loop():
         assert cfg.pitch_range == rig.pitch_range and cfg.t_final == t_final
         assert cfg.metric_start == o.metric_start
     assert isinstance(tp.lab_controller(p), hj.lqr_i.LQRI)
+    assert not p.train_config.remat and p.train_config.adjoint == "recompute"
     # x(0) from the rig case's box, inside the stops.
     b = tp.sample_batch(jax.random.key(0), 64, p)
     lo, hi = np.array(scenarios.RIG_IC_BOX[0]), np.array(scenarios.RIG_IC_BOX[1])
