@@ -51,8 +51,9 @@ def test_recompute_adjoint_equals_autodiff_on_the_gains():
                                config=cfg).metrics.ise
 
         gains = hj.paper_gains(jnp.float64)
-        want = jax.grad(loss)(gains, base)
-        got = jax.grad(loss)(gains, base.replace(adjoint="recompute"))
+        # Both gradients in one jit: one compile, not a forward and a backward one each.
+        rec = base.replace(adjoint="recompute")
+        want, got = jax.jit(lambda g: (jax.grad(loss)(g, base), jax.grad(loss)(g, rec)))(gains)
     for w, g in zip(want, got):
         assert np.all(np.isfinite(np.asarray(w)))
         np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-9, atol=1e-12)
