@@ -172,16 +172,18 @@ def report(res: dict) -> str:
         if "ise_lqr_i_over_tuned" in t:
             L.append(f"- ISE of LQR+I over the tuned gains' ISE: {t['ise_lqr_i_over_tuned']:.2f}× "
                      f"(target ≥ 2×: {'met' if t['ise_met_2x'] else 'not met'}; goal 3×: "
-                     f"{'met' if t['ise_met_3x'] else 'not met'}); RMS |V| tuned "
-                     f"{t['rms_voltage_tuned_vs_lqr_i'][0]:.2f} V vs LQR+I "
-                     f"{t['rms_voltage_tuned_vs_lqr_i'][1]:.2f} V.")
+                     f"{'met' if t['ise_met_3x'] else 'not met'}); at no more RMS |V|: "
+                     f"{'met' if t['no_more_voltage_than_lqr_i'] else 'not met'} (tuned "
+                     f"{t['rms_voltage_tuned_vs_lqr_i'][0]:.2f} V, LQR+I "
+                     f"{t['rms_voltage_tuned_vs_lqr_i'][1]:.2f} V).")
         if "rms_error_paper_over_tuned" in t:
             L.append(f"- RMS error from 2 s, paper's over tuned: "
                      f"{t['rms_error_paper_over_tuned']:.2f}× (target ≥ 1.5×: "
                      f"{'met' if t['rms_error_met_1_5x'] else 'not met'}; goal 2×: "
-                     f"{'met' if t['rms_error_met_2x'] else 'not met'}); RMS |V| tuned "
-                     f"{t['rms_voltage_tuned_vs_paper'][0]:.2f} V vs paper "
-                     f"{t['rms_voltage_tuned_vs_paper'][1]:.2f} V.")
+                     f"{'met' if t['rms_error_met_2x'] else 'not met'}); at no more RMS |V|: "
+                     f"{'met' if t['no_more_voltage_than_paper'] else 'not met'} (tuned "
+                     f"{t['rms_voltage_tuned_vs_paper'][0]:.2f} V, paper "
+                     f"{t['rms_voltage_tuned_vs_paper'][1]:.2f} V).")
         if "ss_counts_tuned_mean_worst" in t:
             m, w = t["ss_counts_tuned_mean_worst"]
             L.append(f"- Tuned steady-state error, worse channel: {m:.2f} counts on average, "
