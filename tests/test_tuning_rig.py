@@ -16,7 +16,7 @@ from tuning.run import run
 RIG_FILE = "rigs/quanser_2dof.toml"
 # A rig run small enough for a test: short horizons, tiny batches (the compiles dominate).
 TINY = ["--batch", "2", "--heldout", "2", "--test", "2", "--horizon", "1.2",
-        "--metric-start", "1.0", "--eval-horizon", "1.5", "--iterations", "2",
+        "--metric-start", "1.0", "--eval-horizon", "2.5", "--iterations", "2",
         "--eval-every", "1", "--no-progress"]
 
 
@@ -192,4 +192,4 @@ def test_rig_smoke_run_writes_every_output(tmp_path):
     want = tp.calibrate(cal, p, p.train_config)
     got = s["cost"]["train_refs"]
     for k in ("ise", "msv", "obs_err"):
-        assert got[k] == pytest.approx(getattr(want, k), rel=1e-4), k
+        assert got[k] == pytest.approx(getattr(want, k), rel=1e-3), k   # float32 sums
