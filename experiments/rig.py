@@ -333,7 +333,7 @@ def _parser():
     p = ArgumentParser(prog="python -m experiments.rig",
                        description="The paper's gains, the tuned gains and the lab's LQR+I on "
                                    "a rig's loop (limits, encoders, control rate): tables, "
-                                   "an ISE lower bound, plots and a +-10 %% Monte Carlo.")
+                                   "an ISE lower bound, plots and a +-10 % Monte Carlo.")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--rig", default=None, help="a rig preset (default quanser_2dof)")
     g.add_argument("--rig-file", default=None, metavar="F",
