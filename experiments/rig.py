@@ -185,7 +185,7 @@ def add_bound(case_runs: dict, x0, case, rig, config) -> dict:
 
 
 def monte_carlo(case, name, gains, law, n, seed, rig, config) -> dict:
-    """``n`` samples of the +-10 % study for one controller, by :func:`heli_jax.monte_carlo.evaluate`.
+    """``n`` samples of the +-10 % study of one controller, by the Monte Carlo engine.
 
     The engine's sampler and statistics (:mod:`heli_jax.mc_spec`): the rig's
     plant as the nominal one (``MCSpec.plant``), the controllers on that
