@@ -8,6 +8,10 @@ rounding" comparisons (vmap vs loop, batch layouts...).
 Speed. Every distinct ``SimConfig`` (and dtype, and jit/grad wrapper) costs a
 1-10 s compile on CPU, so the expensive runs that several files need are
 session-scoped fixtures here, computed once, and returned as NumPy arrays.
+Within a file, tests share module-scope fixtures and module-level jitted
+functions, so xdist hands out whole files (``--dist loadfile`` in pyproject);
+:func:`pytest_collection_modifyitems` puts the most expensive files first, so
+that the two workers finish together instead of one waiting on a late big file.
 """
 from __future__ import annotations
 
@@ -20,6 +24,29 @@ import pytest
 
 import heli_jax as hj
 from experiments.paper_setup import reference as paper_reference
+
+# The most expensive files, costliest first (measured wall seconds per file,
+# default suite, one worker: compiles, mostly). With --dist loadfile and
+# --no-loadscope-reorder xdist deals files out in collection order, so these
+# start first and the cheap files fill in behind them; any file not listed
+# keeps its place after them. Reorder when a measurement says so
+# (``python -m pytest --durations=0``).
+EXPENSIVE_FIRST = (
+    "test_tuning.py", "test_rollout.py", "test_readme.py", "test_numpy_reference.py",
+    "test_batching.py", "test_gradients.py", "test_monte_carlo.py", "test_paper.py",
+    "test_runtime.py", "test_integrators.py", "test_adjoint.py", "test_fuzz_simulate.py",
+    "test_model_mismatch.py", "test_power.py", "test_closed_loop.py", "test_scenarios.py",
+    "test_baselines.py", "test_benchmark.py", "test_trig.py", "test_mc_spec.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Run the files of :data:`EXPENSIVE_FIRST` first, in that order (a stable sort:
+    the order within a file, and of the unlisted files, is unchanged)."""
+    del config
+    rank = {name: i for i, name in enumerate(EXPENSIVE_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
 
 # Rounding-level agreement between two computations of the same thing in one dtype.
 TOL = {
