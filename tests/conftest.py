@@ -33,8 +33,9 @@ from experiments.paper_setup import reference as paper_reference
 # (``python -m pytest --durations=0``).
 EXPENSIVE_FIRST = (
     "test_tuning.py", "test_rollout.py", "test_readme.py", "test_numpy_reference.py",
-    "test_batching.py", "test_gradients.py", "test_monte_carlo.py", "test_paper.py",
-    "test_runtime.py", "test_integrators.py", "test_adjoint.py", "test_fuzz_simulate.py",
+    "test_batching.py", "test_monte_carlo.py", "test_paper.py", "test_sampled.py",
+    "test_rig_experiment.py", "test_adjoint.py", "test_gradients.py", "test_runtime.py",
+    "test_lqr_i.py", "test_integrators.py", "test_fuzz_simulate.py",
     "test_model_mismatch.py", "test_power.py", "test_closed_loop.py", "test_scenarios.py",
     "test_baselines.py", "test_benchmark.py", "test_trig.py", "test_mc_spec.py",
 )
