@@ -24,6 +24,9 @@ run python -m experiments.monte_carlo --n 100000 --chunk 4096 --out results/mont
 # Scale: one million samples of the paper's gains at the 10 s horizon, in bounded memory.
 run python -m experiments.monte_carlo --n 1000000 --chunk 8192 --gains paper --sens-n 0 --no-plots \
   --out results/monte_carlo/n1000000 --no-progress
+# Tuning for a real rig: the Quanser 2-DOF Helicopter's limits, encoders and 1 kHz loop.
+run python -m tuning.optimize --rig quanser_2dof --case rig-tracking --no-progress
+run python -m tuning.optimize --rig quanser_2dof --case rig-regulation --no-progress
 # The rig study reads the rig tuner's gains (results/rig/quanser_2dof/<case>/gains.json): after it.
 run python -m experiments.rig --no-progress
 run python -m experiments.rig --benchmark
