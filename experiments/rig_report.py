@@ -204,8 +204,8 @@ def report(res: dict) -> str:
                      f"{_f(r['ss_error_mean'], '{:.2f}', 1e3)} | "
                      f"{_f(r['ss_error_p95'], '{:.2f}', 1e3)} | {_f(r['rms_voltage'], '{:.2f}')} | "
                      f"{r['wall_s']:.1f} |")
-        L += ["", "Wall times are the engine's chunk loop on this machine (one device); the "
-              "first study of each controller includes its compile "
+        L += ["", "Wall times are the engine's chunk loop on this machine (one device), "
+              "compile included: the engine compiles each study's first chunk "
               "(`first_chunk_s` in `results.json`).", ""]
     if st.get("figures"):
         L += ["## Figures", ""] + [f"![{f}]({f})" for f in st["figures"]] + [""]
