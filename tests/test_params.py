@@ -115,11 +115,18 @@ def test_valid_exponents_accepted():
     (dict(eps_c=0.0), "SimConfig.eps_c"), (dict(eps_o=-0.01), "SimConfig.eps_o"),
     (dict(integrator="rk45"), "SimConfig.integrator"),
     (dict(integrator="RK4"), "SimConfig.integrator"),
-    (dict(angles="true"), "SimConfig.angles"), (dict(control="sampled"), "SimConfig.control"),
+    (dict(angles="true"), "SimConfig.angles"), (dict(control="digital"), "SimConfig.control"),
     (dict(adjoint="backsolve"), "SimConfig.adjoint"),
     (dict(save_every=0), "SimConfig.save_every"),
     (dict(save_every=3, t_final=0.01), "SimConfig.save_every"),    # does not divide 10 steps
     (dict(v_max=0.0), "SimConfig.v_max"), (dict(metric_start=10.0), "SimConfig.metric_start"),
+    (dict(v_max=(24.0,)), "SimConfig.v_max"), (dict(v_max=(24.0, -1.0)), "SimConfig.v_max"),
+    (dict(v_max=[24.0, 15.0]), "SimConfig.v_max"),                 # a list is not hashable
+    (dict(control="sampled", control_every=0), "SimConfig.control_every"),
+    (dict(control_every=2), "SimConfig.control_every"),            # needs the sampled loop
+    (dict(control="sampled", control_every=3, t_final=0.01), "SimConfig.control_every"),
+    (dict(pitch_range=(0.7, -0.7)), "SimConfig.pitch_range"),
+    (dict(pitch_range=(-0.7, float("inf"))), "SimConfig.pitch_range"),
 ])
 def test_bad_config(kwargs, field):
     with raises(field):
