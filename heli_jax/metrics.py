@@ -227,6 +227,18 @@ def trajectory_metrics(traj: Any, *, band: float = 0.02, ss_window: float = 2.0,
       ``chattering_total``, ``observer_time``, ``observer_time_max``.
     """
     xp, t, V = _asarrays(traj.t, traj.V)
+    if xp is jnp:
+        # One compiled call: run op by op, the dozens of small reductions below
+        # each compile on their first use (measured: tens of seconds on 2 cores).
+        return _trajectory_metrics_jit(traj, band=band, ss_window=ss_window,
+                                       t_chatter=t_chatter, obs_floor=obs_floor)
+    return _trajectory_metrics(traj, band=band, ss_window=ss_window, t_chatter=t_chatter,
+                               obs_floor=obs_floor)
+
+
+def _trajectory_metrics(traj: Any, *, band: float, ss_window: float, t_chatter: float,
+                        obs_floor: Any) -> dict:
+    xp, t, V = _asarrays(traj.t, traj.V)
     t, (e, eo, V), back = _layout(xp, t, tracking_error(traj), estimation_error(traj), V)
     ts = settling_time(t, e, band=band)
     to = settling_time(t, eo, band=band, atol=obs_floor)
@@ -240,3 +252,7 @@ def trajectory_metrics(traj: Any, *, band: float = 0.02, ss_window: float = 2.0,
         chattering=ch, chattering_total=xp.sum(ch, axis=0),
         observer_time=to, observer_time_max=xp.max(to, axis=0))
     return {k: back(v) for k, v in out.items()}
+
+
+_trajectory_metrics_jit = jax.jit(_trajectory_metrics,
+                                  static_argnames=("band", "ss_window", "t_chatter"))
