@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerate everything under results/ from the committed code, in order
 # (the Monte Carlo studies read the tuned gains). Wall times go to results/regenerate.log.
-# Set SKIP_BENCHMARK=1 to leave results/benchmark.json as it is (the benchmark alone takes ~10 min).
+# Set SKIP_BENCHMARK=1 to leave results/benchmark.json as it is (the benchmark alone takes ~10 min),
+# SKIP_MILLION=1 to leave results/monte_carlo/n1000000 as it is (~18 min of two cores alone).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 log=results/regenerate.log
@@ -22,8 +23,10 @@ run python -m experiments.monte_carlo --no-progress
 run python -m experiments.monte_carlo --case regulation --out results/monte_carlo/regulation --no-progress
 run python -m experiments.monte_carlo --n 100000 --chunk 4096 --out results/monte_carlo/n100000 --no-progress
 # Scale: one million samples of the paper's gains at the 10 s horizon, in bounded memory.
-run python -m experiments.monte_carlo --n 1000000 --chunk 8192 --gains paper --sens-n 0 --no-plots \
-  --out results/monte_carlo/n1000000 --no-progress
+if [ -z "${SKIP_MILLION:-}" ]; then
+  run python -m experiments.monte_carlo --n 1000000 --chunk 8192 --gains paper --sens-n 0 --no-plots \
+    --out results/monte_carlo/n1000000 --no-progress
+fi
 # Tuning for a real rig: the Quanser 2-DOF Helicopter's limits, encoders and 1 kHz loop.
 run python -m tuning.optimize --rig quanser_2dof --case rig-tracking --no-progress
 run python -m tuning.optimize --rig quanser_2dof --case rig-regulation --no-progress
