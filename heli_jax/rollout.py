@@ -34,7 +34,11 @@ controller of a real rig. At every control instant ``t_j = j * control_period``
    the reading and the applied voltages held over it: one RK4 step (Euler with
    ``integrator="euler"``), the discretisation a rig's code runs.
 
-The plant integrates at ``dt`` in between. The observer's discretisation is
+The plant integrates at ``dt`` in between. With ``control_every=1`` this is
+the ``"zoh"`` loop for a law that does not read the observer, step for step;
+with the TSC the two differ only in the observer's input, held over the step
+here and the continuous angles inside the RK4 stages there: a difference of
+first order in ``dt`` (``tests/test_sampled.py``). The observer's discretisation is
 stable when its linear-zone error modes ``lambda`` (:func:`heli_jax.observer.error_modes`,
 rates up to ``kappa / eps_o``) satisfy ``|R(control_period * lambda)| <= 1``
 for the integrator's amplification ``R`` -- the same check as for the
