@@ -11,7 +11,7 @@ mkdir -p results
 run() {
   local t0=$SECONDS
   echo "== $*" | tee -a "$log"
-  "$@" 2>&1 | grep -v "it/s\]$" | tail -n 25 | tee -a "$log"
+  "$@" 2>&1 | { grep -v "it/s\]$" || true; } | tail -n 25 | tee -a "$log"
   echo "-- wall $((SECONDS - t0)) s (load: $(cut -d' ' -f1-3 /proc/loadavg))" | tee -a "$log"
 }
 run python -m experiments.paper
