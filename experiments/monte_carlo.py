@@ -292,7 +292,6 @@ def main(argv=None) -> int:
     # Importing heli_jax starts no backend: that happens at the first computation.
     import heli_jax as hj
     from heli_jax import dispatch
-    from heli_jax import monte_carlo as mc
 
     try:
         hj.scenarios.check_seed(args.seed, "--seed")  # the one seed policy
