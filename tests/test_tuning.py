@@ -24,7 +24,8 @@ from tuning.run import run
 
 SMALL = ["--batch", "3", "--heldout", "4", "--test", "4", "--horizon", "0.3",
          "--eval-horizon", "0.5", "--eval-every", "2", "--checkpoint-every", "2",
-         "--schedule", "constant", "--lr", "0.1", "--fd-check", "none", "--no-progress"]
+         "--schedule", "constant", "--lr", "0.1", "--fd-check", "none", "--no-progress",
+         "--method", "adam"]
 
 
 def _problem():

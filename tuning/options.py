@@ -37,6 +37,13 @@ RIGS = ("paper", "quanser_2dof")     # heli_jax.rig.RIGS (checked by the tests)
 # after it); training sees [0, 3 s], 40 steps, and no finite-difference check
 # (a second gradient compile): about 3 minutes on two cores, mostly compiling.
 RIG_DEFAULTS = {"horizon": 3.0, "metric_start": 1.0, "iterations": 40, "fd_check": "none"}
+METHODS = ("lm", "adam")           # tuning.methods.METHODS (checked by the tests)
+# The field defaults are those of the default method, Levenberg-Marquardt: it
+# converges in tens of steps on its fixed batch, so few held-out evaluations
+# (each a 10 s rollout of the held-out set) are needed, and the finite-difference
+# check (a second compile) is on request. A run of another method takes its own
+# defaults for the settings it does not give (below a rig case's RIG_DEFAULTS).
+METHOD_DEFAULTS = {"lm": {}, "adam": {"iterations": 120, "eval_every": 10, "fd_check": "start"}}
 
 
 class UsageError(ValueError):
@@ -68,6 +75,10 @@ def _opt(default: Any, help: str, *, choices: tuple | None = None, resume: bool 
 class TuneOptions:
     """Every setting of a tuning run (see ``python -m tuning.optimize --help``)."""
 
+    method: str = _opt("lm", "optimiser: lm (Levenberg-Marquardt on the tracking residuals of "
+                       "one fixed training batch, forward-mode Jacobian; the default) or adam "
+                       "(Adam on fresh batches, reverse-mode robust gradient)",
+                       choices=METHODS, resume=True)
     case: str = _opt("tracking", "case: tracking (the paper's Case 2, sin t / cos t), regulation "
                      "(Case 1, set-point (1, 2)), rig-tracking (0.35 sin t / cos t from the "
                      "lower stop) or rig-regulation (set-point (0.3, 1) from the stop); "
@@ -78,7 +89,8 @@ class TuneOptions:
                            "and loop rate set the loop", choices=RIGS, resume=True)
     rig_file: str | None = _opt(None, "rig file (TOML or JSON, see docs/rigs.md) instead of "
                                 "--rig", resume=True)
-    iterations: int = _opt(120, "number of optimiser steps (the schedule spans them)",
+    iterations: int = _opt(20, "number of optimiser steps (the schedule spans them; 120 by "
+                           "default with --method adam)",
                            resume=True)
     lr: float = _opt(0.08, "Adam learning rate in log-gain space (0.08 ~ 8 % per step)",
                      resume=True)
@@ -104,6 +116,9 @@ class TuneOptions:
                                "e.g. 24)", resume=True)
     w_sat: float = _opt(1.0, "weight of the commanded-beyond-v_max term (with --v-max)",
                         resume=True)
+    v_budget: float | None = _opt(None, "voltage budget [V]: the cost penalises a sample's RMS "
+                                  "delivered |V| over the training window above it (off by "
+                                  "default; see heli_jax.cost)", resume=True)
     tune_D: bool = _opt(False, "also tune the robust gains D_2, D_4", resume=True)
     estimator: str = _opt("clip", "gradient aggregation: clip (median-clipped mean) or mean",
                           choices=("clip", "mean"), resume=True)
@@ -115,10 +130,12 @@ class TuneOptions:
                              "[rad/s^2]", resume=True)
     precision: str = _opt("float32", "floating-point precision", choices=("float32", "float64"),
                           resume=True)
-    eval_every: int = _opt(10, "held-out evaluation (and best-gain selection) every N steps")
+    eval_every: int = _opt(5, "held-out evaluation (and best-gain selection) every N steps "
+                           "(10 by default with --method adam)")
     checkpoint_every: int = _opt(10, "write checkpoint.npz every N steps")
-    fd_check: str = _opt("start", "compare the gradient with central finite differences of "
-                         "the held-out cost: at the start, at start and end, or never",
+    fd_check: str = _opt("none", "compare the gradient with central finite differences of "
+                         "the held-out cost: at the start, at start and end, or never "
+                         "(start by default with --method adam)",
                          choices=("none", "start", "both"))
     fd_step: float = _opt(0.02, "finite-difference step in log-gain space")
     out: str | None = _opt(None, "output directory (default results/tuning/<case>[_vmax<V>]; "
@@ -139,14 +156,15 @@ class TuneOptions:
 
         With a rig other than ``paper`` and no ``case``, the case is
         ``rig-tracking``; a run of a rig case takes :data:`RIG_DEFAULTS` for the
-        settings missing from ``values``. Otherwise the field defaults apply,
-        so the paper's runs are unchanged.
+        settings missing from ``values``, and a run of a method its
+        :data:`METHOD_DEFAULTS` (below the rig's). Otherwise the field defaults apply.
         """
         values = dict(values)
         rig = values.get("rig")
         if "case" not in values and (values.get("rig_file") is not None
                                      or rig not in (None, "paper")):
             values["case"] = "rig-tracking"
+        values = {**METHOD_DEFAULTS.get(values.get("method", "lm"), {}), **values}
         if values.get("case") in RIG_CASES:
             values = {**RIG_DEFAULTS, **values}
         return cls(**values)
@@ -305,6 +323,8 @@ def _check_ranges(o: TuneOptions) -> None:
             raise UsageError(f"{flag(k)} must be >= 0, got {getattr(o, k)}")
     if o.v_max is not None and not (math.isfinite(o.v_max) and o.v_max > 0):
         raise UsageError(f"--v-max must be > 0, got {o.v_max}")
+    if o.v_budget is not None and not (math.isfinite(o.v_budget) and o.v_budget > 0):
+        raise UsageError(f"--v-budget must be > 0, got {o.v_budget}")
     from heli_jax.scenarios import check_seed
     try:
         check_seed(o.seed, "--seed")

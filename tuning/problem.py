@@ -152,8 +152,10 @@ def cost_weights(opts: Any, dtype: Any = None) -> cost.CostWeights:
     types on every call, whatever the values.
     """
     dtype = jnp.result_type(float) if dtype is None else dtype
-    return cost.CostWeights(*(jnp.asarray(getattr(opts, k), dtype)
-                              for k in cost.CostWeights._fields))
+    values = {k: getattr(opts, k) for k in cost.CostWeights._fields}
+    if values["v_budget"] is None:            # no budget: the term's own "off"
+        values["v_budget"] = cost.CostWeights().v_budget
+    return cost.CostWeights(*(jnp.asarray(values[k], dtype) for k in cost.CostWeights._fields))
 
 
 def sample_batch(key: Any, n: int, problem: Problem) -> Batch:
@@ -218,7 +220,7 @@ def calibrate_with_step(step: Any, theta: hj.Gains, opt_state: Any, key: Any,
     big = 1e30                                 # ISE / big: below float32's resolution of 1
     def mean(refs, weights):
         args = [cost.CostRefs(*(jnp.asarray(v, dtype) for v in refs)),
-                cost.CostWeights(*(jnp.asarray(v, dtype) for v in weights))]
+                cost.CostWeights(*(jnp.asarray(v, dtype) for v in cost.CostWeights(*weights)))]
         return float(step(theta, opt_state, key, *args)[2].cost)
     ise = mean((1.0, 1.0, 1.0), (0.0, 0.0, 0.0))
     msv = mean((big, 1.0, 1.0), (1.0, 0.0, 0.0))
@@ -422,17 +424,21 @@ def _rig_figures(traj, t, err, V, problem: Problem) -> dict:
 
 
 def gradient_check(theta: hj.Gains, key: Any, refs: cost.CostRefs, weights: cost.CostWeights,
-                   problem: Problem, batch_size: int, fd_step: float, heldout_cost) -> dict:
+                   problem: Problem, batch_size: int, fd_step: float, heldout_cost,
+                   method_grad: Any = None) -> dict:
     """Cosine between the training gradient and central FDs of the held-out cost.
 
     The training gradient is taken on the batch drawn from ``key`` (truncated
     horizon); the finite differences, of step ``fd_step`` in log-gain space,
     are of ``heldout_cost(theta) -> float`` on the full horizon, i.e. of what
-    the tuner is meant to lower.
+    the tuner is meant to lower. ``method_grad`` (flat over the tuned gains) is
+    the gradient another method follows: it is compared instead of Adam's
+    robust and plain means (``cos_method_vs_fd``), and no reverse pass is compiled.
     """
-    grads = per_sample_grads(theta, key, refs, weights, problem, batch_size)
-    robust, _, _ = cost.robust_mean(grads, problem.clip_factor)
-    plain, _, _ = cost.robust_mean(grads, float("inf"))
+    if method_grad is None:
+        grads = per_sample_grads(theta, key, refs, weights, problem, batch_size)
+        robust, _, _ = cost.robust_mean(grads, problem.clip_factor)
+        plain, _, _ = cost.robust_mean(grads, float("inf"))
     mask = np.concatenate([np.ravel(m) for m in problem.mask]) > 0
     flat = lambda g: np.concatenate([np.ravel(np.asarray(x)) for x in g])[mask]
     base = [np.asarray(x) for x in theta]
@@ -448,6 +454,10 @@ def gradient_check(theta: hj.Gains, key: Any, refs: cost.CostRefs, weights: cost
         fd.append((vals[0] - vals[1]) / (2 * fd_step))
     fd = np.asarray(fd)
     cos = lambda a, b: float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-30))
+    if method_grad is not None:
+        g = np.asarray(method_grad, float)
+        return {"cos_method_vs_fd": cos(g, fd), "fd_heldout_grad": fd.tolist(),
+                "method_train_grad": g.tolist(), "fd_step": fd_step}
     return {"cos_robust_vs_fd": cos(flat(robust), fd), "cos_mean_vs_fd": cos(flat(plain), fd),
             "fd_heldout_grad": fd.tolist(), "robust_train_grad": flat(robust).tolist(),
             "fd_step": fd_step}

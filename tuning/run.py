@@ -33,6 +33,7 @@ import numpy as np
 
 from heli_jax.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
 
+from . import methods
 from .options import TuneOptions, UsageError, flag
 
 HISTORY_FIELDS = ["iteration", "train_cost", "heldout_cost", "grad_norm", "grad_norm_median",
@@ -74,6 +75,7 @@ class Context:
     keys: dict                  # train, heldout, test, calibration
     dtype: Any
     schedule: Any               # iteration -> learning rate
+    method: Any                 # the optimiser (tuning.methods)
     step: Any
     evaluate: Any
     theta0: Any                 # the paper's gains, in log space
@@ -162,8 +164,9 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
     keys = dict(zip(("train", "heldout", "test", "calibration"),
                     (jax.random.fold_in(root, i) for i in range(4))))
     sched = schedule(opts)
+    method = methods.get(opts.method)
     theta0 = cost.to_log(hj.paper_gains(), problem.box)
-    state = State(theta=theta0, opt_state=tp.init_opt_state(theta0, sched(0)),
+    state = State(theta=theta0, opt_state=method.init_state(theta0, sched(0)),
                   best_theta=theta0)
     ckpt = out / "checkpoint.npz"
     if opts.resume:
@@ -172,7 +175,7 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
         state = load_checkpoint(ckpt, state, opts)
         print(f"resuming from iteration {state.iteration} ({ckpt})")
     ctx = Context(opts=opts, out=out, problem=problem, keys=keys, dtype=jnp.result_type(float),
-                  schedule=sched, step=tp.make_train_step(problem, opts.batch),
+                  schedule=sched, method=method, step=method.make_step(problem, opts.batch),
                   evaluate=tp.make_evaluate(problem), theta0=theta0,
                   t_start=time.time() - state.elapsed)
     return ctx, state
@@ -186,8 +189,9 @@ def start(ctx: Context, state: State) -> None:
 
     opts, problem = ctx.opts, ctx.problem
     ctx.held = tp.sample_batch(ctx.keys["heldout"], opts.heldout, problem)
-    if problem.on_rig:
-        # The same numbers as calibrate() without its two compiles (the budget of a rig run):
+    if problem.on_rig or opts.method != "adam":
+        # The same numbers as calibrate() without its two compiles (the budget of a rig run,
+        # and of every run of a method other than Adam, whose paper results stay as they were):
         # the training batch through the compiled step, the held-out through evaluate.
         ctx.refs = tp.calibrate_with_step(ctx.step, ctx.theta0, state.opt_state,
                                           ctx.keys["calibration"], ctx.dtype)
@@ -221,9 +225,9 @@ def loop(ctx: Context, state: State) -> None:
                disable=not opts.progress, unit="it")
     try:
         for it in range(state.iteration, opts.iterations):
-            opt_state = tp.set_learning_rate(state.opt_state, ctx.schedule(it))
+            opt_state = ctx.method.prepare(state.opt_state, ctx.schedule(it))
             theta, opt_state, so = ctx.step(state.theta, opt_state,
-                                            jax.random.fold_in(ctx.keys["train"], it),
+                                            ctx.method.batch_key(ctx.keys["train"], it),
                                             ctx.step_refs, ctx.weights)
             norms = np.asarray(so.norms)
             fin = norms[np.isfinite(norms)]
@@ -231,7 +235,7 @@ def loop(ctx: Context, state: State) -> None:
                        grad_norm_median=float(np.median(fin)) if fin.size else math.nan,
                        grad_norm_max=float(np.max(fin)) if fin.size else math.nan,
                        n_finite=int(so.n_finite), skipped=int(so.skipped),
-                       lr=tp.learning_rate(opt_state))
+                       lr=ctx.method.rate(opt_state))
             state.norm_samples.extend(float(v) for v in norms)
             if not math.isfinite(row["train_cost"]):
                 tqdm.write(f"iteration {it + 1}: no training sample has a finite cost "
@@ -303,6 +307,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
     dev = jax.devices()
     summary = {
         "case": opts.case, "interrupted": interrupted,
+        "method": opts.method,
         "iterations_done": state.iteration, "best_iteration": state.best_iteration,
         "wall_time_s": time.time() - ctx.t_start,
         "rollouts": state.iteration * opts.batch,
@@ -360,9 +365,13 @@ def _compare(paper: dict, tuned: dict, lab: dict | None = None) -> dict:
 
 def _gradient_check(ctx: Context, theta: Any) -> dict:
     from . import problem as tp
-    return tp.gradient_check(theta, jax.random.fold_in(ctx.keys["train"], 0), ctx.refs,
-                             ctx.weights, ctx.problem, ctx.opts.batch, ctx.opts.fd_step,
-                             lambda th: ctx.heldout(th)[0]["cost"])
+    key = ctx.method.batch_key(ctx.keys["train"], 0)
+    method_grad = (None if ctx.method.name == "adam" else
+                   ctx.method.gradient(theta, key, ctx.step_refs, ctx.weights, ctx.problem,
+                                       ctx.opts.batch))
+    return tp.gradient_check(theta, key, ctx.refs, ctx.weights, ctx.problem, ctx.opts.batch,
+                             ctx.opts.fd_step, lambda th: ctx.heldout(th)[0]["cost"],
+                             method_grad)
 
 
 def _finite(gains: Any) -> bool:
@@ -454,7 +463,10 @@ def _print_summary(s: dict, out: Path) -> None:
     print(f"ISE reduction: held-out {h['ise_reduction']:.2f}x, test {t['ise_reduction']:.2f}x; "
           f"RMS voltage ratio {h['rms_voltage_ratio']:.2f}")
     fd = s["gradient"]["fd_check"].get("start")
-    if fd:
+    if fd and "cos_method_vs_fd" in fd:
+        print(f"gradient vs finite differences of the held-out cost (cosine): "
+              f"{fd['cos_method_vs_fd']:.3f}")
+    elif fd:
         print(f"gradient vs finite differences (cosine): robust {fd['cos_robust_vs_fd']:.3f}, "
               f"plain mean {fd['cos_mean_vs_fd']:.3f}")
     print(f"results written to {out}/")

@@ -1,0 +1,85 @@
+"""The tuner's optimisers as plug-in objects: Levenberg-Marquardt (the default) and Adam.
+
+A method is an object with this call signature, used by :mod:`tuning.run`:
+
+* ``init_state(theta0, lr) -> opt_state``: an array pytree (it checkpoints by path);
+* ``prepare(opt_state, lr) -> opt_state``: before each step (Adam writes the
+  scheduled learning rate into its state; LM changes nothing);
+* ``batch_key(train_key, iteration)``: the training batch of a step (Adam: a
+  fresh one each step; LM: the same one, the sample average it minimises);
+* ``make_step(problem, batch) -> step`` with
+  ``step(theta, opt_state, key, refs, weights) -> (theta, opt_state, StepOut)``;
+* ``rate(opt_state) -> float``: what ``history.csv`` logs as ``lr`` (Adam's
+  learning rate, LM's damping lambda);
+* ``gradient(theta, key, refs, weights, problem, batch) -> (n_tuned,)``: the
+  gradient the method follows, for the finite-difference check.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import numpy as np
+
+from . import lm as tlm
+from . import problem as tp
+
+
+class Adam:
+    """optax Adam on fresh batches with the robust (median-clipped) gradient."""
+
+    name = "adam"
+
+    def init_state(self, theta0: Any, lr: float) -> Any:
+        return tp.init_opt_state(theta0, lr)
+
+    def prepare(self, opt_state: Any, lr: float) -> Any:
+        return tp.set_learning_rate(opt_state, lr)
+
+    def batch_key(self, train_key: Any, iteration: int) -> Any:
+        return jax.random.fold_in(train_key, iteration)
+
+    def make_step(self, problem: Any, batch: int):
+        return tp.make_train_step(problem, batch)
+
+    def rate(self, opt_state: Any) -> float:
+        return tp.learning_rate(opt_state)
+
+    def gradient(self, theta, key, refs, weights, problem, batch) -> np.ndarray:
+        from heli_jax import cost
+        g, _, _ = cost.robust_mean(tp.per_sample_grads(theta, key, refs, weights, problem,
+                                                       batch), problem.clip_factor)
+        mask = np.concatenate([np.ravel(m) for m in problem.mask]) > 0
+        return np.concatenate([np.ravel(np.asarray(x)) for x in g])[mask]
+
+
+class LevenbergMarquardt:
+    """Levenberg-Marquardt on the tracking residuals of one fixed batch (:mod:`tuning.lm`)."""
+
+    name = "lm"
+
+    def init_state(self, theta0: Any, lr: float) -> Any:
+        return tlm.init_state(np.asarray(theta0.T).dtype)
+
+    def prepare(self, opt_state: Any, lr: float) -> Any:
+        return opt_state
+
+    def batch_key(self, train_key: Any, iteration: int) -> Any:
+        return jax.random.fold_in(train_key, 0)
+
+    def make_step(self, problem: Any, batch: int):
+        return tlm.make_step(problem, batch)
+
+    def rate(self, opt_state: Any) -> float:
+        return float(opt_state.lam)
+
+    def gradient(self, theta, key, refs, weights, problem, batch) -> np.ndarray:
+        return np.asarray(tlm.batch_gradient(theta, key, refs, weights, problem, batch))
+
+
+METHODS = {m.name: m for m in (LevenbergMarquardt(), Adam())}
+
+
+def get(name: str):
+    """The method called ``name`` (:data:`METHODS`)."""
+    return METHODS[name]
