@@ -11,12 +11,24 @@ Cost of one closed-loop sample ``i`` (all terms dimensionless)::
         + w_sat * sat_excess_i / (t_f v_max^2)                    (only with saturation;
                                                                    the largest limit if per channel)
         + w_obs * obs_err_i / OBS_ref                             (optional)
+        + W_BUDGET * relu(effort_i / t_f - 2 v_budget^2)^2 / MSV_ref^2   (optional)
 
 where ``ISE``, ``effort``, ``sat_excess`` and ``obs_err`` are the online
 :class:`~heli_jax.Metrics` and the ``*_ref`` constants are the batch means of
 the paper's gains on a calibration batch, so the paper's gains score
 ``1 + rho (+ w_obs)`` there. Without the effort term the optimum is ``T -> 0``
 and unbounded voltage (pitfall 3 of the design note).
+
+The voltage budget (off by default: ``v_budget = inf``) is a one-sided
+quadratic penalty on a sample's RMS delivered |V| over the training window
+(the quadratic mean over both channels, :func:`heli_jax.metrics.rms_voltage`)
+above ``v_budget`` [V]: a constraint "no more voltage than this", where
+``rho`` only prices voltage at a fixed exchange rate. Below the budget it is
+zero, so it leaves the ISE free to fall; above it, ``W_BUDGET`` makes a 10 %
+excess of mean squared voltage cost as much as the paper's whole ISE (the
+penalty is (0.1)^2 W_BUDGET = 1 at ``MSV_ref``). Off, it adds an exact 0, so
+every run without it is unchanged. What it buys on the Quanser rig is measured
+in docs/rigs.md ("Voltage against the lab controller").
 
 The gradient: per-sample gradients are heavy-tailed on long horizons (pitfall
 2: median ~1, maximum ~1e10). :func:`robust_mean` clips each sample's gradient
@@ -32,11 +44,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .metrics import N_CHANNELS
 from .params import Gains
 
-__all__ = ["BOUNDS", "bounds", "CostWeights", "CostRefs", "to_log", "from_log", "project",
-           "sample_cost", "robust_mean"]
+__all__ = ["BOUNDS", "W_BUDGET", "bounds", "CostWeights", "CostRefs", "to_log", "from_log",
+           "project", "sample_cost", "robust_mean"]
 
+# Weight of the voltage-budget term (module docstring): a 10 % excess of mean squared
+# voltage over the budget costs as much as the paper's whole ISE.
+W_BUDGET = 100.0
 # Box bounds of the tuned gains (projected in log space); see :func:`bounds`.
 BOUNDS = Gains(T=(0.01, 1.0), kappa=(0.5, 100.0), l=(2.0, 500.0), D=(0.05, 10.0))
 # Inside its linear zone the observer's angle error obeys e' = -(kappa/eps_o) e, a
@@ -59,6 +75,7 @@ class CostWeights(NamedTuple):
     rho: Any = 0.1    # effort (mean squared voltage relative to the paper's)
     w_sat: Any = 1.0  # commanded voltage beyond v_max (only when saturation is on)
     w_obs: Any = 0.0  # observer error (off by default)
+    v_budget: Any = float("inf")  # RMS delivered |V| budget over the window [V]; inf: off
 
 
 class CostRefs(NamedTuple):
@@ -90,11 +107,16 @@ def sample_cost(metrics: Any, refs: CostRefs, weights: CostWeights, t_final: flo
 
     ``v_max`` is one limit or a per-channel pair (then the largest scales the term).
     """
-    c = metrics.ise / refs.ise + weights.rho * (metrics.effort / t_final) / refs.msv
+    msv = metrics.effort / t_final
+    c = metrics.ise / refs.ise + weights.rho * msv / refs.msv
     if v_max is not None:
         v = max(v_max) if isinstance(v_max, tuple) else v_max
         c = c + weights.w_sat * metrics.sat_excess / (t_final * v ** 2)
-    return c + weights.w_obs * metrics.obs_err / refs.obs_err
+    c = c + weights.w_obs * metrics.obs_err / refs.obs_err
+    # effort sums both channels, so an RMS |V| of v_budget is a msv of 2 v_budget^2;
+    # with v_budget = inf the excess is exactly 0 (and so is its gradient).
+    excess = jnp.maximum(msv - N_CHANNELS * jnp.square(weights.v_budget), 0.0) / refs.msv
+    return c + W_BUDGET * jnp.square(excess)
 
 
 def robust_mean(per_sample: Any, clip_factor: float = 3.0):

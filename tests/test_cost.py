@@ -62,3 +62,45 @@ def test_robust_mean_clips_to_the_median_and_drops_non_finite_samples():
     # Without outliers it is the plain mean; it runs under jit.
     plain = jnp.array([[1.0, 2.0], [3.0, 4.0]])
     np.testing.assert_allclose(jax.jit(cost.robust_mean)(plain)[0], [2.0, 3.0], rtol=1e-6)
+
+
+def test_voltage_budget_by_hand_and_off_by_default():
+    # effort 100 V^2 s over 10 s: msv 10 V^2 (both channels), RMS |V| sqrt(5) V.
+    m = hj.Metrics(ise=jnp.array([2.0]), effort=jnp.array([100.0]), obs_err=jnp.array([1.0]),
+                   v_peak=jnp.zeros(1), sat_excess=jnp.zeros(1))
+    refs = cost.CostRefs(ise=2.0, msv=10.0, obs_err=2.0)
+    t_f, base = 10.0, 1.0 + 0.1 * 1.0
+    off = cost.sample_cost(m, refs, cost.CostWeights(), t_f)
+    assert float(off[0]) == np.float32(base)
+    # Budget 2 V: allowed msv 2 * 2^2 = 8, excess (10 - 8) / MSV_ref = 0.2, penalty W 0.2^2.
+    at = lambda v: float(cost.sample_cost(m, refs, cost.CostWeights(v_budget=v), t_f)[0])
+    assert at(2.0) == pytest.approx(base + cost.W_BUDGET * 0.2 ** 2, rel=1e-6)
+    # The budget is the RMS |V| of heli_jax.metrics: at the sample's own RMS the penalty is 0.
+    rms = float(hj.metrics.rms_voltage(100.0, t_f))
+    assert rms == pytest.approx(np.sqrt(5.0))
+    assert at(rms * (1 + 1e-6)) == pytest.approx(base, rel=1e-6)
+    assert at(3.0) == pytest.approx(base, rel=1e-6)
+    # 10 % excess of mean squared voltage at MSV_ref costs one paper ISE (the docstring's scale).
+    assert at(np.sqrt(10.0 / 1.1 / 2)) == pytest.approx(base + cost.W_BUDGET * (0.1 / 1.1) ** 2,
+                                                        rel=1e-5)
+
+
+def test_voltage_budget_gradient():
+    # d c / d effort: rho / (t_f MSV_ref) below the budget (and off), plus the hinge's
+    # 2 W excess / (t_f MSV_ref) above it; finite everywhere, including the inf of "off".
+    refs = cost.CostRefs(ise=2.0, msv=10.0, obs_err=2.0)
+    t_f = 10.0
+
+    def c(effort, v):
+        m = hj.Metrics(ise=2.0, effort=effort, obs_err=1.0, v_peak=0.0, sat_excess=0.0)
+        return cost.sample_cost(m, refs, cost.CostWeights(v_budget=v), t_f)
+
+    g = jax.grad(c)
+    lin = 0.1 / (t_f * 10.0)
+    assert float(g(100.0, float("inf"))) == pytest.approx(lin, rel=1e-6)
+    assert float(g(100.0, 3.0)) == pytest.approx(lin, rel=1e-6)
+    assert float(g(100.0, 2.0)) == pytest.approx(lin + 2 * cost.W_BUDGET * 0.2 / (t_f * 10.0),
+                                                 rel=1e-5)
+    e = 100.0
+    fd = (float(c(e + 1e-1, 2.0)) - float(c(e - 1e-1, 2.0))) / 2e-1
+    assert float(g(e, 2.0)) == pytest.approx(fd, rel=1e-3)
