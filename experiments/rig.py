@@ -124,6 +124,7 @@ def summarise(tr, rig, config, encoders: bool) -> dict:
         rms_error=rms_e, settling_time=settle, ss_error=ss, ss_error_max=ss.max(axis=-1),
         ss_counts_max=np.max(ss / step, axis=-1) if encoders and rig.encoder_step else None,
         v_rms=hm.rms_abs(t, V), v_peak=hm.peak_abs(t, V),
+        v_rms_after=hm.rms_abs(t, V, t_start), effort=np.asarray(m.effort),
         rms_voltage=hm.rms_voltage(np.asarray(m.effort), config.t_final),
         sat_fraction=np.asarray(m.sat_time) / config.t_final,
         chattering=hm.chattering_index(t, V, t_start), failed=np.asarray(tr.failed),
@@ -150,6 +151,13 @@ def summarise(tr, rig, config, encoders: bool) -> dict:
         ss_error_max=mean(per["ss_error_max"]),
         ss_error_worst=float(np.max(per["ss_error_max"][ok])) if ok.any() else None,
         v_rms=pooled(per["v_rms"]).tolist(),
+        # The delivered voltage's split at the end of the window: int V_p^2 + V_y^2 dt
+        # over [t_start, t_f] (from the saved grid) and over [0, t_start] (the rest of
+        # the online effort) [V^2 s], means over the samples.
+        v_rms_after=pooled(per["v_rms_after"]).tolist(),
+        energy_after=mean(np.sum(per["v_rms_after"] ** 2, axis=-1) * (config.t_final - t_start)),
+        energy_transient=mean(per["effort"] - np.sum(per["v_rms_after"] ** 2, axis=-1)
+                              * (config.t_final - t_start)),
         rms_voltage=float(np.sqrt(np.mean(per["rms_voltage"][ok] ** 2))) if ok.any() else None,
         v_peak=np.max(per["v_peak"], axis=0).tolist(),
         sat_fraction=mean(per["sat_fraction"]),
@@ -161,10 +169,14 @@ def summarise(tr, rig, config, encoders: bool) -> dict:
 
 
 def add_bound(case_runs: dict, x0, case, rig, config) -> dict:
-    """The ISE lower bound of ``case`` (one for every run of it) and each run's distance to it."""
+    """The ISE lower bound of ``case`` (one for every run of it) and each run's distance to it.
+
+    With it, the voltage that exact tracking of the reference takes after the
+    window (:func:`experiments.rig_bound.tracking_voltage`).
+    """
     import numpy as np
     from .paper_setup import reference
-    from .rig_bound import ise_lower_bound
+    from .rig_bound import ise_lower_bound, tracking_voltage
     import heli_jax as hj
     t_start, _ = windows(config.t_final)
     rates = np.max([r["per_sample"]["rate_max"].max(axis=0) for r in case_runs.values()],
@@ -179,7 +191,9 @@ def add_bound(case_runs: dict, x0, case, rig, config) -> dict:
         s["bound_ratio"] = (float(np.mean(per["ise_transient"][ok]) / np.mean(b["total"][ok]))
                             if ok.any() else None)
         s["bound_holds"] = bool(np.all(per["ise_transient"][ok] >= b["total"][ok]))
+    tracking = tracking_voltage(reference(case), rig.params, t_start, config.t_final, config.dt)
     return {"window_s": t_start, "W": float(rates[0]), "Omega": float(rates[1]),
+            "tracking_voltage": tracking,
             "mean": float(np.mean(b["total"])), "mean_per_channel":
             np.mean(b["per_channel"], axis=0).tolist(), "push": b["push"]}
 

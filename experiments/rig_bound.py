@@ -54,6 +54,15 @@ for the saved grid), so the one bound holds for each of those runs. With
 ``D_p = 0``, constant ``r`` and ``w(0) = 0``, the bound is the closed form
 ``(8/15) E^2 sqrt(2 E / U)`` for an initial error ``E`` (the test checks it).
 
+**The voltage of exact tracking** (:func:`tracking_voltage`). Along the
+reference itself, eq. (4) solved for ``V`` (the inverse of :func:`heli_jax.plant.
+solve_voltages`, no disturbance) is the voltage that tracking it exactly takes.
+From the end of the window on, every controller that tracks to within its
+encoders pays about this much; the RMS it leaves of a voltage budget is what
+the start from the stop may spend. It is a reference point, not a bound: a
+controller that lags the reference (the LQR+I) or gives up on rejecting the
+disturbance spends less after the window and more error.
+
 *Numerics.* ``P`` is in closed form; the last integral is a trapezoidal sum on
 a grid of ``h`` = 0.1 ms, whose error (``O(h^2)``) is below 1e-6 relative.
 """
@@ -65,7 +74,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 __all__ = ["Push", "push_bounds", "rate_envelope", "channel_bound", "ise_lower_bound",
-           "WINDOW"]
+           "tracking_voltage", "WINDOW"]
 
 WINDOW = 2.0  # [s] the transient window: the tables' RMS error starts where it ends
 
@@ -207,3 +216,29 @@ def ise_lower_bound(x0: Any, reference: Any, params: Any, v_limits: tuple, d_bar
                     channel_bound(t, x0[:, 2], x0[:, 3], r[:, 1], yaw)], axis=-1)
     return {"per_channel": per, "total": per.sum(axis=-1),
             "push": {"pitch": pitch._asdict(), "yaw": yaw._asdict()}}
+
+
+def tracking_voltage(reference: Any, params: Any, t_start: float, t_final: float,
+                     h: float = 1e-3) -> dict:
+    """The voltage of exact, disturbance-free tracking of ``reference`` over ``[t_start, t_final]``.
+
+    Args:
+      reference: a :mod:`heli_jax.references` object (``(r, r', r'')``, each (n, 2), for t
+        of shape (n, 1)).
+      params: the rig's :class:`heli_jax.PlantParams`.
+      t_start, t_final: the interval [s].
+      h: grid step of the left-point sums [s] (the loop's ``dt``).
+
+    Returns:
+      ``{"v_rms": [pitch, yaw] RMS [V], "energy": int V_p^2 + V_y^2 dt [V^2 s],
+      "rms_voltage": the project's RMS |V| over the interval [V]}``.
+    """
+    from heli_jax import metrics as hm
+    from heli_jax.plant import drift, solve_voltages
+    t = np.arange(t_start, t_final - 0.5 * h, h)
+    r, rd, rdd = (np.asarray(a, float).T for a in reference(t[:, None]))    # (2, n) each
+    f2, f4, b1 = drift(np.sin(r[0]), np.cos(r[0]), rd[0], rd[1], params)
+    V = np.asarray(solve_voltages(rdd[0] - f2, rdd[1] - f4, b1, params), float)   # (2, n)
+    energy = float(np.sum(V ** 2) * h)
+    return {"v_rms": np.sqrt(np.mean(V ** 2, axis=1)).tolist(), "energy": energy,
+            "rms_voltage": float(hm.rms_voltage(energy, t_final - t_start))}

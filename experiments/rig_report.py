@@ -135,6 +135,39 @@ def case_table(res: dict, case: str) -> str:
     return "\n".join(lines)
 
 
+def voltage_split(res: dict, case: str) -> list[str]:
+    """The paragraph on where each controller's voltage goes: the window and after it.
+
+    Next to it, the voltage exact tracking takes after the window, and what the
+    LQR+I's RMS |V| leaves of it for the start (both channels, as ``RMS |V|``).
+    """
+    c = res["cases"][case]
+    tv = c["bound"].get("tracking_voltage")
+    if tv is None:
+        return []
+    w, t_f = c["bound"]["window_s"], res["settings"]["t_final"]
+    L = [f"Voltage: exact, disturbance-free tracking of the reference over [{w:g}, {t_f:g}] s "
+         f"takes RMS V p / y = {tv['v_rms'][0]:.2f} / {tv['v_rms'][1]:.2f} V, "
+         f"{tv['energy']:.0f} V²s of ∫V_p² + V_y² dt (`experiments/rig_bound.py`). Delivered, "
+         f"over [0, {w:g}] s / [{w:g}, {t_f:g}] s (encoders on, mean over the test set):"]
+    parts = []
+    for name, label in (("paper", "paper gains"), ("tuned", "tuned gains"), ("lqr_i", "LQR+I")):
+        s = _get(res, case, name)
+        if s is not None and "energy_transient" in s:
+            parts.append(f"{label} {s['energy_transient']:.0f} / {s['energy_after']:.0f} V²s "
+                         f"(V p / y from {w:g} s: {s['v_rms_after'][0]:.2f} / "
+                         f"{s['v_rms_after'][1]:.2f} V)")
+    lab = _get(res, case, "lqr_i")
+    L[0] += " " + "; ".join(parts) + "."
+    if lab is not None and "energy_transient" in lab:
+        total = lab["energy_transient"] + lab["energy_after"]
+        L[0] += (f" At the LQR+I's RMS |V| ({lab['rms_voltage']:.2f} V, {total:.0f} V²s), a "
+                 f"controller that tracks exactly from {w:g} s has at most "
+                 f"{total - tv['energy']:.0f} V²s for the start from the stop, against the "
+                 f"LQR+I's own {lab['energy_transient']:.0f}.")
+    return L + [""]
+
+
 def report(res: dict) -> str:
     """``report.md``: settings, one table per case, the bound, the targets, the Monte Carlo."""
     st = res["settings"]
@@ -163,6 +196,7 @@ def report(res: dict) -> str:
                     for s in by.values())
         L += [f"Every non-failed run's transient ISE is above its sample's bound: "
               f"{'yes' if holds else 'NO'}.", ""]
+        L += voltage_split(res, case)
     L += ["## Targets (encoders on)", ""]
     for case, t in res["targets"].items():
         L += [f"**{case}**", ""]

@@ -90,6 +90,43 @@ def test_push_bounds_of_the_quanser_rig():
         rb.push_bounds(p, None, 2.0, q.pitch_range, 0.0, 0.0)
 
 
+def test_tracking_voltage_holds_a_setpoint_against_gravity():
+    """At rest at pitch theta: K V = (m g l_cm cos theta, 0), by hand (2x2 inverse)."""
+    import heli_jax as hj
+    p = hj.get_rig("quanser_2dof").params
+    th = 0.3
+    v = rb.tracking_voltage(hj.references.setpoint(th, 1.0), p, 0.0, 1.0)
+    det = p.K_pp * p.K_yy - p.K_py * p.K_yp
+    hold = p.m * p.g * p.l_cm * math.cos(th)
+    want = np.array([p.K_yy * hold / det, -p.K_yp * hold / det])
+    np.testing.assert_allclose(v["v_rms"], np.abs(want), rtol=1e-5)
+    assert v["energy"] == pytest.approx(float(np.sum(want ** 2)), rel=1e-5)
+    assert v["rms_voltage"] == pytest.approx(math.sqrt(np.sum(want ** 2) / 2), rel=1e-5)
+
+
+def test_tracking_voltage_drives_the_plant_along_the_reference():
+    """The forward model (plant_vf) fed that voltage on the reference's state gives r''."""
+    import jax.numpy as jnp
+    import heli_jax as hj
+    from experiments.paper_setup import reference
+    from heli_jax.plant import drift, plant_vf, solve_voltages
+    p = hj.get_rig("quanser_2dof").params
+    ref = reference("rig-tracking")
+    t = np.linspace(2.0, 10.0, 33)
+    r, rd, rdd = (np.asarray(a, float).T for a in ref(t[:, None]))
+    f2, f4, b1 = drift(np.sin(r[0]), np.cos(r[0]), rd[0], rd[1], p)
+    V = solve_voltages(rdd[0] - f2, rdd[1] - f4, b1, p)
+    x = jnp.stack([r[0], rd[0], r[1], rd[1]])
+    xdot = np.asarray(plant_vf(x, V, jnp.zeros((2, t.size)), p))
+    np.testing.assert_allclose(xdot[[1, 3]], rdd, atol=1e-4)
+    v = rb.tracking_voltage(ref, p, 2.0, 10.0, h=0.25)
+    tt = np.arange(2.0, 10.0 - 0.125, 0.25)
+    r, rd, rdd = (np.asarray(a, float).T for a in ref(tt[:, None]))
+    f2, f4, b1 = drift(np.sin(r[0]), np.cos(r[0]), rd[0], rd[1], p)
+    V = np.asarray(solve_voltages(rdd[0] - f2, rdd[1] - f4, b1, p))
+    assert v["energy"] == pytest.approx(float(np.sum(V ** 2) * 0.25), rel=1e-6)
+
+
 def _tiny_run(tmp_path, mc_n: int):
     """n-test 2, a 0.4 s horizon, tuned gains (the paper's values) for rig-tracking only."""
     import heli_jax as hj
@@ -118,8 +155,13 @@ def test_end_to_end_writes_every_output(tmp_path):
             for s in by_enc.values():
                 assert s["bound_holds"] and s["bound_ratio"] >= 1.0
                 assert s["v_peak"][0] <= 24.0 + 1e-4 and s["v_peak"][1] <= 15.0 + 1e-4
+                # the window's split of the delivered voltage adds up to the online effort
+                total = (s["energy_transient"] + s["energy_after"]) / (2 * 0.4)
+                assert math.sqrt(total) == pytest.approx(s["rms_voltage"], rel=1e-3)
     tr = res["cases"]["rig-tracking"]["controllers"]
     assert tr["tuned"]["encoders_on"]["ise"] == pytest.approx(tr["paper"]["encoders_on"]["ise"])
+    assert "tracking_voltage" in res["cases"]["rig-tracking"]["bound"]
+    assert "Voltage: exact, disturbance-free tracking" in (out / "report.md").read_text()
     assert "ise_lqr_i_over_tuned" in res["targets"]["rig-tracking"]
     assert "note" in res["targets"]["rig-regulation"]
     rows = (out / "table.csv").read_text().strip().splitlines()
