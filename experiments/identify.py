@@ -1,0 +1,225 @@
+"""The identify -> tune -> validate demonstration on a known "true" rig (``python -m experiments.identify``).
+
+A true rig differs from the Quanser preset: ``l_cm = 0.017 m`` (the
+independent identifications' value, against Quanser's 0.186) and the other
+entries of eq. (1) off by up to 20 % (:data:`TRUE_SCALE`). Its logs are three
+closed-loop experiments of 20 s each (60 s in all): the TSC with the paper's
+gains, whose internal model is the published one (what a rig user has),
+tracks the rig-tracking reference plus a multisine excitation (:func:`excitation`),
+through the rig's sampled loop at 1 kHz, its voltage limits and its encoders,
+with 0.5 mrad of Gaussian noise before the quantiser. Then:
+
+1. ``tuning.identify`` identifies the rig from ``log.csv``, starting from the preset;
+2. the tuner (:func:`tuning.run.run`) tunes the gains for ``rig-tracking`` on
+   the published, the identified and the true rig, with one modest budget;
+3. each set of gains, and the paper's, runs on the TRUE rig over the same
+   initial states, and the ISE improvement over the paper's gains is compared.
+
+Outputs under ``--out`` (default ``results/identify``): ``log.csv``,
+``true_rig.toml``, ``identified/`` (the identifier's outputs), ``tune_*/``
+(the tuner's), ``summary.json`` and ``table.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from heli_jax.io import ArgumentParser
+
+TRUE_SCALE = {"J_p": 1.2, "J_y": 0.85, "m": 1.1, "D_p": 0.8, "D_y": 1.15, "K_pp": 0.9,
+              "K_py": 1.2, "K_yp": 0.8, "K_yy": 1.1}
+TRUE_L_CM = 0.017
+NOISE_STD = (5e-4, 5e-4)     # [rad] before the encoders' quantiser
+# (theta amplitude, alpha amplitude, omega, phase) of the multisine added to the reference.
+MULTISINE = ((0.10, 1.2, 0.7, 0.0), (0.08, 0.5, 2.3, 1.0), (0.06, 0.15, 5.3, 2.0),
+             (0.04, 0.05, 9.1, 0.5))
+X0 = ((-0.6, 0.0, 0.0, 0.0), (-0.4, 0.0, 1.0, 0.0), (0.0, 0.0, -1.0, 0.0))
+SEGMENT = 20.0               # [s] per experiment
+
+
+def true_rig():
+    """The demonstration's true rig: the Quanser preset with :data:`TRUE_SCALE` and l_cm."""
+    from heli_jax import Rig, get_rig
+    base = get_rig("quanser_2dof")
+    p = base.params
+    values = {k: getattr(p, k) * s for k, s in TRUE_SCALE.items()}
+    return Rig(name="true_2dof", source="experiments.identify: the Quanser preset with "
+               f"l_cm = {TRUE_L_CM} m and the other entries scaled by {TRUE_SCALE}",
+               units=base.units, params=p._replace(l_cm=TRUE_L_CM, **values),
+               v_max=base.v_max, encoder_counts=base.encoder_counts,
+               pitch_range=base.pitch_range, control_rate=base.control_rate)
+
+
+def excitation(t, phase_shift=0.0):
+    """The rig-tracking reference (0.2 sin t, cos t) plus a multisine."""
+    import jax.numpy as jnp
+    th = 0.2 * jnp.sin(t)
+    al = jnp.cos(t)
+    for a_th, a_al, w, ph in MULTISINE:
+        th = th + a_th * jnp.sin(w * t + ph + phase_shift)
+        al = al + a_al * jnp.sin(w * t + 0.5 * ph + phase_shift)
+    return jnp.stack([th, al])
+
+
+def make_logs(rig, seed: int):
+    """The closed-loop logs ``(t, V, y, experiment)`` of :data:`X0`, one segment each."""
+    import functools
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    import heli_jax as hj
+    from heli_jax import references, scenarios, sensors
+
+    published = hj.get_rig("quanser_2dof").params
+    config = rig.config(hj.SimConfig(dt=1e-3, t_final=SEGMENT)).replace(noise_std=NOISE_STD)
+    root = jax.random.key(seed)
+    ts, Vs, ys, es = [], [], [], []
+    for i, x0 in enumerate(X0):
+        key = jax.random.fold_in(root, i)
+        ref = references.from_function(functools.partial(excitation, phase_shift=1.3 * i))
+        x0 = jnp.asarray(x0, jnp.float64)
+        tr = hj.simulate(hj.paper_gains(jnp.float64), ref, x0,
+                         x_hat0=scenarios.initial_estimates(x0, config), params=rig.params,
+                         config=config, model_params=published, noise_key=key)
+        if bool(tr.diverged) or bool(tr.left_range):
+            raise RuntimeError(f"experiment {i} left the rig's range or diverged")
+        n = tr.t.shape[0] - 1                   # the last row has no held step after it
+        # The encoders' readings, drawn from the loop's own noise stream of this key.
+        z = jax.vmap(lambda j: sensors.noise_draw(key, j, (2,), jnp.float64))(jnp.arange(n))
+        y = sensors.measure(jnp.stack([tr.x[:n, 0], tr.x[:n, 2]]), config, z.T).T
+        ts.append(np.asarray(tr.t[:n]) + i * (SEGMENT + 1.0))
+        Vs.append(np.asarray(tr.V[:n]))
+        ys.append(np.asarray(y))
+        es += [f"run{i + 1}"] * n
+    return np.concatenate(ts), np.concatenate(Vs), np.concatenate(ys), es
+
+
+def evaluate(rig, gains_by_name: dict, n: int, seed: int) -> dict:
+    """Each gains' mean ISE (from 1 s to 10 s) on ``rig``'s loop over ``n`` initial states."""
+    import jax
+    import numpy as np
+    import heli_jax as hj
+    from heli_jax import scenarios
+
+    sc = scenarios.get("rig-tracking")
+    config = rig.config(hj.SimConfig(dt=1e-3, t_final=10.0, metric_start=1.0, save_every=100))
+    keys = scenarios.sample_keys(jax.random.key(seed), np.arange(n))[1]
+    x0 = scenarios.initial_states(keys, sc.ic_low, sc.ic_high)
+    out = {}
+    for name, gains in gains_by_name.items():
+        tr = hj.simulate_batch(gains, sc.reference(), x0, x_hat0=sc.observer_start(x0, config),
+                               params=rig.params, config=config)
+        ise = np.asarray(tr.metrics.ise)
+        out[name] = {"ise_mean": float(np.mean(ise)), "ise_median": float(np.median(ise)),
+                     "failed": int(np.sum(np.asarray(tr.failed)))}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Generate the logs, identify, tune three times, evaluate on the true rig."""
+    p = ArgumentParser(prog="python -m experiments.identify", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="results/identify", help="output directory")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise and the samples")
+    p.add_argument("--iterations", type=int, default=40, help="tuner steps per tuning run")
+    p.add_argument("--eval", type=int, default=32, help="initial states of the evaluation")
+    args = p.parse_args(argv)
+    from heli_jax.io import OutputError, one_line, prepare_output_dir, write_json
+    from heli_jax.scenarios import check_seed
+    try:
+        check_seed(args.seed)
+        out = prepare_output_dir(args.out)
+    except (ValueError, OutputError) as e:
+        print(f"experiments.identify: error: {one_line(e)}", file=sys.stderr)
+        return 2
+    from heli_jax.runtime import configure_cpu
+    configure_cpu()
+    import jax
+    jax.config.update("jax_enable_x64", True)   # the logs are generated in float64
+    import numpy as np
+    import heli_jax as hj
+    from heli_jax import identification as idf
+    from heli_jax.logs import write_log
+    from tuning import identify as cli
+    from tuning.options import TuneOptions
+    from tuning.run import run
+
+    rig = true_rig()
+    hj.save_rig(rig, out / "true_rig.toml")
+    t0 = time.time()
+    t, V, y, exp = make_logs(rig, args.seed)
+    write_log(out / "log.csv", t, V, y, exp)
+    t_logs = time.time() - t0
+    print(f"logs: {t.size} samples in {t_logs:.1f} s")
+    t0 = time.time()
+    code = cli.main(["--data", str(out / "log.csv"), "--rig", "quanser_2dof",
+                     "--out", str(out / "identified")])
+    t_ident = time.time() - t0
+    if code:
+        return code
+    ident = json.loads((out / "identified" / "identify.json").read_text())
+    truth = idf.combinations(rig.params)
+    recovery = {n: {"true": float(truth[i]), "identified": ident["combinations"][n]["value"],
+                    "rel_error": ident["combinations"][n]["value"] / float(truth[i]) - 1.0,
+                    "rel_std": ident["combinations"][n]["rel_std"],
+                    "identified_flag": ident["combinations"][n]["identified"]}
+                for i, n in enumerate(idf.NAMES)}
+    jax.config.update("jax_enable_x64", False)  # the tuner's float32
+    tuned, t_tune = {}, {}
+    for name, source in (("published", {"rig": "quanser_2dof"}),
+                         ("identified", {"rig_file": str(out / "identified" / "rig.toml")}),
+                         ("true", {"rig_file": str(out / "true_rig.toml")})):
+        t0 = time.time()
+        opts = TuneOptions.create(case="rig-tracking", out=str(out / f"tune_{name}"),
+                                  iterations=args.iterations, heldout=16, test=16,
+                                  seed=args.seed, **source)
+        summary = run(opts)
+        tuned[name] = hj.Gains.from_dict(summary["gains"]["tuned"])
+        t_tune[name] = time.time() - t0
+    gains = {"paper": hj.paper_gains(), **{f"tuned on {k}": g for k, g in tuned.items()}}
+    ev = evaluate(rig, gains, args.eval, args.seed + 1)
+    base = ev["paper"]["ise_mean"]
+    gain_true = base - ev["tuned on true"]["ise_mean"]
+    for k, v in ev.items():
+        v["improvement"] = base - v["ise_mean"]
+        v["fraction_of_true_improvement"] = (v["improvement"] / gain_true if gain_true > 0
+                                             else None)
+    summary = {"true_rig": rig.to_dict(), "recovery": recovery,
+               "max_rel_error_identified": max(abs(r["rel_error"]) for r in recovery.values()
+                                               if r["identified_flag"]),
+               "identify_wall_s": ident["wall_time_s"], "identify_cli_wall_s": t_ident,
+               "logs_wall_s": t_logs, "tune_wall_s": t_tune, "evaluation": ev,
+               "evaluation_settings": {"case": "rig-tracking", "horizon_s": 10.0,
+                                       "metric_start_s": 1.0, "initial_states": args.eval,
+                                       "loop": "the true rig's (limits, encoders, 1 kHz)"},
+               "settings": vars(args), "noise_std": NOISE_STD, "multisine": MULTISINE,
+               "experiments_x0": X0, "segment_s": SEGMENT,
+               "gains": {k: g.to_dict() for k, g in gains.items()}}
+    write_json(out / "summary.json", summary)
+    (out / "table.md").write_text(_table(summary))
+    print(_table(summary))
+    return 0
+
+
+def _table(s: dict) -> str:
+    lines = ["| combination | true | identified | rel. error | rel. std | identified |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for n, r in s["recovery"].items():
+        std = "-" if r["rel_std"] is None else f"{100 * r['rel_std']:.2f} %"
+        lines.append(f"| {n} | {r['true']:.5g} | {r['identified']:.5g} | "
+                     f"{100 * r['rel_error']:+.2f} % | {std} | {r['identified_flag']} |")
+    lines += ["", f"identification: {s['identify_wall_s']:.1f} s (compile included)", "",
+              "| gains (on the true rig) | mean ISE | improvement | share of the true-tuned "
+              "improvement | failed |", "| --- | --- | --- | --- | --- |"]
+    for k, v in s["evaluation"].items():
+        frac = v["fraction_of_true_improvement"]
+        frac = "-" if frac is None else f"{100 * frac:.1f} %"
+        lines.append(f"| {k} | {v['ise_mean']:.5g} | {v['improvement']:.4g} | {frac} | "
+                     f"{v['failed']} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""Identify a rig from its log: the two-pass fit, uncertainties, flags and the identified :class:`Rig`.
+
+:func:`identify` runs :func:`heli_jax.identification.fit` from the rig's
+parameters (the initial guess; an equation-error regression,
+:func:`heli_jax.identification.equation_error`, gives the shooting fit its
+start), computes each combination's standard
+deviation and the conditioning from the Gauss-Newton Hessian, flags the
+combinations the data does not excite (reported as not identified, without a
+standard deviation, the others' conditional on them), and builds the identified :class:`~heli_jax.Rig`: the rig's hardware
+with eq. (1)'s parameters mapped back from the combinations, the scale fixed
+by the rig's mass (see :mod:`heli_jax.identification`). The fit runs in
+float64.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any
+
+import jax
+import numpy as np
+
+from . import identification as idf
+from .logs import Log
+from .rig import Rig
+
+__all__ = ["Identified", "identify", "residual_sigma"]
+
+WEAK_DIRECTION = 1e-6   # an eigenvalue of the unit-diagonal Hessian below this is unexcited
+
+
+@dataclasses.dataclass
+class Identified:
+    """What :func:`identify` found.
+
+    Attributes:
+      rig: the identified rig (the base rig's hardware, the fitted parameters).
+      report: the JSON-ready summary: combinations (initial, value, standard
+        deviation, identified or not), conditioning, residuals, warnings.
+      heldout: per held-out window ``(t, y_meas, y_sim, y_initial)``, each
+        (L, 2) but ``t`` (L,), for the validation plot.
+    """
+
+    rig: Rig
+    report: dict
+    heldout: list
+
+
+def residual_sigma(rig: Rig) -> np.ndarray:
+    """The residual scale (2,) [rad]: an encoder's quantisation ``step / sqrt(12)``, or 1 mrad."""
+    if rig.encoder_step is None:
+        return np.array([1e-3, 1e-3])
+    return np.asarray(rig.encoder_step) / math.sqrt(12.0)
+
+
+def _uncertainty(res: idf.FitResult, windows: idf.Windows, free: np.ndarray):
+    """Standard deviations (9,) of the combinations, the scaled Hessian's spectrum, ``s^2``.
+
+    A combination the residuals do not depend on at all (a zero row of the
+    Hessian: a motor never driven) has an infinite standard deviation and is
+    left out of the spectrum.
+    """
+    S = idf.schur_hessian(res.lin, windows.fit)
+    n_fit = int(np.sum(windows.w[windows.fit])) * 2
+    dof = max(n_fit - int(free.sum()) - 4 * int(windows.fit.sum()), 1)
+    s2 = float(np.sum(np.asarray(res.lin.cost)[windows.fit])) / dof
+    diag = np.diag(S)
+    seen = free & (diag > 1e-12 * max(float(np.max(diag[free], initial=0.0)), 1e-300))
+    std = np.full(9, np.inf)
+    if not seen.any():
+        return std, np.zeros(0), np.zeros((0, 0)), s2, seen
+    Sf = S[np.ix_(seen, seen)]
+    d = np.sqrt(np.diag(Sf))
+    C = Sf / np.outer(d, d)                       # unit diagonal: conditioning without units
+    evals, evecs = np.linalg.eigh(C)
+    # The covariance from the eigen-decomposition: a direction the data barely see (a
+    # tiny eigenvalue) gives the combinations in it a huge variance, and leaves those
+    # outside it their own.
+    floor = 1e-14 * float(evals.max())
+    var_scaled = (evecs ** 2) @ (1.0 / np.maximum(evals, floor))
+    std[seen] = (np.sqrt(s2 * var_scaled) / d) * idf.internal_slope(res.z)[seen]
+    return std, evals, evecs, s2, seen
+
+
+def _rms(r: np.ndarray, w: np.ndarray, sigma: np.ndarray) -> list:
+    """RMS residual per channel [rad] over the samples of weight 1."""
+    n = max(float(np.sum(w)), 1.0)
+    return [float(np.sqrt(np.sum((r[..., j] * sigma[j]) ** 2 * w) / n)) for j in range(2)]
+
+
+def identify(log: Log, rig: Rig, options: idf.IdentifyOptions | None = None,
+             progress: Any = None) -> Identified:
+    """Identify ``rig``'s eq. (1) parameters from ``log``, starting from ``rig.params``.
+
+    Args:
+      log: a validated :class:`~heli_jax.logs.Log`.
+      rig: the initial guess; its hardware is copied to the result and its
+        mass ``m`` (and ``g``) fix the scale that motion cannot tell.
+      options: the fit's settings (default :class:`IdentifyOptions`).
+      progress: ``None`` or a callable ``progress(iteration, cost)``.
+
+    Returns:
+      :class:`Identified`.
+
+    Raises:
+      ValueError: one line, if the log is too short for two windows, the
+        initial guess does not simulate, or the identified parameters are not
+        a valid rig.
+    """
+    options = idf.IdentifyOptions() if options is None else options
+    t_start = time.time()
+    with jax.enable_x64(True):
+        return _identify(log, rig, options, progress, t_start)
+
+
+def _identify(log, rig, options, progress, t_start):
+    windows = idf.make_windows(log, options)
+    sigma = (np.asarray(options.sigma, float) if options.sigma is not None
+             else residual_sigma(rig))
+    p0 = rig.params
+    c0 = idf.combinations(p0)
+    if not (np.all(c0[[0, 1, 2, 5, 6]] > 0) and c0[2] < 1):
+        raise ValueError(f"rig {rig.name}: its parameters give a non-positive gravity, damping "
+                         f"or inertia ratio {dict(zip(idf.NAMES, c0.round(6).tolist()))}; "
+                         f"the fit needs them > 0")
+    z0 = idf.to_internal(c0)
+    c_start = idf.equation_error(log, c0)
+    fit_args = (windows, sigma, p0.m, p0.g, log.dt, options)
+
+    # Two stages: the inertia ratios c_p and r, which the data tell least, wait until the
+    # other seven fit; free from the start, r soaked up the yaw's scale error and fell
+    # into a minimum at r = 0 (measured on the demonstration's logs).
+    weak = np.isin(np.array(idf.NAMES), ("c_p", "r"))
+    stage = idf.fit(idf.to_internal(c_start), *fit_args, free=~weak, progress=progress)
+    first = idf.fit(stage.z, *fit_args, progress=progress, X0=stage.X0)
+    free = np.ones(9, bool)
+    std, evals, evecs, s2, seen = _uncertainty(first, windows, free)
+    c1 = idf.from_internal(first.z)
+    rel = std / np.maximum(np.abs(c1), 1e-300)
+    flagged = ~(rel <= options.rel_std_limit)
+    final = first
+    if flagged.any():
+        # The others' uncertainties given the flagged ones held (no refit: they stay where
+        # the fit left them, which for a combination nothing excites is the start).
+        free = ~flagged
+        std, evals, evecs, s2, seen = _uncertainty(final, windows, free)
+    c = idf.from_internal(final.z)
+    params = idf.to_params(c, p0.m, p0.g)
+    params = type(params)(*(float(v) for v in params))
+    warnings = []
+    for i in np.flatnonzero(flagged):
+        warnings.append(f"{idf.NAMES[i]} ({idf.DESCRIPTIONS[idf.NAMES[i]]}) is "
+                        f"not excited by this log: relative uncertainty "
+                        f"{rel[i]:.3g} > {options.rel_std_limit:g}; not identified, held at "
+                        f"{c[i]:.6g} (the initial guess: {c0[i]:.6g})")
+    names_free = [n for n, f in zip(idf.NAMES, seen) if f]
+    for val, vec in zip(evals, evecs.T):
+        if val < WEAK_DIRECTION:
+            top = np.argsort(-np.abs(vec))[:3]
+            combo = " ".join(f"{vec[k]:+.2f} {names_free[k]}" for k in top)
+            warnings.append(f"weakly excited direction (eigenvalue {val:.2g} of the unit-diagonal "
+                            f"Hessian): {combo}")
+    if not final.converged:
+        warnings.append(f"the fit stopped at {options.max_iter} iterations before converging")
+    try:
+        identified = Rig(name=f"{rig.name}_identified", source=_source(log, rig, flagged),
+                         units=rig.units, params=params, v_max=rig.v_max,
+                         encoder_counts=rig.encoder_counts, pitch_range=rig.pitch_range,
+                         control_rate=rig.control_rate)
+    except ValueError as e:
+        raise ValueError(f"the identified parameters are not a valid rig: {e}") from None
+    # The initial guess on the held-out windows, for comparison (the same compiled function).
+    r0 = np.asarray(idf.linearise(
+        *(jax.numpy.asarray(np.asarray(a)) for a in (z0, windows.x0, windows.V, windows.y,
+                                                     windows.w, windows.fit, sigma,
+                                                     np.float64(p0.m), np.float64(p0.g))),
+        dt=log.dt).r)
+    r = np.asarray(final.lin.r)
+    hold, fitw = ~windows.fit, windows.fit
+    report = {
+        "combinations": {
+            n: {"description": idf.DESCRIPTIONS[n], "initial": float(c0[i]),
+                "start": float(c_start[i]),
+                "value": float(c[i]), "std": float(std[i]) if free[i] else None,
+                "rel_std": float(std[i] / abs(c[i])) if free[i] else None,
+                "identified": bool(free[i])}
+            for i, n in enumerate(idf.NAMES)},
+        "scale": {"fixed": "m", "m": p0.m, "g": p0.g,
+                  "why": "motion cannot tell one factor on every inertia, damping and torque "
+                         "gain; the mass is the initial guess's"},
+        "params": params._asdict(),
+        "initial_params": p0._asdict(),
+        "conditioning": {"cond": (float(evals.max() / max(evals.min(), 1e-300))
+                                  if evals.size else None),
+                         "eigenvalues": evals.tolist(), "of": names_free,
+                         "note": "the Gauss-Newton Hessian of the identified combinations "
+                                 "(window states eliminated), scaled to unit diagonal"},
+        "residuals": {"sigma_rad": sigma.tolist(), "s2": s2,
+                      "fit_rms_rad": _rms(r[fitw], windows.w[fitw], sigma),
+                      "heldout_rms_rad": _rms(r[hold], windows.w[hold], sigma),
+                      "heldout_rms_initial_rad": _rms(r0[hold], windows.w[hold], sigma)},
+        "warnings": warnings,
+        "solver": {"iterations": final.iterations, "converged": final.converged,
+                   "cost_history": final.cost_history},
+        "data": {"source": log.source, "samples": log.n_samples, "dt": log.dt,
+                 "experiments": list(log.names), "windows": int(windows.fit.size),
+                 "fit_windows": int(windows.fit.sum()),
+                 "heldout_windows": int((~windows.fit).sum()),
+                 "window_samples": int(windows.w.shape[1])},
+        "settings": dataclasses.asdict(options),
+        "wall_time_s": time.time() - t_start,
+    }
+    heldout = []
+    L = windows.w.shape[1]
+    for i in np.flatnonzero(hold):
+        n = int(windows.w[i].sum())
+        t = log.t[windows.start[i]] + np.arange(L)[:n] * log.dt
+        y = windows.y[i, :n]
+        heldout.append((t, y, y + r[i, :n] * sigma, y + r0[i, :n] * sigma))
+    return Identified(rig=identified, report=report, heldout=heldout)
+
+
+def _source(log: Log, rig: Rig, flagged: np.ndarray) -> str:
+    held = [n for n, f in zip(idf.NAMES, flagged) if f]
+    text = (f"identified by tuning.identify from {log.source} ({log.n_samples} samples), "
+            f"initial guess rig {rig.name}; motion fixes only the combinations "
+            f"{', '.join(idf.NAMES)}: the scale is fixed by m = {rig.params.m:g} kg, the "
+            f"initial guess's")
+    if held:
+        text += f"; not excited, not identified: {', '.join(held)}"
+    return text

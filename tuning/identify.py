@@ -1,0 +1,133 @@
+"""Identify a rig's eq. (1) parameters from a CSV log of voltages and angles (command line).
+
+    python -m tuning.identify --data log.csv --rig quanser_2dof --out results/identify/mine
+
+The log format is in ``docs/identify.md`` (columns ``t, V_p, V_y, theta,
+alpha``, optional ``experiment``). The rig (``--rig`` or ``--rig-file``) is
+the initial guess; its hardware and mass carry over. Writes into ``--out``
+(default ``results/identify/<rig>``): ``rig.toml`` (the identified rig, for
+``python -m tuning.optimize --rig-file``), ``identify.json`` (combinations,
+uncertainties, conditioning, residuals, warnings, settings) and
+``heldout.png`` (measured against simulated angles on the held-out windows).
+A bad log is one line on stderr (exit 2) and nothing is written. The method
+is :mod:`heli_jax.identification`.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from heli_jax.io import ArgumentParser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The flags (``--help`` documents each)."""
+    p = ArgumentParser(prog="python -m tuning.identify", description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--data", required=True, help="the CSV log")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--rig", default=None, help="initial-guess rig preset (paper, "
+                   "quanser_2dof); quanser_2dof when neither --rig nor --rig-file is given")
+    g.add_argument("--rig-file", default=None, help="initial-guess rig file (TOML or JSON)")
+    p.add_argument("--out", default=None, help="output directory (default "
+                   "results/identify/<rig>)")
+    p.add_argument("--window", type=float, default=1.0, help="shooting window [s]")
+    p.add_argument("--holdout-every", type=int, default=5,
+                   help="every n-th window is held out for validation")
+    p.add_argument("--max-iter", type=int, default=60, help="Levenberg-Marquardt iterations")
+    p.add_argument("--rel-std-limit", type=float, default=0.10,
+                   help="a combination with a larger relative uncertainty is not identified")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def plot_heldout(path: Path, heldout: list, n_max: int = 4) -> None:
+    """Measured against simulated (fitted and initial-guess) angles on held-out windows."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from heli_jax.io import save_figure
+
+    shown = heldout[:n_max]
+    fig, axes = plt.subplots(2, len(shown), figsize=(3.6 * len(shown), 5), squeeze=False)
+    for j, (t, y, y_sim, y_0) in enumerate(shown):
+        for i, name in enumerate(("θ [rad]", "α [rad]")):
+            ax = axes[i, j]
+            ax.plot(t, y[:, i], "k.", ms=1.5, label="measured")
+            ax.plot(t, y_sim[:, i], "C0-", lw=1.2, label="identified")
+            ax.plot(t, y_0[:, i], "C3--", lw=1.0, label="initial guess")
+            ax.set_xlabel("t [s]")
+            if j == 0:
+                ax.set_ylabel(name)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("held-out windows: measured vs simulated from the window's start")
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line; returns the exit code (0, 2 on bad input, 130 if interrupted)."""
+    from heli_jax.io import OutputError, one_line, prepare_output_dir, write_json
+    args = build_parser().parse_args(argv)
+
+    def fail(msg):
+        print(f"tuning.identify: error: {one_line(msg)}", file=sys.stderr)
+        return 2
+
+    from heli_jax import identification as idf
+    from heli_jax import rig as hr
+    from heli_jax.logs import read_log
+    try:
+        rig = hr.load_rig(args.rig_file) if args.rig_file else hr.get_rig(args.rig or
+                                                                          "quanser_2dof")
+        options = idf.IdentifyOptions(window=args.window, holdout_every=args.holdout_every,
+                                      max_iter=args.max_iter, rel_std_limit=args.rel_std_limit)
+        log = read_log(args.data, v_max=rig.v_max, min_samples=10)
+        idf.make_windows(log, options)       # too short a log fails here, before any output
+        out = prepare_output_dir(args.out or f"results/identify/{rig.name}")
+    except (ValueError, OutputError) as e:
+        return fail(e)
+    from tqdm.auto import tqdm
+    from heli_jax.rig_identify import identify
+    bar = tqdm(desc="identify", unit="it", disable=args.no_progress)
+
+    def progress(it, cost):
+        bar.update(1)
+        bar.set_postfix(cost=f"{cost:.6g}")
+    try:
+        result = identify(log, rig, options, progress)
+    except KeyboardInterrupt:
+        bar.close()
+        print("interrupted: nothing written", file=sys.stderr)
+        return 130
+    except ValueError as e:
+        bar.close()
+        return fail(e)
+    bar.close()
+    hr.save_rig(result.rig, out / "rig.toml")
+    write_json(out / "identify.json", dict(result.report, rig=result.rig.to_dict(),
+                                           initial_rig=rig.name))
+    plot_heldout(out / "heldout.png", result.heldout)
+    _print(result.report, out)
+    return 0
+
+
+def _print(report: dict, out: Path) -> None:
+    print(f"{'combination':>12} {'initial':>11} {'identified':>12} {'rel. std':>9}")
+    for name, c in report["combinations"].items():
+        rel = "not ident." if not c["identified"] else f"{100 * c['rel_std']:.3f} %"
+        print(f"{name:>12} {c['initial']:11.5g} {c['value']:12.6g} {rel:>10}")
+    res = report["residuals"]
+    print(f"held-out RMS residual (theta, alpha): {res['heldout_rms_rad'][0]:.3g}, "
+          f"{res['heldout_rms_rad'][1]:.3g} rad (initial guess "
+          f"{res['heldout_rms_initial_rad'][0]:.3g}, {res['heldout_rms_initial_rad'][1]:.3g})")
+    print(f"condition number {report['conditioning']['cond']:.3g}; "
+          f"{report['wall_time_s']:.1f} s")
+    for w in report["warnings"]:
+        print(f"warning: {w}")
+    print(f"wrote {out}/rig.toml, identify.json, heldout.png")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
