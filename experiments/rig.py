@@ -40,10 +40,15 @@ import sys
 import time
 from pathlib import Path
 
+from tuning.options import RIG_DEFAULTS
+
 CONTROLLERS = ("paper", "tuned", "lqr_i")
 MC_CONTROLLERS = ("tuned", "lqr_i")
 SETTLE_BAND = 0.02      # [rad] absolute band of the settling time (the tuner's)
 MC_UNCERTAINTY = 10.0   # [%] on every rig parameter but g
+# [s] the tuner's training window on a rig case: the RMS |V| over it is what
+# ``--v-budget`` compares with (heli_jax.cost).
+BUDGET_WINDOW = RIG_DEFAULTS["horizon"]
 BENCH_BATCH, BENCH_T = 256, 2.0
 
 
@@ -155,6 +160,8 @@ def summarise(tr, rig, config, encoders: bool) -> dict:
         # over [t_start, t_f] (from the saved grid) and over [0, t_start] (the rest of
         # the online effort) [V^2 s], means over the samples.
         v_rms_after=pooled(per["v_rms_after"]).tolist(),
+        rms_voltage_budget_window=float(np.sqrt(np.mean(
+            V[ok][:, t[0] < BUDGET_WINDOW - 1e-9] ** 2))) if ok.any() else None,
         energy_after=mean(np.sum(per["v_rms_after"] ** 2, axis=-1) * (config.t_final - t_start)),
         energy_transient=mean(per["effort"] - np.sum(per["v_rms_after"] ** 2, axis=-1)
                               * (config.t_final - t_start)),

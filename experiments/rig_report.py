@@ -165,6 +165,13 @@ def voltage_split(res: dict, case: str) -> list[str]:
                  f"controller that tracks exactly from {w:g} s has at most "
                  f"{total - tv['energy']:.0f} V²s for the start from the stop, against the "
                  f"LQR+I's own {lab['energy_transient']:.0f}.")
+    win = [(label, _get(res, case, name)) for name, label in
+           (("paper", "paper gains"), ("tuned", "tuned gains"), ("lqr_i", "LQR+I"))]
+    win = [(label, s["rms_voltage_budget_window"]) for label, s in win
+           if s is not None and s.get("rms_voltage_budget_window") is not None]
+    if win:
+        L[0] += (" RMS |V| over the tuner's training window [0, 3] s (what `--v-budget` "
+                 "compares with): " + ", ".join(f"{a} {v:.2f} V" for a, v in win) + ".")
     return L + [""]
 
 

@@ -158,6 +158,8 @@ def test_end_to_end_writes_every_output(tmp_path):
                 # the window's split of the delivered voltage adds up to the online effort
                 total = (s["energy_transient"] + s["energy_after"]) / (2 * 0.4)
                 assert math.sqrt(total) == pytest.approx(s["rms_voltage"], rel=1e-3)
+                # over the whole 0.4 s, shorter than the budget window: the run's own RMS |V|
+                assert s["rms_voltage_budget_window"] == pytest.approx(s["rms_voltage"], rel=2e-2)
     tr = res["cases"]["rig-tracking"]["controllers"]
     assert tr["tuned"]["encoders_on"]["ise"] == pytest.approx(tr["paper"]["encoders_on"]["ise"])
     assert "tracking_voltage" in res["cases"]["rig-tracking"]["bound"]
