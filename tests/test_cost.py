@@ -104,3 +104,14 @@ def test_voltage_budget_gradient():
     e = 100.0
     fd = (float(c(e + 1e-1, 2.0)) - float(c(e - 1e-1, 2.0))) / 2e-1
     assert float(g(e, 2.0)) == pytest.approx(fd, rel=1e-3)
+
+
+def test_voltage_budget_option_is_checked_and_off_by_default():
+    from tuning.options import TuneOptions, UsageError
+    from tuning.problem import cost_weights
+    for bad in (-1.0, 0.0, float("inf"), float("nan")):
+        with pytest.raises(UsageError, match="--v-budget must be > 0"):
+            TuneOptions.create(v_budget=bad)
+    off = cost_weights(TuneOptions.create())
+    assert np.isinf(off.v_budget) and off.v_budget.dtype == off.rho.dtype
+    assert float(cost_weights(TuneOptions.create(v_budget=9.5)).v_budget) == pytest.approx(9.5)
