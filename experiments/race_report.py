@@ -27,12 +27,13 @@ def incumbent_at(run: dict, t: float, key: str = "cost", axis: str = "t") -> flo
     return value
 
 
-def reach(run: dict, target: float) -> tuple[float, float]:
-    """``(wall time, rollouts)`` when the incumbent first reaches ``target`` (``inf`` if never)."""
+def reach(run: dict, target: float) -> tuple[float, float, float]:
+    """``(wall time, rollouts, wall time less compiles)`` when the incumbent first reaches
+    ``target`` (``inf`` if never)."""
     for row in run["trace"]:
         if row["cost"] <= target:
-            return row["t"], row["rollouts"]
-    return math.inf, math.inf
+            return row["t"], row["rollouts"], row["t"] - row.get("compile_s", 0.0)
+    return math.inf, math.inf, math.inf
 
 
 def _stats(values: list[float]) -> dict:
@@ -72,11 +73,14 @@ def build(runs: list[dict], meta: dict) -> dict:
                 c["fixed_target"][m][f"{tol:g}"] = {
                     "target": best * (1 + tol), "time_s": _stats([h[0] for h in hits]),
                     "rollouts": _stats([h[1] for h in hits]),
+                    "time_less_compile_s": _stats([h[2] for h in hits]),
                     "reached": sum(math.isfinite(h[0]) for h in hits)}
         if "lm" in methods and "cmaes" in methods:
-            tl = c["fixed_target"]["lm"]["0.02"]["time_s"]["median"]
-            tc = c["fixed_target"]["cmaes"]["0.02"]["time_s"]["median"]
-            c["lm_over_cmaes_time_to_target"] = tl / tc if math.isfinite(tc) and tc > 0 else None
+            for key, name in (("time_s", "lm_over_cmaes_time_to_target"),
+                              ("time_less_compile_s", "lm_over_cmaes_time_to_target_less_compile")):
+                tl = c["fixed_target"]["lm"]["0.02"][key]["median"]
+                tc = c["fixed_target"]["cmaes"]["0.02"][key]["median"]
+                c[name] = tl / tc if math.isfinite(tc) and math.isfinite(tl) and tc > 0 else None
         out["cases"][case] = c
     return out
 
@@ -106,16 +110,19 @@ def tables(report: dict) -> str:
                          f"{_fmt(b['rollouts'], '.0f')} | {_fmt(b['compile_s'], '.1f')} | "
                          f"{_fmt(b['eval_s'], '.1f')} |")
         lines += ["", "| method | " + " | ".join(
-            f"time to within {float(t) * 100:g} % [s] | seeds reached" for t in
-            next(iter(c["fixed_target"].values()))) + " |",
-            "|---" * (1 + 2 * len(TOLERANCES)) + "|"]
+            f"time to within {float(t) * 100:g} % [s] | less compiles [s] | rollouts "
+            f"| seeds reached" for t in next(iter(c["fixed_target"].values()))) + " |",
+            "|---" * (1 + 4 * len(TOLERANCES)) + "|"]
         for m, ft in c["fixed_target"].items():
             lines.append(f"| {m} | " + " | ".join(
-                f"{_fmt(v['time_s'], '.1f')} | {v['reached']}/{v['time_s']['n']}"
+                f"{_fmt(v['time_s'], '.1f')} | {_fmt(v['time_less_compile_s'], '.1f')} | "
+                f"{_fmt(v['rollouts'], '.0f')} | {v['reached']}/{v['time_s']['n']}"
                 for v in ft.values()) + " |")
-        if c.get("lm_over_cmaes_time_to_target") is not None:
-            lines += ["", f"LM / CMA-ES median time to within 2 % of the best: "
-                      f"{c['lm_over_cmaes_time_to_target']:.2f}"]
+        for key, what in (("lm_over_cmaes_time_to_target", "wall time"),
+                          ("lm_over_cmaes_time_to_target_less_compile", "wall time less compiles")):
+            if c.get(key) is not None:
+                lines += ["", f"LM / CMA-ES, median {what} to within 2 % of the best: "
+                          f"{c[key]:.2f}"]
         lines.append("")
     return "\n".join(lines)
 

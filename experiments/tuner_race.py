@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/race", help="output directory")
     p.add_argument("--resume", action="store_true",
                    help="reuse the finished runs in --out made with the same settings")
+    p.add_argument("--report-only", action="store_true",
+                   help="run nothing: rebuild race.json, table.md and the figures from the "
+                        "finished runs in --out/runs")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -125,8 +128,14 @@ def main(argv: list[str] | None = None) -> int:
     (out / "runs").mkdir(exist_ok=True)
     interval = a.eval_interval if a.eval_interval is not None else a.budget / 12
     runs, interrupted = [], False
+    if a.report_only:
+        runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*_s*.json"))
+                if not p.name.endswith(".spec.json")]
+        runs = [r for r in runs if r["case"] in cases and r["method"] in methods]
+        runs.sort(key=lambda r: (cases.index(r["case"]), r["seed"], methods.index(r["method"])))
+        cases = []   # nothing to run
     bar = tqdm(total=len(cases) * len(methods) * a.seeds, desc="race", unit="run",
-               disable=a.no_progress)
+               disable=a.no_progress or a.report_only)
     try:
         for case in cases:
             base = calibrate(case, settings(a))
@@ -146,7 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         bar.close()
     if runs:
-        report = race_report.build(runs, {"budget_s": a.budget, "seeds": a.seeds,
+        report = race_report.build(runs, {"budget_s": a.budget,
+                                          "seeds": len({r["seed"] for r in runs}),
+                                          "seeds_requested": a.seeds,
                                           "eval_interval_s": interval, "settings": settings(a),
                                           "command": "python -m experiments.tuner_race "
                                           + " ".join(sys.argv[1:] if argv is None else argv)})

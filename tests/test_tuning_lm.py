@@ -96,10 +96,11 @@ def test_lm_step_does_not_recompile_and_is_deterministic(lm_run):
     theta = cost.to_log(hj.paper_gains(), prob.box)
     f = lambda v: jnp.asarray(v, jnp.float32)
     key = jax.random.key(5)
-    outs = []
+    outs, sizes = [], []
     for rho in (0.1, 0.3, 0.1):
         refs, w = cost.CostRefs(f(1.0), f(2.0), f(1.0)), cost.CostWeights(f(rho), f(1.0), f(0.0))
         outs.append(step(theta, tlm.init_state(), key, refs, w))
+        sizes.append(step._cache_size())
     for a, b in zip(jax.tree_util.tree_leaves(outs[0]), jax.tree_util.tree_leaves(outs[2])):
         np.testing.assert_array_equal(a, b)
     new_theta, state, out = outs[0]
@@ -111,7 +112,10 @@ def test_lm_step_does_not_recompile_and_is_deterministic(lm_run):
     for a, b in zip(th2, theta):
         np.testing.assert_array_equal(a, b)
     assert float(st2.lam) == pytest.approx(tlm.LAMBDA0 * tlm.GROW)
-    assert step._cache_size() == 1
+    # New values (weights, normalisations, gains, damping) reuse the compiled step.
+    th3, st3, _ = step(new_theta, state, jax.random.key(6), refs, w)
+    step(th3, st3, key, refs, w)
+    assert step._cache_size() == sizes[0]
 
 
 def test_damped_solve_on_a_quadratic_and_the_box():

@@ -11,6 +11,9 @@ A method is an object with this call signature, used by :mod:`tuning.run`:
   ``step(theta, opt_state, key, refs, weights) -> (theta, opt_state, StepOut)``;
 * ``rate(opt_state) -> float``: what ``history.csv`` logs as ``lr`` (Adam's
   learning rate, LM's damping lambda);
+* ``skip_note``: what the log says when a step is skipped (``StepOut.skipped``);
+* ``rollouts_per_step(batch) -> int``: closed-loop samples simulated per step
+  (``summary.json``'s ``rollouts``; LM's tangents are not counted as rollouts);
 * ``gradient(theta, key, refs, weights, problem, batch) -> (n_tuned,)``: the
   gradient the method follows, for the finite-difference check.
 """
@@ -29,6 +32,7 @@ class Adam:
     """optax Adam on fresh batches with the robust (median-clipped) gradient."""
 
     name = "adam"
+    skip_note = "non-finite gradient, step skipped"
 
     def init_state(self, theta0: Any, lr: float) -> Any:
         return tp.init_opt_state(theta0, lr)
@@ -45,6 +49,9 @@ class Adam:
     def rate(self, opt_state: Any) -> float:
         return tp.learning_rate(opt_state)
 
+    def rollouts_per_step(self, batch: int) -> int:
+        return batch
+
     def gradient(self, theta, key, refs, weights, problem, batch) -> np.ndarray:
         from heli_jax import cost
         g, _, _ = cost.robust_mean(tp.per_sample_grads(theta, key, refs, weights, problem,
@@ -57,6 +64,7 @@ class LevenbergMarquardt:
     """Levenberg-Marquardt on the tracking residuals of one fixed batch (:mod:`tuning.lm`)."""
 
     name = "lm"
+    skip_note = "no damped step lowered the training cost: gains kept, damping raised"
 
     def init_state(self, theta0: Any, lr: float) -> Any:
         return tlm.init_state(np.asarray(theta0.T).dtype)
@@ -72,6 +80,9 @@ class LevenbergMarquardt:
 
     def rate(self, opt_state: Any) -> float:
         return float(opt_state.lam)
+
+    def rollouts_per_step(self, batch: int) -> int:
+        return batch * (1 + len(tlm.LAMBDA_GRID))    # the primal pass and the candidates
 
     def gradient(self, theta, key, refs, weights, problem, batch) -> np.ndarray:
         return np.asarray(tlm.batch_gradient(theta, key, refs, weights, problem, batch))

@@ -36,7 +36,8 @@ def unflatten(v: Any, axis: int = -1) -> hj.Gains:
 
 def tuned_index(problem: Any) -> np.ndarray:
     """Indices into the flat vector of the tuned gains (D only with ``tune_D``)."""
-    return np.flatnonzero(np.asarray(flatten(problem.mask)) > 0)
+    # From the static flag, not problem.mask: this is called while tracing too.
+    return np.arange(sum(SIZES) if problem.tune_D else sum(SIZES[:3]))
 
 
 def log_bounds(problem: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -241,7 +241,7 @@ def loop(ctx: Context, state: State) -> None:
                 tqdm.write(f"iteration {it + 1}: no training sample has a finite cost "
                            f"(train_cost logged as NaN)")
             if row["skipped"]:
-                tqdm.write(f"iteration {it + 1}: non-finite gradient, step skipped")
+                tqdm.write(f"iteration {it + 1}: {ctx.method.skip_note}")
             if (it + 1) % opts.eval_every == 0 or it + 1 == opts.iterations:
                 s, _ = ctx.heldout(theta)
                 row["heldout_cost"] = s["cost"]
@@ -310,7 +310,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
         "method": opts.method,
         "iterations_done": state.iteration, "best_iteration": state.best_iteration,
         "wall_time_s": time.time() - ctx.t_start,
-        "rollouts": state.iteration * opts.batch,
+        "rollouts": state.iteration * ctx.method.rollouts_per_step(opts.batch),
         "device": f"{dev[0].platform}:{dev[0].device_kind} x{len(dev)}",
         "gains": {"paper": hj.paper_gains().to_dict(),
                   "tuned": cost.from_log(best_theta).to_dict()},

@@ -132,8 +132,10 @@ def run_benchmark(quick: bool = False, host_devices: int = 2, spawn_fn: Callable
                             t_final=P["grad_t_final"], save_every=P["grad_save_every"],
                             variants=[list(v) for v in P["grad_variants"]],
                             # best of several: a single 0.2 s forward run is noisy
-                            repeats=P["grad_repeats"], tuner_batch=P["tuner_batch"]))
+                            repeats=P["grad_repeats"], tuner_batch=P["tuner_batch"],
+                            jacfwd=not quick))
         res["gradient"], res["compile"] = out["gradient"], out["compile"]
+        res["jacfwd"] = out.get("jacfwd")
         res.setdefault("device", out["device"])
     if "memory" in sections:
         for n in P["mem_steps"]:

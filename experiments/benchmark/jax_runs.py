@@ -125,6 +125,32 @@ def jax_gradient(batch: int, dtype: str, t_final: float, remat: bool,
                                            / max(cost_analysis["forward"]["flops"], 1.0)))
 
 
+def jax_jacfwd(batch: int, dtype: str, t_final: float, save_every: int,
+               repeats: int = 1) -> dict:
+    """Forward-mode Jacobian of the tracking cost over all 10 log-gains, over the forward time.
+
+    What the default tuner (Levenberg-Marquardt, :mod:`tuning.lm`) pays per
+    step for its derivatives: ``jax.jacfwd``, one tangent per gain, vmapped
+    over one shared primal pass (plain scan, no remat: forward mode needs no tape).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    cost, gains, name = tracking_cost(batch, dtype, t_final, save_every=save_every)
+    log_cost = lambda lg: cost(jax.tree.map(jnp.exp, lg))  # noqa: E731
+    lg = jax.tree.map(jnp.log, gains)
+    fwd, fwd_c = compile_fn(log_cost, lg)
+    jf, jf_c = compile_fn(jax.jacfwd(log_cost), lg)
+    fwd_s = best_time(fwd, lg, repeats=repeats)
+    jf_s = best_time(jf, lg, repeats=repeats)
+    n = sum(int(np.size(x)) for x in jax.tree.leaves(lg))
+    return dict(cost=name, dtype=dtype, batch=batch, tangents=n,
+                n_steps=int(round(t_final / default_dt())), save_every=save_every,
+                forward_s=fwd_s, jacfwd_s=jf_s, ratio=jf_s / fwd_s,
+                ratio_per_tangent=jf_s / fwd_s / n, forward_compile_s=fwd_c,
+                jacfwd_compile_s=jf_c, load_avg=os.getloadavg()[0])
+
+
 def jax_compile_times(dtype: str, t_final: float, tuner_batch: int) -> dict:
     """Compile time of ``simulate`` (one trajectory, default config) and of a tuner step."""
     import jax

@@ -202,6 +202,13 @@ def markdown(res: dict) -> str:
                          + f" | {g['forward_compile_s']:.1f} / "
                          f"{g['value_and_grad_compile_s']:.1f} |")
         lines.append(f"\nCost: {res['gradient'][0]['cost']}.")
+    jf = res.get("jacfwd")
+    if jf:
+        lines.append(f"\nForward mode (the default tuner's derivatives): jax.jacfwd over "
+                     f"{jf['tangents']} log-gains, batch {jf['batch']}, {jf['n_steps']} steps: "
+                     f"{jf['jacfwd_s']:.3f} s against the forward pass's {jf['forward_s']:.3f} s, "
+                     f"{jf['ratio']:.2f}x ({jf['ratio_per_tangent']:.2f}x per tangent); compile "
+                     f"{jf['forward_compile_s']:.1f} / {jf['jacfwd_compile_s']:.1f} s.")
     if res["memory"]:
         lines += ["", "| reverse-mode memory (float32) | steps | batch | RSS before [MB] | "
                   "peak in value_and_grad [MB] | growth [MB] |",

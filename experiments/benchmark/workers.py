@@ -117,6 +117,9 @@ def run_worker(task: dict) -> dict:
                              for remat, adjoint in task["variants"]],
                    compile=jax_runs.jax_compile_times(task["dtype"], task["t_final"],
                                                       task["tuner_batch"]))
+        if task.get("jacfwd"):   # the full run only: two more compiles
+            out["jacfwd"] = jax_runs.jax_jacfwd(task["batch"], task["dtype"], task["t_final"],
+                                                task["save_every"], task["repeats"])
     elif kind == "profile":
         out = dict(profile=op_profile.profile_step(task["dtype"], task["batch"],
                                                    task["t_final"]))
