@@ -12,8 +12,10 @@ with 0.5 mrad of Gaussian noise before the quantiser. Then:
 1. ``tuning.identify`` identifies the rig from ``log.csv``, starting from the preset;
 2. the tuner (:func:`tuning.run.run`) tunes the gains for ``rig-tracking`` on
    the published, the identified and the true rig, with one modest budget;
-3. each set of gains, and the paper's, runs on the TRUE rig over the same
-   initial states, and the ISE improvement over the paper's gains is compared.
+3. each set of gains runs on the TRUE rig, with the model it was tuned on inside
+   the controller and the observer (what a user deploys), and the paper's gains
+   with the published model as the baseline, over the same samples (initial
+   states and disturbances); the ISE improvements over the baseline are compared.
 
 Outputs under ``--out`` (default ``results/identify``): ``log.csv``,
 ``true_rig.toml``, ``identified/`` (the identifier's outputs), ``tune_*/``
@@ -21,7 +23,6 @@ Outputs under ``--out`` (default ``results/identify``): ``log.csv``,
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -97,25 +98,55 @@ def make_logs(rig, seed: int):
     return np.concatenate(ts), np.concatenate(Vs), np.concatenate(ys), es
 
 
-def evaluate(rig, gains_by_name: dict, n: int, seed: int) -> dict:
-    """Each gains' mean ISE (from 1 s to 10 s) on ``rig``'s loop over ``n`` initial states."""
+def evaluate(rig, runs: dict, n: int, seed: int) -> dict:
+    """Each run's mean ISE (from 1 s to 10 s) on ``rig``'s loop over ``n`` samples.
+
+    ``runs`` maps a name to ``(gains, model)``: the gains run with ``model`` as
+    the controller's and the observer's internal model (the model they were
+    tuned on, which is what a user deploys), on the plant ``rig.params``. The
+    samples are the rig-tracking case's: initial states from its box and its
+    bounded random disturbance, the same for every run.
+    """
     import jax
     import numpy as np
     import heli_jax as hj
-    from heli_jax import scenarios
+    from heli_jax import disturbances, scenarios
 
     sc = scenarios.get("rig-tracking")
     config = rig.config(hj.SimConfig(dt=1e-3, t_final=10.0, metric_start=1.0, save_every=100))
-    keys = scenarios.sample_keys(jax.random.key(seed), np.arange(n))[1]
-    x0 = scenarios.initial_states(keys, sc.ic_low, sc.ic_high)
+    k_dist, k_ic, _ = scenarios.sample_keys(jax.random.key(seed), np.arange(n))
+    x0 = scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high)
+    dist = disturbances.bounded_random(k_dist, sc.dist_bound, sc.dist_hold)
     out = {}
-    for name, gains in gains_by_name.items():
+    for name, (gains, model) in runs.items():
         tr = hj.simulate_batch(gains, sc.reference(), x0, x_hat0=sc.observer_start(x0, config),
-                               params=rig.params, config=config)
+                               disturbance=dist, params=rig.params, config=config,
+                               model_params=model)
         ise = np.asarray(tr.metrics.ise)
         out[name] = {"ise_mean": float(np.mean(ise)), "ise_median": float(np.median(ise)),
+                     "rms_voltage": float(np.mean(np.asarray(hj.metrics.rms_voltage(
+                         tr.metrics.effort, config.t_final)))),
                      "failed": int(np.sum(np.asarray(tr.failed)))}
     return out
+
+
+def tuned_gains(opts, run):
+    """The tuner's gains for ``opts``: a finished run with the same settings and rig is reused.
+
+    A run that finished (``summary.json``, not interrupted) with exactly these
+    settings on exactly this rig gives the same gains again; anything else is
+    (re)tuned by ``run(opts)``.
+    """
+    import heli_jax as hj
+    path = Path(opts.out_dir) / "summary.json"
+    if path.exists():
+        old = json.loads(path.read_text())
+        if (not old.get("interrupted") and old.get("settings") == json.loads(json.dumps(
+                opts.to_dict())) and old.get("rig") == json.loads(json.dumps(
+                opts.rig_spec.to_dict()))):
+            print(f"reusing the finished tuning run in {opts.out_dir}")
+            return hj.Gains.from_dict(old["gains"]["tuned"])
+    return hj.Gains.from_dict(run(opts)["gains"]["tuned"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,7 +169,6 @@ def main(argv: list[str] | None = None) -> int:
     configure_cpu()
     import jax
     jax.config.update("jax_enable_x64", True)   # the logs are generated in float64
-    import numpy as np
     import heli_jax as hj
     from heli_jax import identification as idf
     from heli_jax.logs import write_log
@@ -168,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
                 for i, n in enumerate(idf.NAMES)}
     jax.config.update("jax_enable_x64", False)  # the tuner's float32
     tuned, t_tune = {}, {}
+    models = {"published": hj.get_rig("quanser_2dof").params,
+              "identified": hj.load_rig(out / "identified" / "rig.toml").params,
+              "true": rig.params}
     for name, source in (("published", {"rig": "quanser_2dof"}),
                          ("identified", {"rig_file": str(out / "identified" / "rig.toml")}),
                          ("true", {"rig_file": str(out / "true_rig.toml")})):
@@ -175,12 +208,12 @@ def main(argv: list[str] | None = None) -> int:
         opts = TuneOptions.create(case="rig-tracking", out=str(out / f"tune_{name}"),
                                   iterations=args.iterations, heldout=16, test=16,
                                   seed=args.seed, **source)
-        summary = run(opts)
-        tuned[name] = hj.Gains.from_dict(summary["gains"]["tuned"])
+        tuned[name] = tuned_gains(opts, run)
         t_tune[name] = time.time() - t0
-    gains = {"paper": hj.paper_gains(), **{f"tuned on {k}": g for k, g in tuned.items()}}
-    ev = evaluate(rig, gains, args.eval, args.seed + 1)
-    base = ev["paper"]["ise_mean"]
+    runs = {"paper gains, published model": (hj.paper_gains(), models["published"]),
+            **{f"tuned on {k}": (g, models[k]) for k, g in tuned.items()}}
+    ev = evaluate(rig, runs, args.eval, args.seed + 1)
+    base = ev["paper gains, published model"]["ise_mean"]
     gain_true = base - ev["tuned on true"]["ise_mean"]
     for k, v in ev.items():
         v["improvement"] = base - v["ise_mean"]
@@ -192,11 +225,14 @@ def main(argv: list[str] | None = None) -> int:
                "identify_wall_s": ident["wall_time_s"], "identify_cli_wall_s": t_ident,
                "logs_wall_s": t_logs, "tune_wall_s": t_tune, "evaluation": ev,
                "evaluation_settings": {"case": "rig-tracking", "horizon_s": 10.0,
-                                       "metric_start_s": 1.0, "initial_states": args.eval,
+                                       "metric_start_s": 1.0, "samples": args.eval,
+                                       "disturbance": "the case's bounded random one",
+                                       "model": "each run's controller and observer use the "
+                                                "model its gains were tuned on",
                                        "loop": "the true rig's (limits, encoders, 1 kHz)"},
                "settings": vars(args), "noise_std": NOISE_STD, "multisine": MULTISINE,
                "experiments_x0": X0, "segment_s": SEGMENT,
-               "gains": {k: g.to_dict() for k, g in gains.items()}}
+               "gains": {k: g.to_dict() for k, (g, _) in runs.items()}}
     write_json(out / "summary.json", summary)
     (out / "table.md").write_text(_table(summary))
     print(_table(summary))
