@@ -131,7 +131,7 @@ def evaluate(rig, runs: dict, n: int, seed: int) -> dict:
 
 
 def tuned_gains(opts, run):
-    """The tuner's gains for ``opts``: a finished run with the same settings and rig is reused.
+    """``(gains, the tuning run's wall time)`` for ``opts``; a finished run is reused.
 
     A run that finished (``summary.json``, not interrupted) with exactly these
     settings on exactly this rig gives the same gains again; anything else is
@@ -145,8 +145,9 @@ def tuned_gains(opts, run):
                 opts.to_dict())) and old.get("rig") == json.loads(json.dumps(
                 opts.rig_spec.to_dict()))):
             print(f"reusing the finished tuning run in {opts.out_dir}")
-            return hj.Gains.from_dict(old["gains"]["tuned"])
-    return hj.Gains.from_dict(run(opts)["gains"]["tuned"])
+            return hj.Gains.from_dict(old["gains"]["tuned"]), old["wall_time_s"]
+    summary = run(opts)
+    return hj.Gains.from_dict(summary["gains"]["tuned"]), summary["wall_time_s"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -208,8 +209,8 @@ def main(argv: list[str] | None = None) -> int:
         opts = TuneOptions.create(case="rig-tracking", out=str(out / f"tune_{name}"),
                                   iterations=args.iterations, heldout=16, test=16,
                                   seed=args.seed, **source)
-        tuned[name] = tuned_gains(opts, run)
-        t_tune[name] = time.time() - t0
+        tuned[name], wall = tuned_gains(opts, run)
+        t_tune[name] = {"this_invocation_s": time.time() - t0, "tuning_run_s": wall}
     runs = {"paper gains, published model": (hj.paper_gains(), models["published"]),
             **{f"tuned on {k}": (g, models[k]) for k, g in tuned.items()}}
     ev = evaluate(rig, runs, args.eval, args.seed + 1)
