@@ -98,7 +98,8 @@ def test_lm_step_does_not_recompile_and_is_deterministic(lm_run):
     key = jax.random.key(5)
     outs, sizes = [], []
     for rho in (0.1, 0.3, 0.1):
-        refs, w = cost.CostRefs(f(1.0), f(2.0), f(1.0)), cost.CostWeights(f(rho), f(1.0), f(0.0))
+        refs = cost.CostRefs(f(1.0), f(2.0), f(1.0))
+        w = cost.CostWeights(f(rho), f(1.0), f(0.0), f(np.inf))   # arrays: no weak types
         outs.append(step(theta, tlm.init_state(), key, refs, w))
         sizes.append(step._cache_size())
     for a, b in zip(jax.tree_util.tree_leaves(outs[0]), jax.tree_util.tree_leaves(outs[2])):
