@@ -2,6 +2,10 @@
 
 The incumbent of a run at time ``t`` is the best held-out candidate
 evaluated by then (the paper's gains before the first evaluation). The
+fixed-budget table reads it at fractions of the compute budget (after the
+process's setup and compiles, the same for every method); the fixed-target
+table in whole-process time (setup and compiles included) and without the
+compiles. The
 fixed-target table takes, per case, the best held-out cost any run found and
 reports, per method, the wall time (and rollouts) until a run's incumbent is
 within 2 % (and 10 %) of it: the median over seeds, ``inf`` where a seed never
@@ -58,15 +62,18 @@ def build(runs: list[dict], meta: dict) -> dict:
         for m in methods:
             mr = [r for r in rs if r["method"] == m]
             c["fixed_budget"][m] = {
-                **{f"cost_at_{f:g}": _stats([incumbent_at(r, f * budget) for r in mr])
+                # At the whole budget: the final incumbent (the last evaluation comes
+                # after the step that crossed the budget).
+                **{f"cost_at_{f:g}": _stats([incumbent_at(r, f * budget if f < 1 else math.inf,
+                                                          axis="t_compute") for r in mr])
                    for f in FRACTIONS},
-                "ise": _stats([incumbent_at(r, budget, "ise") for r in mr]),
-                "rms_voltage": _stats([incumbent_at(r, budget, "rms_voltage") for r in mr]),
+                "ise": _stats([incumbent_at(r, math.inf, "ise") for r in mr]),
+                "rms_voltage": _stats([incumbent_at(r, math.inf, "rms_voltage") for r in mr]),
                 "rollouts": _stats([r["rollouts"] for r in mr]),
                 "iterations": _stats([r["iterations"] for r in mr]),
                 "compile_s": _stats([r["compile_s"] for r in mr]),
                 "eval_s": _stats([r["eval_s"] for r in mr]),
-                "process_s": _stats([r.get("process_s", r["wall_s"]) for r in mr])}
+                "setup_s": _stats([r["setup_s"] for r in mr])}
             c["fixed_target"][m] = {}
             for tol in TOLERANCES:
                 hits = [reach(r, best * (1 + tol)) for r in mr]
@@ -92,7 +99,7 @@ def _fmt(s: dict, digits: str = ".3f") -> str:
 
 def tables(report: dict) -> str:
     """Markdown: one fixed-budget and one fixed-target table per case."""
-    lines = [f"Budget {report['budget_s']:g} s per run, {report['seeds']} seeds; "
+    lines = [f"Compute budget {report['budget_s']:g} s per run, {report['seeds']} seeds; "
              f"median [min, max] over seeds. Command: `{report['command']}`", ""]
     for case, c in report["cases"].items():
         load = c["load_avg"]
@@ -101,13 +108,16 @@ def tables(report: dict) -> str:
                   f"{c['paper_heldout']['ise']:.4g}. Best held-out cost found by any run: "
                   f"{c['best_heldout_cost']:.4f}. Load average (1 min) before the runs: "
                   + (f"{min(load):.1f} to {max(load):.1f}." if load else "not recorded."), "",
-                  "| method | " + " | ".join(f"cost at {f:g} budget" for f in FRACTIONS)
-                  + " | ISE at budget | RMS V | rollouts | compile [s] | held-out eval [s] |",
-                  "|---" * (len(FRACTIONS) + 6) + "|"]
+                  "| method | " + " | ".join(f"cost at {f:g} of the compute budget"
+                                            for f in FRACTIONS)
+                  + " | ISE at budget | RMS V | rollouts | iterations | setup [s] | "
+                  "of which compiles [s] | held-out eval [s] |",
+                  "|---" * (len(FRACTIONS) + 8) + "|"]
         for m, b in c["fixed_budget"].items():
             lines.append(f"| {m} | " + " | ".join(_fmt(b[f"cost_at_{f:g}"]) for f in FRACTIONS)
                          + f" | {_fmt(b['ise'], '.4g')} | {_fmt(b['rms_voltage'], '.1f')} | "
-                         f"{_fmt(b['rollouts'], '.0f')} | {_fmt(b['compile_s'], '.1f')} | "
+                         f"{_fmt(b['rollouts'], '.0f')} | {_fmt(b['iterations'], '.0f')} | "
+                         f"{_fmt(b['setup_s'], '.1f')} | {_fmt(b['compile_s'], '.1f')} | "
                          f"{_fmt(b['eval_s'], '.1f')} |")
         lines += ["", "| method | " + " | ".join(
             f"time to within {float(t) * 100:g} % [s] | less compiles [s] | rollouts "
@@ -149,14 +159,14 @@ def plot(path: Path, case: str, c: dict, budget: float) -> None:
     methods = list(c["fixed_budget"])
     for m in methods:
         mr = [r for r in c["runs"] if r["method"] == m]
-        for ax, axis, end in ((axes[0], "t", budget),
+        for ax, axis, end in ((axes[0], "t", max(r["wall_s"] for r in mr)),
                               (axes[1], "rollouts", max(r["rollouts"] for r in mr))):
             grid = np.linspace(0, end, 200)
             v = np.array([[incumbent_at(r, x, axis=axis) for x in grid] for r in mr])
             line, = ax.plot(grid, np.median(v, axis=0), label=m)
             ax.fill_between(grid, v.min(axis=0), v.max(axis=0), alpha=0.2,
                             color=line.get_color())
-    for ax, label in zip(axes, ("wall time [s] (compiles and held-out evaluations included)",
+    for ax, label in zip(axes, ("whole-process time [s] (setup, compiles, held-out evaluations)",
                                 "closed-loop rollouts")):
         ax.set_xlabel(label)
         ax.set_ylabel("incumbent held-out cost")

@@ -1,21 +1,23 @@
-"""One run of the tuner race: one method, one seed, a wall-time budget, in its own process.
+"""One method's runs of the tuner race: its seeds in turn, in one process that compiles once.
 
     python -m experiments.race_worker SPEC.json OUT.json
 
-Started by :mod:`experiments.tuner_race`, one process per run, so that every
-run pays its own compiles (the whole-process view). ``SPEC.json`` names the
-case, rig, method, seed, budget and the normalisation constants the race
-computed once for all runs; the held-out set is drawn from the race's fixed
+Started by :mod:`experiments.tuner_race`, one process per method and case.
+The process sets up and compiles once (timed), then runs each seed for the
+same compute budget: on a loaded two-core machine a compile takes minutes,
+and a budget that counted it again for every seed would leave the methods no
+time to run. ``SPEC.json`` names the case, rig, method, seeds, budget and the
+normalisation constants the race computed once for all runs; the held-out set is drawn from the race's fixed
 key (:data:`HELDOUT_SEED`), the same for every method and seed, and its
 fingerprint is written out so that the race can check it.
 
-The clock starts when :func:`main` starts (JAX's import is counted; the
-race records the whole process's wall time beside it). Every compile is
-ahead of time (``lower().compile()``) and timed (``compile_s``), as is every
-held-out evaluation (``eval_s``); the wall time of each trace row includes
-all of them. The incumbent is the best held-out candidate so far, starting
-from the paper's gains; a candidate is evaluated whenever ``eval_interval_s``
-has passed since the last evaluation, and once at the end.
+The clock starts when :func:`main` starts (JAX's import is counted). Every
+compile is ahead of time (``lower().compile()``) and timed (``compile_s``), as
+is every held-out evaluation (``eval_s``); a trace row's ``t`` is the
+whole-process time (setup and compiles included, see :func:`run`). The
+incumbent is the best held-out candidate so far, starting from the paper's
+gains; a candidate is evaluated whenever ``eval_interval_s`` has passed since
+the last evaluation, and once at the end of the budget.
 """
 from __future__ import annotations
 
@@ -57,8 +59,10 @@ def fingerprint(held) -> str:
 
 
 class _Clock:
+    """Wall time since the process started, and the time spent compiling."""
+
     def __init__(self, t0: float):
-        self.t0, self.compile_s, self.eval_s = t0, 0.0, 0.0
+        self.t0, self.compile_s = t0, 0.0
 
     def now(self) -> float:
         return time.time() - self.t0
@@ -70,8 +74,29 @@ class _Clock:
         return out
 
 
-def _stepper(spec, problem, opts, refs, weights, clock):
-    """``(first candidate, step() -> (candidate log-gains, rollouts))`` of the run's method."""
+def _compiled(spec, problem, opts, refs, weights, clock):
+    """The method's one compiled program (compiled once, timed; shared by the seeds)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    import heli_jax as hj
+    from heli_jax import cost
+    from tuning import gradient_free as gf, methods
+
+    theta0 = cost.to_log(hj.paper_gains(), problem.box)
+    key = jax.random.fold_in(jax.random.key(0), 0)
+    if spec["method"] in methods.METHODS:
+        m = methods.get(spec["method"])
+        return clock.compile(m.make_step(problem, spec["batch"]), theta0,
+                             m.init_state(theta0, 0.0), m.batch_key(key, 0), refs, weights)
+    dtype = np.asarray(theta0.T).dtype
+    k = spec["popsize"]
+    return clock.compile(gf.make_population_cost(problem, k, spec["batch"]),
+                         jnp.zeros((k, 10), dtype), key, refs, weights)
+
+
+def _stepper(spec, seed, program, problem, opts, refs, weights):
+    """``step() -> (candidate log-gains, rollouts)`` of the method, for ``seed``."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -79,28 +104,25 @@ def _stepper(spec, problem, opts, refs, weights, clock):
     from heli_jax import cost
     from tuning import gradient_free as gf, methods, population as tpop
 
-    method, seed = spec["method"], spec["seed"]
+    method = spec["method"]
     k_train = jax.random.fold_in(jax.random.key(seed), 0)
     theta0 = cost.to_log(hj.paper_gains(), problem.box)
     b = spec["batch"]
-    if method in ("lm", "adam"):
+    if method in methods.METHODS:
         m = methods.get(method)
         from tuning.run import schedule
         sched = schedule(opts)
         state = {"theta": theta0, "opt": m.init_state(theta0, sched(0)), "it": 0}
-        step = clock.compile(m.make_step(problem, b), theta0, state["opt"],
-                             m.batch_key(k_train, 0), refs, weights)
-        from tuning.lm import LAMBDA_GRID
-        extra = b * len(LAMBDA_GRID) if method == "lm" else 0   # LM's candidates
+        n = m.rollouts_per_step(b)
 
         def advance():
             it = state["it"]
             opt = m.prepare(state["opt"], sched(it))
-            state["theta"], state["opt"], so = step(state["theta"], opt,
-                                                    m.batch_key(k_train, it), refs, weights)
+            state["theta"], state["opt"], so = program(state["theta"], opt,
+                                                       m.batch_key(k_train, it), refs, weights)
             state["it"] = it + 1
             jax.block_until_ready(so.cost)
-            return state["theta"], b + extra
+            return state["theta"], n
         return advance
 
     k = spec["popsize"]
@@ -108,25 +130,32 @@ def _stepper(spec, problem, opts, refs, weights, clock):
     es = (gf.CMAES(v0, problem, k, spec["sigma0"], seed) if method == "cmaes"
           else gf.RandomSearch(v0, problem, k, seed))
     dtype = np.asarray(theta0.T).dtype
-    pop = clock.compile(gf.make_population_cost(problem, k, b), jnp.zeros((k, 10), dtype),
-                        k_train, refs, weights)
     gen = {"n": 0}
 
     def advance():
         vs = es.ask()
-        c = np.asarray(pop(jnp.asarray(vs, dtype), jax.random.fold_in(k_train, gen["n"]),
-                           refs, weights))
+        c = np.asarray(program(jnp.asarray(vs, dtype), jax.random.fold_in(k_train, gen["n"]),
+                               refs, weights))
         es.tell(c)
         gen["n"] += 1
         return tpop.unflatten(jnp.asarray(es.incumbent(), dtype)), k * b
     return advance
 
 
-def run(spec: dict, t0: float) -> dict:
-    """The run ``spec`` describes; returns its trace and timings."""
+def run(spec: dict, t0: float) -> list[dict]:
+    """The runs ``spec`` describes (one per seed); returns their traces and timings.
+
+    The process sets up and compiles once (``setup_s``, of which ``compile_s``
+    compiling), then runs each seed for ``budget_s`` of compute (steps and
+    held-out evaluations). A seed's trace times ``t`` are
+    ``setup_s + time since the seed started``: the whole-process time a fresh
+    process would show for it, since every seed pays the same setup;
+    ``t_compute`` is the time since the seed started.
+    """
     import jax
     import jax.numpy as jnp
     import numpy as np
+    import heli_jax as hj
     from heli_jax import cost
     from tuning import problem as tp
 
@@ -136,41 +165,45 @@ def run(spec: dict, t0: float) -> dict:
     refs = cost.CostRefs(*(jnp.asarray(v, dtype) for v in spec["train_refs"]))
     held_refs = cost.CostRefs(*spec["heldout_refs"])
     weights = tp.cost_weights(opts, dtype)
-    advance = _stepper(spec, problem, opts, refs, weights, clock)
-    theta0 = cost.to_log(__import__("heli_jax").paper_gains(), problem.box)
+    program = _compiled(spec, problem, opts, refs, weights, clock)
+    theta0 = cost.to_log(hj.paper_gains(), problem.box)
     evaluate = clock.compile(tp.make_evaluate(problem), cost.from_log(theta0), held)
-
-    def heldout(theta):
-        t = time.time()
-        s = tp.summarize(evaluate(cost.from_log(theta), held), held_refs, weights, problem)
-        clock.eval_s += time.time() - t
-        return s
-
-    paper = spec["paper_heldout"]
-    inc = {"cost": paper["cost"], "ise": paper["ise"], "rms_voltage": paper["rms_voltage"]}
-    rows, rollouts, it = [], 0, 0
-    last_eval = clock.now()
-    while True:
-        theta, n = advance()
-        it, rollouts = it + 1, rollouts + n
-        done = clock.now() >= spec["budget_s"]
-        if done or clock.now() - last_eval >= spec["eval_interval_s"]:
-            s = heldout(theta)
-            last_eval = clock.now()
-            if np.isfinite(s["cost"]) and s["cost"] < inc["cost"]:
-                inc = {k: s[k] for k in ("cost", "ise", "rms_voltage")}
-            rows.append({"t": last_eval, "iteration": it, "rollouts": rollouts,
-                         "compile_s": clock.compile_s, "eval_s": clock.eval_s,
-                         "candidate_cost": s["cost"], "cost": inc["cost"], "ise": inc["ise"],
-                         "rms_voltage": inc["rms_voltage"]})
-        if done:
-            break
+    tp.summarize(evaluate(cost.from_log(theta0), held), held_refs, weights, problem)
+    setup_s, compile_s = clock.now(), clock.compile_s
     dev = jax.devices()[0]
-    return {"case": spec["case"], "rig": spec["rig"], "method": spec["method"],
-            "seed": spec["seed"], "budget_s": spec["budget_s"], "wall_s": clock.now(),
-            "compile_s": clock.compile_s, "eval_s": clock.eval_s, "iterations": it,
-            "rollouts": rollouts, "heldout_fingerprint": fingerprint(held),
-            "paper_heldout": paper, "trace": rows, "device": f"{dev.platform}:{dev.device_kind}"}
+    out = []
+    for seed in spec["seeds"]:
+        advance = _stepper(spec, seed, program, problem, opts, refs, weights)
+        t_seed, eval_s = time.time(), 0.0
+        paper = spec["paper_heldout"]
+        inc = {"cost": paper["cost"], "ise": paper["ise"], "rms_voltage": paper["rms_voltage"]}
+        rows, rollouts, it, last_eval = [], 0, 0, 0.0
+        while True:
+            theta, n = advance()
+            it, rollouts = it + 1, rollouts + n
+            done = time.time() - t_seed >= spec["budget_s"]
+            if done or time.time() - t_seed - last_eval >= spec["eval_interval_s"]:
+                t = time.time()
+                s = tp.summarize(evaluate(cost.from_log(theta), held), held_refs, weights,
+                                 problem)
+                eval_s += time.time() - t
+                last_eval = time.time() - t_seed
+                if np.isfinite(s["cost"]) and s["cost"] < inc["cost"]:
+                    inc = {k: s[k] for k in ("cost", "ise", "rms_voltage")}
+                rows.append({"t": setup_s + last_eval, "t_compute": last_eval, "iteration": it,
+                             "rollouts": rollouts, "compile_s": compile_s, "eval_s": eval_s,
+                             "candidate_cost": s["cost"], "cost": inc["cost"],
+                             "ise": inc["ise"], "rms_voltage": inc["rms_voltage"]})
+            if done:
+                break
+        out.append({"case": spec["case"], "rig": spec["rig"], "method": spec["method"],
+                    "seed": seed, "budget_s": spec["budget_s"],
+                    "wall_s": setup_s + time.time() - t_seed, "setup_s": setup_s,
+                    "compile_s": compile_s, "eval_s": eval_s, "iterations": it,
+                    "rollouts": rollouts, "heldout_fingerprint": fingerprint(held),
+                    "paper_heldout": paper, "trace": rows, "load_avg": os.getloadavg(),
+                    "device": f"{dev.platform}:{dev.device_kind}"})
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -187,9 +220,8 @@ def main(argv: list[str] | None = None) -> int:
         import jax
         jax.config.update("jax_enable_x64", True)
     out = run(spec, t0)
-    out["load_avg"] = os.getloadavg()
     from heli_jax.io import write_json
-    write_json(argv[1], out)
+    write_json(argv[1], {"runs": out})
     return 0
 
 

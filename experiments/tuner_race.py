@@ -7,14 +7,15 @@ Methods: ``lm`` (the default tuner, :mod:`tuning.lm`), ``adam`` (the
 reverse-mode tuner), ``cmaes`` (pycma) and ``random`` (uniform in the box),
 on the same cost, log-gain box, training sampler and held-out set. The
 normalisation constants and the paper gains' held-out figures are computed
-once per case here and handed to every run; each run is its own process
-(:mod:`experiments.race_worker`), so it pays its own compiles. Runs are
-interleaved seed-major (seed 0 of every method, then seed 1, ...), so that a
-change of the machine's load falls on all methods alike; the load average is
-recorded before and after every run.
+once per case here and handed to every run. Each method runs in its own
+process (:mod:`experiments.race_worker`), which compiles once and then runs
+the seeds in turn, each for ``--budget`` seconds of compute; a run's times are
+whole-process times (the setup and compiles of its process, then its own
+steps and held-out evaluations), and the tables give them with and without
+the compiles. The load average is recorded before and after every process.
 
-Writes to ``--out`` (``results/race``): ``runs/<case>_<method>_s<seed>.json``
-as each run ends (``--resume`` reuses those made with the same settings, so
+Writes to ``--out`` (``results/race``): ``runs/<case>_<method>.json``
+as each method's process ends (``--resume`` reuses those made with the same settings, so
 Ctrl-C loses no finished run), then ``race.json`` (traces, fixed-budget and
 fixed-target tables), ``table.md`` and ``race_<case>.png`` (median and range
 over seeds against wall time and rollouts), see :mod:`experiments.race_report`.
@@ -49,8 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"comma-separated methods of {', '.join(METHODS)}")
     p.add_argument("--seeds", type=int, default=3, help="seeds per method (0 .. N-1)")
     p.add_argument("--budget", type=float, default=60.0,
-                   help="wall-time budget of each run [s], compiles and held-out evaluations "
-                        "included")
+                   help="compute budget of each run [s]: steps and held-out evaluations, "
+                        "after its process's setup and compiles")
     p.add_argument("--eval-interval", type=float, default=None,
                    help="held-out evaluation of the candidate every this many seconds "
                         "(default: budget / 12)")
@@ -129,26 +130,24 @@ def main(argv: list[str] | None = None) -> int:
     interval = a.eval_interval if a.eval_interval is not None else a.budget / 12
     runs, interrupted = [], False
     if a.report_only:
-        runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*_s*.json"))
-                if not p.name.endswith(".spec.json")]
+        runs = [r for p in sorted((out / "runs").glob("*.json"))
+                if not p.name.endswith(".spec.json") for r in json.loads(p.read_text())["runs"]]
         runs = [r for r in runs if r["case"] in cases and r["method"] in methods]
-        runs.sort(key=lambda r: (cases.index(r["case"]), r["seed"], methods.index(r["method"])))
+        runs.sort(key=lambda r: (cases.index(r["case"]), methods.index(r["method"]), r["seed"]))
         cases = []   # nothing to run
     bar = tqdm(total=len(cases) * len(methods) * a.seeds, desc="race", unit="run",
                disable=a.no_progress or a.report_only)
     try:
         for case in cases:
             base = calibrate(case, settings(a))
-            for seed in range(a.seeds):
-                for method in methods:
-                    spec = {"case": case, "rig": CASES[case], "method": method, "seed": seed,
-                            "budget_s": a.budget, "eval_interval_s": interval,
-                            "batch": BATCH[method], "popsize": POPSIZE, "sigma0": SIGMA0,
-                            "settings": settings(a), **base}
-                    runs.append(_run(spec, out / "runs" / f"{case}_{method}_s{seed}.json",
-                                     a.resume))
-                    bar.update(1)
-                    bar.set_postfix(case=case, method=method, seed=seed)
+            for method in methods:
+                spec = {"case": case, "rig": CASES[case], "method": method,
+                        "seeds": list(range(a.seeds)), "budget_s": a.budget,
+                        "eval_interval_s": interval, "batch": BATCH[method],
+                        "popsize": POPSIZE, "sigma0": SIGMA0, "settings": settings(a), **base}
+                runs += _run(spec, out / "runs" / f"{case}_{method}.json", a.resume)
+                bar.update(a.seeds)
+                bar.set_postfix(case=case, method=method)
     except KeyboardInterrupt:
         interrupted = True
         print("interrupted: the finished runs are kept; the report covers them", flush=True)
@@ -167,12 +166,12 @@ def main(argv: list[str] | None = None) -> int:
     return 130 if interrupted else 0
 
 
-def _run(spec: dict, path: Path, resume: bool) -> dict:
-    """One worker process (or its saved result with ``--resume``); adds the process's wall time."""
+def _run(spec: dict, path: Path, resume: bool) -> list[dict]:
+    """One worker process, one method's seeds (or the saved ones with ``--resume``)."""
     if resume and path.exists():
         saved = json.loads(path.read_text())
         if saved.get("spec") == spec:
-            return saved
+            return saved["runs"]
     from heli_jax.io import write_json
     spec_path = path.with_suffix(".spec.json")
     write_json(spec_path, spec)
@@ -181,10 +180,12 @@ def _run(spec: dict, path: Path, resume: bool) -> dict:
     subprocess.run([sys.executable, "-m", "experiments.race_worker", str(spec_path),
                     str(path)], check=True)
     result = json.loads(path.read_text())
-    result.update(process_s=time.time() - t, load_before=load_before, spec=spec)
+    for r in result["runs"]:
+        r.update(load_before=load_before)
+    result.update(process_s=time.time() - t, spec=spec)
     write_json(path, result)
     spec_path.unlink()
-    return result
+    return result["runs"]
 
 
 if __name__ == "__main__":

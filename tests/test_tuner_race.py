@@ -9,17 +9,18 @@ import pytest
 
 from experiments import race_report, race_worker, tuner_race
 
-TINY = ["--heldout", "2", "--horizon", "0.1", "--eval-horizon", "0.2", "--seeds", "1",
+TINY = ["--heldout", "2", "--horizon", "0.1", "--eval-horizon", "0.2", "--seeds", "2",
         "--budget", "0.5", "--no-progress"]
 
 
 def _run(method, seed, trace, paper=1.0):
     return {"case": "tracking", "method": method, "seed": seed, "budget_s": 10.0,
             "rollouts": trace[-1][1] if trace else 0, "iterations": len(trace),
-            "compile_s": 1.0, "eval_s": 0.5, "wall_s": 10.0, "heldout_fingerprint": "f",
+            "compile_s": 1.0, "setup_s": 1.5, "eval_s": 0.5, "wall_s": 10.0,
+            "heldout_fingerprint": "f",
             "paper_heldout": {"cost": paper, "ise": 2.0, "rms_voltage": 100.0},
-            "trace": [{"t": t, "rollouts": r, "cost": c, "ise": c, "rms_voltage": 90.0}
-                      for t, r, c in trace]}
+            "trace": [{"t": t, "t_compute": t - 1.5, "rollouts": r, "compile_s": 1.0, "cost": c,
+                       "ise": c, "rms_voltage": 90.0} for t, r, c in trace]}
 
 
 def test_incumbent_and_time_to_target():
@@ -27,8 +28,8 @@ def test_incumbent_and_time_to_target():
     assert race_report.incumbent_at(r, 1.0) == 1.0           # the paper's before any evaluation
     assert race_report.incumbent_at(r, 4.0) == 0.5
     assert race_report.incumbent_at(r, 15, axis="rollouts") == 0.8
-    assert race_report.reach(r, 0.6) == (4.0, 20)
-    assert race_report.reach(r, 0.1) == (math.inf, math.inf)
+    assert race_report.reach(r, 0.6) == (4.0, 20, 3.0)
+    assert race_report.reach(r, 0.1) == (math.inf, math.inf, math.inf)
 
 
 def test_tables_fixed_budget_and_fixed_target():
@@ -42,6 +43,7 @@ def test_tables_fixed_budget_and_fixed_target():
     assert ft["cmaes"]["0.02"]["time_s"]["median"] == 4.0
     assert c["lm_over_cmaes_time_to_target"] == pytest.approx(0.5)
     assert c["fixed_budget"]["cmaes"]["cost_at_1"]["max"] == 0.5
+    assert c["fixed_budget"]["cmaes"]["cost_at_0.25"]["median"] == pytest.approx(0.505)
     text = race_report.tables(rep)
     assert "| lm |" in text and "time to within 2 %" in text
 
@@ -80,7 +82,7 @@ def _check_race(out, methods):
     assert set(c["fixed_budget"]) == set(methods)
     for r in c["runs"]:
         assert r["trace"] and r["compile_s"] > 0 and r["eval_s"] > 0
-        assert r["process_s"] >= r["wall_s"] and r["load_before"]
+        assert r["wall_s"] >= r["setup_s"] >= r["compile_s"] and r["load_before"]
         assert all(b["cost"] <= a["cost"] for a, b in zip(r["trace"], r["trace"][1:]))
     assert (out / "table.md").stat().st_size > 0 and (out / "race_tracking.png").stat().st_size
     return rep
@@ -93,10 +95,10 @@ def test_race_end_to_end_gradient_free(tmp_path):
                                    "--out", str(out)]) == 0
     _check_race(out, ["cmaes", "random"])
     # --resume reuses the finished runs (no new process: the same bytes).
-    before = (out / "runs" / "tracking_cmaes_s0.json").read_bytes()
+    before = (out / "runs" / "tracking_cmaes.json").read_bytes()
     assert tuner_race.main(TINY + ["--cases", "tracking", "--methods", "cmaes,random",
                                    "--out", str(out), "--resume"]) == 0
-    assert (out / "runs" / "tracking_cmaes_s0.json").read_bytes() == before
+    assert (out / "runs" / "tracking_cmaes.json").read_bytes() == before
 
 
 @pytest.mark.slow
