@@ -170,7 +170,8 @@ def _run(spec: dict, path: Path, resume: bool) -> list[dict]:
     """One worker process, one method's seeds (or the saved ones with ``--resume``)."""
     if resume and path.exists():
         saved = json.loads(path.read_text())
-        if saved.get("spec") == spec:
+        same = lambda x: json.dumps(x, sort_keys=True)   # noqa: E731  (NaN != NaN in a dict)
+        if same(saved.get("spec")) == same(json.loads(json.dumps(spec))):
             return saved["runs"]
     from heli_jax.io import write_json
     spec_path = path.with_suffix(".spec.json")
