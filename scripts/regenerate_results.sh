@@ -2,7 +2,9 @@
 # Regenerate everything under results/ from the committed code, in order
 # (the Monte Carlo studies read the tuned gains). Wall times go to results/regenerate.log.
 # Set SKIP_BENCHMARK=1 to leave results/benchmark.json as it is (the benchmark alone takes ~10 min),
-# SKIP_MILLION=1 to leave results/monte_carlo/n1000000 as it is (~18 min of two cores alone).
+# SKIP_MILLION=1 to leave results/monte_carlo/n1000000 as it is (~18 min of two cores alone),
+# SKIP_IDENTIFY=1 to leave results/identify as it is (three tuning runs, ~6 min),
+# SKIP_RACE=1 to leave results/race as it is (~20 min; its wall times mean something only on an idle machine).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 log=results/regenerate.log
@@ -33,6 +35,14 @@ run python -m tuning.optimize --rig quanser_2dof --case rig-regulation --no-prog
 # The rig study reads the rig tuner's gains (results/rig/quanser_2dof/<case>/gains.json): after it.
 run python -m experiments.rig --no-progress
 run python -m experiments.rig --benchmark
+# Identify a rig from closed-loop logs, tune on it, validate on the true rig.
+if [ -z "${SKIP_IDENTIFY:-}" ]; then
+  run python -m experiments.identify
+fi
+# The tuners against each other at equal compute: LM, Adam, CMA-ES, random search.
+if [ -z "${SKIP_RACE:-}" ]; then
+  run python -m experiments.tuner_race --budget 30 --eval-interval 6
+fi
 if [ -z "${SKIP_BENCHMARK:-}" ]; then
   run python -m experiments.benchmark
 fi
