@@ -169,9 +169,11 @@ def main(argv: list[str] | None = None) -> int:
 def _run(spec: dict, path: Path, resume: bool) -> list[dict]:
     """One worker process, one method's seeds (or the saved ones with ``--resume``)."""
     if resume and path.exists():
+        from heli_jax.io import to_jsonable
         saved = json.loads(path.read_text())
-        same = lambda x: json.dumps(x, sort_keys=True)   # noqa: E731  (NaN != NaN in a dict)
-        if same(saved.get("spec")) == same(json.loads(json.dumps(spec))):
+        # Compared as the file stores them (strict JSON: a NaN is saved as null).
+        same = lambda x: json.dumps(to_jsonable(x), sort_keys=True)   # noqa: E731
+        if same(saved.get("spec")) == same(spec):
             return saved["runs"]
     from heli_jax.io import write_json
     spec_path = path.with_suffix(".spec.json")

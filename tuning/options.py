@@ -281,9 +281,12 @@ def _resolve_rig(o: TuneOptions):
     if o.rig is not None and o.rig_file is not None:
         raise UsageError(f"--rig and --rig-file are exclusive, got --rig {o.rig} and "
                          f"--rig-file {o.rig_file}")
-    try:
-        if o.rig_file is not None:
+    if o.rig_file is not None:
+        try:
             return hr.load_rig(o.rig_file)
+        except ValueError as e:   # the message names the file; the flag is named here
+            raise UsageError(f"--rig-file: {e}") from None
+    try:
         return hr.get_rig("paper" if o.rig is None else o.rig)
     except ValueError as e:
         raise UsageError(str(e)) from None
