@@ -32,7 +32,7 @@ from experiments.paper_setup import reference as paper_reference
 # keeps its place after them. Reorder when a measurement says so
 # (``python -m pytest --durations=0``).
 EXPENSIVE_FIRST = (
-    "test_tuning.py", "test_rollout.py", "test_readme.py", "test_numpy_reference.py",
+    "test_tuning.py", "test_tuning_lm.py", "test_tuner_race.py", "test_rollout.py", "test_readme.py", "test_numpy_reference.py",
     "test_batching.py", "test_monte_carlo.py", "test_paper.py", "test_sampled.py",
     "test_rig_experiment.py", "test_adjoint.py", "test_gradients.py", "test_runtime.py",
     "test_lqr_i.py", "test_integrators.py", "test_fuzz_simulate.py",
