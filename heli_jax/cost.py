@@ -48,7 +48,7 @@ from .metrics import N_CHANNELS
 from .params import Gains
 
 __all__ = ["BOUNDS", "W_BUDGET", "bounds", "CostWeights", "CostRefs", "to_log", "from_log",
-           "project", "sample_cost", "robust_mean"]
+           "project", "sample_cost", "budget_excess", "robust_mean"]
 
 # Weight of the voltage-budget term (module docstring): a 10 % excess of mean squared
 # voltage over the budget costs as much as the paper's whole ISE.
@@ -113,10 +113,19 @@ def sample_cost(metrics: Any, refs: CostRefs, weights: CostWeights, t_final: flo
         v = max(v_max) if isinstance(v_max, tuple) else v_max
         c = c + weights.w_sat * metrics.sat_excess / (t_final * v ** 2)
     c = c + weights.w_obs * metrics.obs_err / refs.obs_err
+    return c + W_BUDGET * jnp.square(budget_excess(metrics, refs, weights, t_final))
+
+
+def budget_excess(metrics: Any, refs: CostRefs, weights: CostWeights, t_final: float) -> Any:
+    """Per-sample excess of mean squared voltage over the budget, relative to ``MSV_ref``.
+
+    The budget term of :func:`sample_cost` is ``W_BUDGET * excess^2``, so
+    ``sqrt(W_BUDGET) * excess`` is its residual (a least-squares tuner's view of it).
+    """
     # effort sums both channels, so an RMS |V| of v_budget is a msv of 2 v_budget^2;
     # with v_budget = inf the excess is exactly 0 (and so is its gradient).
-    excess = jnp.maximum(msv - N_CHANNELS * jnp.square(weights.v_budget), 0.0) / refs.msv
-    return c + W_BUDGET * jnp.square(excess)
+    msv = metrics.effort / t_final
+    return jnp.maximum(msv - N_CHANNELS * jnp.square(weights.v_budget), 0.0) / refs.msv
 
 
 def robust_mean(per_sample: Any, clip_factor: float = 3.0):

@@ -75,6 +75,9 @@ def test_voltage_budget_by_hand_and_off_by_default():
     # Budget 2 V: allowed msv 2 * 2^2 = 8, excess (10 - 8) / MSV_ref = 0.2, penalty W 0.2^2.
     at = lambda v: float(cost.sample_cost(m, refs, cost.CostWeights(v_budget=v), t_f)[0])
     assert at(2.0) == pytest.approx(base + cost.W_BUDGET * 0.2 ** 2, rel=1e-6)
+    # budget_excess is that 0.2 (the residual a least-squares tuner squares), 0 when off.
+    ex = lambda v: float(cost.budget_excess(m, refs, cost.CostWeights(v_budget=v), t_f)[0])
+    assert ex(2.0) == pytest.approx(0.2, rel=1e-6) and ex(float("inf")) == 0.0
     # The budget is the RMS |V| of heli_jax.metrics: at the sample's own RMS the penalty is 0.
     rms = float(hj.metrics.rms_voltage(100.0, t_f))
     assert rms == pytest.approx(np.sqrt(5.0))

@@ -142,3 +142,49 @@ def test_flat_vector_round_trip_and_tuned_index():
     assert tpop.tuned_index(tp.Problem(tune_D=True)).tolist() == list(range(10))
     lo, hi = tpop.log_bounds(tp.Problem())
     assert np.all(lo < hi) and lo.shape == (10,)
+
+
+def test_gauss_newton_matrix_holds_the_budget_residual(monkeypatch):
+    # gauss_newton on stand-in residuals (no rollout, no compile to speak of): linear
+    # tracking residuals r = A s and a budget residual rb = sqrt(W) relu(|s|^2 - b^2).
+    # H must be 2 (A^T A + grad(rb) grad(rb)^T); without a budget, 2 A^T A exactly.
+    a = (np.arange(64.0).reshape(8, 8) % 7 + 1) / 10
+    A = jnp.asarray(a.reshape(2, 4, 1, 8), jnp.float32)      # (saved, channel, sample, gain)
+
+    def fake(s, v, idx, batch, refs, weights, problem):
+        r = jnp.einsum("abcn,n->abc", A, s)
+        rb = np.sqrt(cost.W_BUDGET) * jnp.maximum(s @ s - weights.v_budget ** 2, 0.0)[None]
+        return jnp.sum(r ** 2, axis=(0, 1)) + rb ** 2, r, rb
+
+    monkeypatch.setattr(tlm, "costs_and_residuals", fake)
+    s = jnp.linspace(0.5, 1.2, 8)
+    gn = jax.jit(lambda b: tlm.gauss_newton(s, s, np.arange(8), None, None,
+                                            cost.CostWeights(v_budget=b), None))
+    off, on = gn(jnp.float32(np.inf)), gn(jnp.float32(1.0))
+    np.testing.assert_array_equal(off.rb, 0.0)
+    np.testing.assert_allclose(off.H, 2 * a.T @ a, rtol=1e-6)
+    jb = np.sqrt(cost.W_BUDGET) * 2 * np.asarray(s)
+    np.testing.assert_allclose(on.H, 2 * (a.T @ a + np.outer(jb, jb)), rtol=1e-5)
+    np.testing.assert_allclose(on.g - off.g, 2 * float(on.rb[0]) * jb, rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_voltage_budget_is_a_residual_that_the_curvature_sees(lm_run):
+    # The same on the closed loop (a forward-mode compile: slow). One sample: the budget term W excess^2 is rb^2 and its share of the gradient is
+    # 2 rb grad(rb), so the Gauss-Newton matrix must grow by 2 grad(rb) grad(rb)^T,
+    # i.e. by dg dg^T / (2 rb^2); without a budget rb is exactly 0 and H unchanged.
+    prob = tp.Problem.from_options(_opts(lm_run[0]))
+    idx = tpop.tuned_index(prob)
+    batch = tp.sample_batch(jax.random.key(5), 1, prob)
+    v = tpop.flatten(cost.to_log(hj.paper_gains(), prob.box))
+    gn = jax.jit(lambda w: tlm.gauss_newton(v[idx], v, idx, batch, refs, w, prob))
+    f = lambda x: jnp.asarray(x, jnp.float32)
+    refs = cost.CostRefs(f(1.0), f(100.0), f(1.0))
+    off = gn(cost.CostWeights(f(0.1), f(1.0), f(0.0), f(np.inf)))
+    on = gn(cost.CostWeights(f(0.1), f(1.0), f(0.0), f(1.0)))   # far below the paper's RMS
+    assert float(off.rb[0]) == 0.0 and float(on.rb[0]) > 0.1
+    np.testing.assert_allclose(on.c - off.c, on.rb ** 2, rtol=1e-4)
+    dg, dH = np.asarray(on.g - off.g, np.float64), np.asarray(on.H - off.H, np.float64)
+    np.testing.assert_allclose(dH, np.outer(dg, dg) / (2 * float(on.rb[0]) ** 2),
+                               rtol=2e-3, atol=2e-3 * np.abs(dH).max())
+    assert np.trace(dH) > 1e-3 * np.trace(np.asarray(off.H))   # not a negligible share

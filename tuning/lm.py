@@ -8,13 +8,19 @@ of sample ``i`` are::
 
     r_e(t_k) = sqrt(dt_s / ISE_ref) e(t_k)                        (t_k >= metric_start)
     r_V(t_k) = sqrt(rho dt_s / (t_f MSV_ref)) V(t_k)
+    r_B      = sqrt(W_BUDGET) excess_i                            (one per sample)
 
-so that ``c_i ~ sum_k r^2`` and the batch mean ``f = mean_i c_i`` has the
-Gauss-Newton matrix ``H = (2 / B) J_r^T J_r``. The Jacobians come from forward
+where ``excess_i`` is the voltage budget's (:func:`heli_jax.cost.budget_excess`:
+0 without a budget, so its rows of ``J_r`` are then exact zeros and change
+nothing), so that ``c_i ~ sum_k r^2`` and the batch mean ``f = mean_i c_i``
+has the Gauss-Newton matrix ``H = (2 / B) J_r^T J_r``. Without ``r_B`` the
+curvature would not see the budget: a step that ends far beyond it looks as
+cheap to ``H`` as one that keeps within it, and the accept test alone has to
+reject it. The Jacobians come from forward
 mode (``jax.jacfwd``: one tangent per tuned log-gain, 8 or 10, vmapped over
 one shared primal pass), and ``g``, the gradient of ``f``, is the exact one
 of the online metrics (the saturation and observer terms included, which
-``H`` leaves out).
+``H`` leaves out; the budget's is in both).
 
 Sample-average approximation: the training batch is drawn once (common
 random numbers), so ``f`` is deterministic and the accept/reject test of LM is
@@ -70,7 +76,11 @@ def residual_config(problem: Problem):
 
 def costs_and_residuals(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: cost.CostRefs,
                         weights: cost.CostWeights, problem: Problem):
-    """Per-sample costs ``(B,)`` and residuals ``(n_saved, 4, B)`` with ``v[idx] = v_sub``."""
+    """Per-sample costs ``(B,)``, residuals ``(n_saved, 4, B)`` and budget residuals ``(B,)``.
+
+    The gains are ``v`` with ``v[idx] = v_sub``; the budget residual is
+    ``sqrt(W_BUDGET) * excess`` (module docstring), 0 without a budget.
+    """
     config = residual_config(problem)
     b = batch.x0.shape[0]
     full = v.at[idx].set(v_sub)
@@ -81,7 +91,8 @@ def costs_and_residuals(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: c
     on = (tr.t >= config.metric_start - 0.5 * config.dt).astype(c.dtype)[:, None, None]
     e = (tr.x[:, (0, 2)] - tr.ref) * on * jnp.sqrt(dts / refs.ise)
     u = tr.V * jnp.sqrt(weights.rho * dts / (config.t_final * refs.msv))
-    return c, jnp.concatenate([e, u], axis=1)
+    rb = np.sqrt(cost.W_BUDGET) * cost.budget_excess(tr.metrics, refs, weights, config.t_final)
+    return c, jnp.concatenate([e, u], axis=1), rb
 
 
 def _solve(H: Any, g: Any, lam: Any, free: Any) -> Any:
@@ -92,6 +103,33 @@ def _solve(H: Any, g: Any, lam: Any, free: Any) -> Any:
     both = free[:, None] & free[None, :]
     A = jnp.where(both, A, jnp.eye(A.shape[0], dtype=A.dtype))
     return jnp.where(free, jnp.linalg.solve(A, -jnp.where(free, g, 0.0)), 0.0)
+
+
+class GaussNewton(NamedTuple):
+    """LM's model of the batch-mean cost at one point (over the samples that are finite)."""
+
+    c: Any    # (B,) per-sample costs
+    ok: Any   # (B,) finite cost and gradient
+    g: Any    # (n,) the exact gradient of the mean cost
+    H: Any    # (n, n) the Gauss-Newton matrix (2 / B) J_r^T J_r
+    jc: Any   # (B, n) per-sample cost gradients
+    rb: Any   # (B,) budget residuals
+
+
+def gauss_newton(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: cost.CostRefs,
+                 weights: cost.CostWeights, problem: Problem) -> GaussNewton:
+    """Costs, gradient and Gauss-Newton matrix at ``v[idx] = v_sub`` (one forward-mode pass)."""
+    f = lambda s: (lambda out: (out, out))(
+        costs_and_residuals(s, v, idx, batch, refs, weights, problem))
+    (jc, jr, jb), (c, _, rb) = jax.jacfwd(f, has_aux=True)(v_sub)
+    ok = jnp.isfinite(c) & jnp.all(jnp.isfinite(jc), axis=1)
+    n_ok = jnp.sum(ok)
+    g = jnp.sum(jnp.where(ok[:, None], jc, 0.0), axis=0) / jnp.maximum(n_ok, 1)
+    jr = jnp.where(ok[None, None, :, None], jr, 0.0).reshape(-1, idx.size)
+    jb = jnp.where(ok[:, None], jb, 0.0)
+    # Without a budget jb is exactly 0 and H the same bits as without the term.
+    H = (2.0 / jnp.maximum(n_ok, 1)) * (jr.T @ jr + jb.T @ jb)
+    return GaussNewton(c, ok, g, H, jc, rb)
 
 
 @functools.lru_cache(maxsize=None)
@@ -113,15 +151,9 @@ def make_step(problem: Problem, batch_size: int):
         batch = sample_batch(key, batch_size, problem)
         v = tpop.flatten(theta)
         v_sub = v[idx]
-        f = lambda s: (lambda out: (out, out))(
-            costs_and_residuals(s, v, idx, batch, refs, weights, problem))
-        (jc, jr), (c, r) = jax.jacfwd(f, has_aux=True)(v_sub)
-        ok = jnp.isfinite(c) & jnp.all(jnp.isfinite(jc), axis=1)
+        c, ok, g, H, jc = gauss_newton(v_sub, v, idx, batch, refs, weights, problem)[:5]
         n_ok = jnp.sum(ok)
         f0 = jnp.where(jnp.all(ok), jnp.mean(c), jnp.inf)
-        g = jnp.sum(jnp.where(ok[:, None], jc, 0.0), axis=0) / jnp.maximum(n_ok, 1)
-        jr = jnp.where(ok[None, None, :, None], jr, 0.0).reshape(-1, idx.size)
-        H = (2.0 / jnp.maximum(n_ok, 1)) * (jr.T @ jr)
         at_lo, at_hi = v_sub <= lo_t + 1e-6, v_sub >= hi_t - 1e-6
         free = ~((at_lo & (g > 0)) | (at_hi & (g < 0)))
         lams = jnp.clip(state.lam * grid, *LAMBDA_RANGE).astype(g.dtype)
