@@ -3,11 +3,17 @@
 A true rig differs from the Quanser preset: ``l_cm = 0.017 m`` (the
 independent identifications' value, against Quanser's 0.186) and the other
 entries of eq. (1) off by up to 20 % (:data:`TRUE_SCALE`). Its logs are three
-closed-loop experiments of 20 s each (60 s in all): the TSC with the paper's
-gains, whose internal model is the published one (what a rig user has),
-tracks the rig-tracking reference plus a multisine excitation (:func:`excitation`),
-through the rig's sampled loop at 1 kHz, its voltage limits and its encoders,
-with 0.5 mrad of Gaussian noise before the quantiser. Then:
+closed-loop experiments of 20 s each (60 s in all, :data:`EXPERIMENTS`): the
+TSC with the paper's gains, whose internal model is the published one (what a
+rig user has), tracks a reference designed to excite eq. (1)'s terms
+(:func:`experiment_reference`), through the rig's sampled loop at 1 kHz, its
+voltage limits and its encoders, with 0.5 mrad of Gaussian noise before the
+quantiser. Two experiments spin the yaw (the slip ring makes it a free
+integrator) while the pitch swings, which excites the inertia ratios: the
+centrifugal term ``c_p alpha_dot^2 sin cos`` in pitch, and in yaw the
+``cos^2 theta`` and Coriolis terms, ``-r d/dt(alpha_dot cos^2 theta)``. The
+third holds the yaw near rest and tracks a multisine, so that the spin-free
+terms are told apart from the spin's. Then:
 
 1. ``tuning.identify`` identifies the rig from ``log.csv``, starting from the preset;
 2. the tuner (:func:`tuning.run.run`) tunes the gains for ``rig-tracking`` on
@@ -37,6 +43,19 @@ NOISE_STD = (5e-4, 5e-4)     # [rad] before the encoders' quantiser
 # (theta amplitude, alpha amplitude, omega, phase) of the multisine added to the reference.
 MULTISINE = ((0.10, 1.2, 0.7, 0.0), (0.08, 0.5, 2.3, 1.0), (0.06, 0.15, 5.3, 2.0),
              (0.04, 0.05, 9.1, 0.5))
+# The spin experiments' reference: the yaw ramps to a sustained rate (as fast as the yaw's
+# +-15 V allow against its damping: 2.9 rad/s saturates the yaw voltage a fifth of the time)
+# while the pitch swings about a slightly negative offset, which keeps the published-model
+# controller's overshoot inside the +-0.7 rad stops.
+SPIN = {"rate": 2.9,          # [rad/s] the yaw's sustained rate
+        "ramp_tau": 1.0,      # [s] the rate is reached as 1 - exp(-t / tau): a smooth start
+        "pitch_offset": -0.12, "pitch_amp": 0.42,   # [rad] the swing
+        "pitch_tone": 0.04,   # [rad] a 5.3 rad/s tone on the pitch
+        "yaw_wobble": 0.3}    # [rad] a 1.1 rad/s tone on the yaw
+# Per experiment: ("spin", direction, pitch swing frequency [rad/s]) or ("multisine",).
+# A fast swing moves cos^2(theta) fastest, for r; a slow swing gives the centrifugal torque
+# the longest pitch response, for c_p (measured: each lowers that one's standard deviation).
+EXPERIMENTS = (("spin", 1.0, 2.0), ("spin", -1.0, 1.0), ("multisine",))
 X0 = ((-0.6, 0.0, 0.0, 0.0), (-0.4, 0.0, 1.0, 0.0), (0.0, 0.0, -1.0, 0.0))
 SEGMENT = 20.0               # [s] per experiment
 
@@ -65,9 +84,30 @@ def excitation(t, phase_shift=0.0):
     return jnp.stack([th, al])
 
 
+def spin(t, direction, pitch_omega, phase_shift=0.0):
+    """A sustained yaw spin (:data:`SPIN`) in ``direction`` (+-1) under a pitch swing."""
+    import jax.numpy as jnp
+    s = SPIN
+    th = (s["pitch_offset"] + s["pitch_amp"] * jnp.sin(pitch_omega * t + phase_shift)
+          + s["pitch_tone"] * jnp.sin(5.3 * t + phase_shift) + 0.05 * jnp.sin(0.7 * t))
+    tau = s["ramp_tau"]
+    al = (direction * s["rate"] * (t - tau * (1.0 - jnp.exp(-t / tau)))
+          + s["yaw_wobble"] * jnp.sin(1.1 * t))
+    return jnp.stack([th, al])
+
+
+def experiment_reference(i: int):
+    """The reference ``t -> (theta_r, alpha_r)`` of experiment ``i`` (:data:`EXPERIMENTS`)."""
+    import functools
+    kind, *args = EXPERIMENTS[i]
+    if kind == "spin":
+        return functools.partial(spin, direction=args[0], pitch_omega=args[1],
+                                 phase_shift=1.3 * i)
+    return functools.partial(excitation, phase_shift=1.3 * i)
+
+
 def make_logs(rig, seed: int):
     """The closed-loop logs ``(t, V, y, experiment)`` of :data:`X0`, one segment each."""
-    import functools
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -80,7 +120,7 @@ def make_logs(rig, seed: int):
     ts, Vs, ys, es = [], [], [], []
     for i, x0 in enumerate(X0):
         key = jax.random.fold_in(root, i)
-        ref = references.from_function(functools.partial(excitation, phase_shift=1.3 * i))
+        ref = references.from_function(experiment_reference(i))
         x0 = jnp.asarray(x0, jnp.float64)
         tr = hj.simulate(hj.paper_gains(jnp.float64), ref, x0,
                          x_hat0=scenarios.initial_estimates(x0, config), params=rig.params,
@@ -96,6 +136,21 @@ def make_logs(rig, seed: int):
         ys.append(np.asarray(y))
         es += [f"run{i + 1}"] * n
     return np.concatenate(ts), np.concatenate(Vs), np.concatenate(ys), es
+
+
+def log_stats(t, V, y, experiment, v_max) -> dict:
+    """Per experiment: the pitch range, the mean yaw rate and the yaw voltage's time at its limit."""
+    import numpy as np
+    e = np.asarray(experiment)
+    out = {}
+    for name in dict.fromkeys(experiment):
+        k = np.flatnonzero(e == name)
+        th, al = y[k, 0], y[k, 1]
+        out[name] = {"theta_min": float(th.min()), "theta_max": float(th.max()),
+                     "mean_yaw_rate": float((al[-1] - al[0]) / (t[k[-1]] - t[k[0]])),
+                     "yaw_saturated_fraction": float(np.mean(
+                         np.abs(V[k, 1]) >= 0.999 * v_max[1]))}
+    return out
 
 
 def evaluate(rig, runs: dict, n: int, seed: int) -> dict:
@@ -232,7 +287,8 @@ def main(argv: list[str] | None = None) -> int:
                                                 "model its gains were tuned on",
                                        "loop": "the true rig's (limits, encoders, 1 kHz)"},
                "settings": vars(args), "noise_std": NOISE_STD, "multisine": MULTISINE,
-               "experiments_x0": X0, "segment_s": SEGMENT,
+               "spin": SPIN, "experiments": EXPERIMENTS, "experiments_x0": X0,
+               "segment_s": SEGMENT, "log_stats": log_stats(t, V, y, exp, rig.v_max),
                "gains": {k: g.to_dict() for k, (g, _) in runs.items()}}
     write_json(out / "summary.json", summary)
     (out / "table.md").write_text(_table(summary))
@@ -247,6 +303,13 @@ def _table(s: dict) -> str:
         std = "-" if r["rel_std"] is None else f"{100 * r['rel_std']:.2f} %"
         lines.append(f"| {n} | {r['true']:.5g} | {r['identified']:.5g} | "
                      f"{100 * r['rel_error']:+.2f} % | {std} | {r['identified_flag']} |")
+    lines += ["", "| experiment | reference | theta range [rad] | mean yaw rate [rad/s] | "
+              "yaw voltage at its limit |", "| --- | --- | --- | --- | --- |"]
+    for (name, st), spec in zip(s["log_stats"].items(), s["experiments"]):
+        ref = (f"spin {spec[1]:+g}, pitch swing at {spec[2]:g} rad/s" if spec[0] == "spin"
+               else "rig-tracking + multisine")
+        lines.append(f"| {name} | {ref} | [{st['theta_min']:.3f}, {st['theta_max']:.3f}] | "
+                     f"{st['mean_yaw_rate']:+.3f} | {100 * st['yaw_saturated_fraction']:.1f} % |")
     lines += ["", f"identification: {s['identify_wall_s']:.1f} s (compile included)", "",
               "| gains (on the true rig) | mean ISE | improvement | share of the true-tuned "
               "improvement | failed |", "| --- | --- | --- | --- | --- |"]

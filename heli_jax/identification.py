@@ -30,7 +30,7 @@ combinations exactly.
 **Multiple shooting.** Yaw is a free integrator and the pitch is unstable
 above the horizontal, so one simulation over a whole log drifts away from it
 and the least-squares surface is full of local minima. Each experiment is cut
-into short windows (1 s by default). Each window is simulated from its own
+into windows (5 s by default). Each window is simulated from its own
 initial state, driven by the logged voltages held over each step (the
 zero-order hold of the rig's loop), with RK4 at the log's step through
 :func:`heli_jax.plant_vf`. The initial state ``(theta, theta_dot, alpha,
@@ -41,10 +41,10 @@ rates, and a wrong start would bias the nine shared parameters. The windows
 are not tied together by continuity constraints: each is an independent
 short experiment, which keeps the fit's Jacobian block-sparse.
 
-**Solver.** Levenberg-Marquardt (Gauss-Newton with Marquardt's diagonal
-damping) on the residuals ``(y_sim - y_meas) / sigma`` (``sigma`` per channel:
-the encoder's quantisation ``step / sqrt(12)``, or 1 mrad). One jitted
-function (:func:`linearise`) takes every window at once (fixed shapes: windows
+**Solver.** Levenberg-Marquardt (Marquardt's diagonal damping) on the
+residuals ``(y_sim - y_meas) / sigma`` (``sigma`` per channel: the encoder's
+quantisation ``step / sqrt(12)``, or 1 mrad; a second pass reweights the
+channels by the first pass's residuals). One jitted function (:func:`linearise`) takes every window at once (fixed shapes: windows
 padded to one length, padding weighted zero) and returns the residuals and the
 Gauss-Newton blocks, from a forward-mode Jacobian (``jax.jacfwd``, 13
 tangents per window: the nine shared parameters and the window's four initial
@@ -52,20 +52,12 @@ states). The window states are eliminated by a Schur complement on the host.
 Positive combinations are fitted in log coordinates (``c_p`` in logit, it must
 stay below 1 for ``J_p > 0``), the accelerations per volt linearly.
 
-**What is reported.** Each combination with its standard deviation from the
-Gauss-Newton Hessian at the optimum (``s^2`` times the inverse of the Schur
-complement, ``s^2`` the residual variance), the Hessian's conditioning
-(normalised to unit diagonal) and its weakest directions. A combination whose
-relative standard deviation exceeds ``IdentifyOptions.rel_std_limit`` is not
-excited by the data: it is reported as *not identified*, with a warning and
-no standard deviation, never as a confident number, and the others'
-uncertainties are computed with it held. It keeps the value the fit left it
-at: the initial guess when nothing excites it at all (a motor never driven:
-the equation-error start keeps the guess and the fit cannot move it), the
-best, if loose, estimate when the data barely tell it (holding such a term at
-a far-off guess would bias the others, which it is coupled to).
-Every fifth window is held out of the fit; the held-out windows are simulated
-from their smoothed initial states alone, to validate the model.
+**What is reported** (by :mod:`heli_jax.rig_identify`): each combination
+with its standard deviation from the Gauss-Newton Hessian at the optimum (the
+window states eliminated), the Hessian's conditioning and weakest directions;
+a combination whose relative standard deviation exceeds
+``IdentifyOptions.rel_std_limit`` is reported as *not identified*, never as a
+confident number. Every fifth window is held out of the fit, to validate.
 """
 from __future__ import annotations
 
@@ -102,6 +94,7 @@ DESCRIPTIONS = {
     "b_yy": "K_yy / J_y: yaw acceleration per yaw volt (at cos theta = 0) [rad/s^2/V]",
 }
 STEP_TOL = 1e-9   # converged when no shared coordinate moves more than this (relative)
+REWEIGHT_CLIP = 10.0   # the second pass moves a channel's weight by at most this factor
 _LOG = np.array([k == "log" for k in KINDS])
 _LOGIT = np.array([k == "logit" for k in KINDS])
 
@@ -121,15 +114,21 @@ class IdentifyOptions:
         is not identified (held at the initial guess, with a warning).
       sigma: ``None`` (the encoders' ``step / sqrt(12)``, else 1 mrad) or the
         residual scale per channel ``(theta, alpha)`` [rad].
+      reweight: a second pass whose channel weights follow the first pass's
+        residuals (each channel's ``sigma`` times its RMS residual over the
+        channels' mean, clipped to a factor :data:`REWEIGHT_CLIP`): the
+        encoders' quantisation is only part of the noise, and a pooled residual
+        variance with wrong channel weights misstates every standard deviation.
     """
 
-    window: float = 1.0
+    window: float = 5.0
     holdout_every: int = 5
     smooth: float = 0.03
     max_iter: int = 60
     tol: float = 1e-10
     rel_std_limit: float = 0.10
     sigma: tuple | None = None
+    reweight: bool = True
 
     def __post_init__(self):
         for name in ("window", "smooth", "tol", "rel_std_limit"):
@@ -142,6 +141,9 @@ class IdentifyOptions:
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= low):
                 raise ValueError(f"IdentifyOptions.{name} must be an integer >= {low}, "
                                  f"got {v!r}")
+        if not isinstance(self.reweight, bool):
+            raise ValueError(f"IdentifyOptions.reweight must be True or False, "
+                             f"got {self.reweight!r}")
         if self.sigma is not None and not (
                 len(self.sigma) == 2 and all(np.isfinite(s) and s > 0 for s in self.sigma)):
             raise ValueError(f"IdentifyOptions.sigma must be None or two numbers > 0, "

@@ -25,7 +25,7 @@ from . import identification as idf
 from .logs import Log
 from .rig import Rig
 
-__all__ = ["Identified", "identify", "residual_sigma"]
+__all__ = ["Identified", "identify", "residual_sigma", "reweighted_sigma"]
 
 WEAK_DIRECTION = 1e-6   # an eigenvalue of the unit-diagonal Hessian below this is unexcited
 
@@ -83,6 +83,25 @@ def _uncertainty(res: idf.FitResult, windows: idf.Windows, free: np.ndarray):
     return std, evals, evecs, s2, seen
 
 
+def reweighted_sigma(res: idf.FitResult, windows: idf.Windows, sigma: np.ndarray) -> np.ndarray:
+    """The residual scale (2,) [rad] for a second pass: ``sigma`` times each channel's RMS
+    residual (over the fit windows) over the channels' mean RMS, the factor clipped
+    to :data:`~heli_jax.identification.REWEIGHT_CLIP` either way.
+
+    Only the ratio of the channels' weights changes, so a noise-free log (residuals at
+    the solver's tolerance) keeps its scale; the pooled residual variance of the
+    uncertainty then holds for both channels.
+    """
+    r = np.asarray(res.lin.r)[windows.fit]
+    w = windows.w[windows.fit][..., None]
+    rms = np.sqrt(np.sum(r ** 2 * w, axis=(0, 1)) / max(float(np.sum(w)), 1.0))
+    if not np.all(np.isfinite(rms)) or np.max(rms) <= 0:
+        return sigma
+    factor = np.clip(rms / np.sqrt(np.mean(rms ** 2)), 1 / idf.REWEIGHT_CLIP,
+                     idf.REWEIGHT_CLIP)
+    return np.asarray(sigma, float) * factor
+
+
 def _rms(r: np.ndarray, w: np.ndarray, sigma: np.ndarray) -> list:
     """RMS residual per channel [rad] over the samples of weight 1."""
     n = max(float(np.sum(w)), 1.0)
@@ -134,6 +153,13 @@ def _identify(log, rig, options, progress, t_start):
     weak = np.isin(np.array(idf.NAMES), ("c_p", "r"))
     stage = idf.fit(idf.to_internal(c_start), *fit_args, free=~weak, progress=progress)
     first = idf.fit(stage.z, *fit_args, progress=progress, X0=stage.X0)
+    sigma_prior, passes = sigma, [stage, first]
+    if options.reweight:
+        # The channels' weights by their noise: the first pass's residual level per channel.
+        sigma = reweighted_sigma(first, windows, sigma)
+        first = idf.fit(first.z, windows, sigma, p0.m, p0.g, log.dt, options,
+                        progress=progress, X0=first.X0)
+        passes.append(first)
     free = np.ones(9, bool)
     std, evals, evecs, s2, seen = _uncertainty(first, windows, free)
     c1 = idf.from_internal(first.z)
@@ -196,15 +222,19 @@ def _identify(log, rig, options, progress, t_start):
                          "eigenvalues": evals.tolist(), "of": names_free,
                          "note": "the Gauss-Newton Hessian of the identified combinations "
                                  "(window states eliminated), scaled to unit diagonal"},
-        "residuals": {"sigma_rad": sigma.tolist(), "s2": s2,
+        "residuals": {"sigma_rad": sigma.tolist(), "sigma_prior_rad": sigma_prior.tolist(),
+                      "s2": s2,
                       "fit_rms_rad": _rms(r[fitw], windows.w[fitw], sigma),
                       "heldout_rms_rad": _rms(r[hold], windows.w[hold], sigma),
                       "heldout_rms_initial_rad": _rms(r0[hold], windows.w[hold], sigma)},
         "warnings": warnings,
-        "solver": {"iterations": stage.iterations + final.iterations,
-                   "stages": "first without c_p and r, then all nine",
+        "solver": {"iterations": sum(f.iterations for f in passes),
+                   "iterations_per_pass": [f.iterations for f in passes],
+                   "stages": "first without c_p and r, then all nine"
+                             + (", then all nine with the channels reweighted by their "
+                                "residuals" if options.reweight else ""),
                    "converged": final.converged,
-                   "cost_history": stage.cost_history + final.cost_history},
+                   "cost_history": [f.cost_history for f in passes]},
         "data": {"source": log.source, "samples": log.n_samples, "dt": log.dt,
                  "experiments": list(log.names), "windows": int(windows.fit.size),
                  "fit_windows": int(windows.fit.sum()),

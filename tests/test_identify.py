@@ -182,3 +182,52 @@ def test_cli_too_short_log(tmp_path, capsys):
                      "--no-progress"]) == 2
     assert "the fit needs at least 2" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_reweighting_follows_the_channels_residual_levels():
+    from heli_jax.rig_identify import reweighted_sigma
+    W, L = 3, 40
+    fit_mask = np.array([True, True, False])
+    w = np.ones((W, L))
+    w[1, 30:] = 0.0                             # padding does not count
+    rng = np.random.default_rng(0)
+    r = np.stack([2.0 * rng.standard_normal((W, L)), rng.standard_normal((W, L))], axis=-1)
+    r[2] *= 100.0                               # a held-out window does not count
+    r[1, 30:] = 50.0
+    windows = idf.Windows(V=None, y=None, w=w, fit=fit_mask, start=None, x0=None)
+    res = idf.FitResult(z=None, X0=None, lin=idf.Linearisation(r, *[None] * 6), iterations=0,
+                        cost_history=[], converged=True)
+    sigma = np.array([1e-3, 2e-3])
+    got = reweighted_sigma(res, windows, sigma)
+    rms = np.sqrt([np.sum(r[fit_mask][..., j] ** 2 * w[fit_mask]) / w[fit_mask].sum()
+                   for j in range(2)])
+    np.testing.assert_allclose(got, sigma * rms / np.sqrt(np.mean(rms ** 2)), rtol=1e-12)
+    assert got[0] / sigma[0] > 1.5 * got[1] / sigma[1]        # the noisier channel weighs less
+    # A channel 1e6 times quieter moves by the clip at most; a zero residual keeps sigma.
+    r[..., 1] *= 1e-6
+    got = reweighted_sigma(res, windows, sigma)
+    assert got[1] / sigma[1] == pytest.approx(1 / idf.REWEIGHT_CLIP)
+    r[...] = 0.0
+    np.testing.assert_array_equal(reweighted_sigma(res, windows, sigma), sigma)
+    with pytest.raises(ValueError, match="reweight"):
+        idf.IdentifyOptions(reweight=1)
+
+
+def test_demonstration_spins_the_yaw_under_a_pitch_swing():
+    from experiments import identify as demo
+    t = np.linspace(0.0, demo.SEGMENT, 4001)
+    rig = hj.get_rig("quanser_2dof")
+    kinds = [e[0] for e in demo.EXPERIMENTS]
+    assert len(kinds) * demo.SEGMENT == 60.0 and "multisine" in kinds
+    for i, (kind, *args) in enumerate(demo.EXPERIMENTS):
+        ref = np.asarray(jax.vmap(demo.experiment_reference(i))(jnp.asarray(t)))   # (n, 2)
+        th, al = ref[:, 0], ref[:, 1]
+        # The reference keeps a margin inside the stops for the loop's tracking error.
+        assert rig.pitch_range[0] + 0.05 < th.min() and th.max() < rig.pitch_range[1] - 0.05
+        if kind == "spin":
+            late = t > 5 * demo.SPIN["ramp_tau"]
+            rate = np.gradient(al, t)[late]
+            # A sustained spin in its direction, and the pitch swings over most of the range.
+            assert np.all(np.sign(args[0]) * rate > 0.5 * demo.SPIN["rate"])
+            assert np.mean(rate) == pytest.approx(args[0] * demo.SPIN["rate"], rel=0.05)
+            assert th.max() - th.min() > 0.8

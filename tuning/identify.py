@@ -32,12 +32,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--rig-file", default=None, help="initial-guess rig file (TOML or JSON)")
     p.add_argument("--out", default=None, help="output directory (default "
                    "results/identify/<rig>)")
-    p.add_argument("--window", type=float, default=1.0, help="shooting window [s]")
+    p.add_argument("--window", type=float, default=5.0, help="shooting window [s]")
     p.add_argument("--holdout-every", type=int, default=5,
                    help="every n-th window is held out for validation")
     p.add_argument("--max-iter", type=int, default=60, help="Levenberg-Marquardt iterations")
     p.add_argument("--rel-std-limit", type=float, default=0.10,
                    help="a combination with a larger relative uncertainty is not identified")
+    p.add_argument("--no-reweight", action="store_true", help="skip the second pass that "
+                   "weights each channel by its residual level (the noise beyond quantisation)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -82,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         rig = hr.load_rig(args.rig_file) if args.rig_file else hr.get_rig(args.rig or
                                                                           "quanser_2dof")
         options = idf.IdentifyOptions(window=args.window, holdout_every=args.holdout_every,
-                                      max_iter=args.max_iter, rel_std_limit=args.rel_std_limit)
+                                      max_iter=args.max_iter, rel_std_limit=args.rel_std_limit,
+                                      reweight=not args.no_reweight)
         log = read_log(args.data, v_max=rig.v_max, min_samples=10)
         idf.make_windows(log, options)       # too short a log fails here, before any output
         out = prepare_output_dir(args.out or f"results/identify/{rig.name}")
