@@ -165,6 +165,13 @@ def summarise(tr, rig, config, encoders: bool) -> dict:
         energy_after=mean(np.sum(per["v_rms_after"] ** 2, axis=-1) * (config.t_final - t_start)),
         energy_transient=mean(per["effort"] - np.sum(per["v_rms_after"] ** 2, axis=-1)
                               * (config.t_final - t_start)),
+        # The same split per channel (p, y), both parts from the saved grid [V^2 s].
+        energy_transient_channels=(np.mean(per["v_rms"][ok] ** 2 * config.t_final
+                                           - per["v_rms_after"][ok] ** 2
+                                           * (config.t_final - t_start), axis=0).tolist()
+                                   if ok.any() else None),
+        energy_after_channels=(np.mean(per["v_rms_after"][ok] ** 2, axis=0)
+                               * (config.t_final - t_start)).tolist() if ok.any() else None,
         rms_voltage=float(np.sqrt(np.mean(per["rms_voltage"][ok] ** 2))) if ok.any() else None,
         v_peak=np.max(per["v_peak"], axis=0).tolist(),
         sat_fraction=mean(per["sat_fraction"]),

@@ -154,9 +154,13 @@ def voltage_split(res: dict, case: str) -> list[str]:
     for name, label in (("paper", "paper gains"), ("tuned", "tuned gains"), ("lqr_i", "LQR+I")):
         s = _get(res, case, name)
         if s is not None and "energy_transient" in s:
+            per_ch = ""
+            if s.get("energy_transient_channels") is not None:
+                (tp_, ty), (ap, ay) = s["energy_transient_channels"], s["energy_after_channels"]
+                per_ch = f"; p {tp_:.0f} / {ap:.0f}, y {ty:.0f} / {ay:.0f} V²s"
             parts.append(f"{label} {s['energy_transient']:.0f} / {s['energy_after']:.0f} V²s "
                          f"(V p / y from {w:g} s: {s['v_rms_after'][0]:.2f} / "
-                         f"{s['v_rms_after'][1]:.2f} V)")
+                         f"{s['v_rms_after'][1]:.2f} V{per_ch})")
     lab = _get(res, case, "lqr_i")
     L[0] += " " + "; ".join(parts) + "."
     if lab is not None and "energy_transient" in lab:

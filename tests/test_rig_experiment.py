@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -158,12 +159,17 @@ def test_end_to_end_writes_every_output(tmp_path):
                 # the window's split of the delivered voltage adds up to the online effort
                 total = (s["energy_transient"] + s["energy_after"]) / (2 * 0.4)
                 assert math.sqrt(total) == pytest.approx(s["rms_voltage"], rel=1e-3)
+                # and per channel (saved grid) to the same total
+                per_ch = sum(s["energy_transient_channels"]) + sum(s["energy_after_channels"])
+                assert per_ch == pytest.approx(s["energy_transient"] + s["energy_after"],
+                                               rel=2e-2)
                 # over the whole 0.4 s, shorter than the budget window: the run's own RMS |V|
                 assert s["rms_voltage_budget_window"] == pytest.approx(s["rms_voltage"], rel=2e-2)
     tr = res["cases"]["rig-tracking"]["controllers"]
     assert tr["tuned"]["encoders_on"]["ise"] == pytest.approx(tr["paper"]["encoders_on"]["ise"])
     assert "tracking_voltage" in res["cases"]["rig-tracking"]["bound"]
     assert "Voltage: exact, disturbance-free tracking" in (out / "report.md").read_text()
+    assert re.search(r"; p \d+ / \d+, y \d+ / \d+ V²s\)", (out / "report.md").read_text())
     assert "ise_lqr_i_over_tuned" in res["targets"]["rig-tracking"]
     assert "note" in res["targets"]["rig-regulation"]
     rows = (out / "table.csv").read_text().strip().splitlines()
