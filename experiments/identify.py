@@ -56,6 +56,9 @@ SPIN = {"rate": 2.9,          # [rad/s] the yaw's sustained rate
 # A fast swing moves cos^2(theta) fastest, for r; a slow swing gives the centrifugal torque
 # the longest pitch response, for c_p (measured: each lowers that one's standard deviation).
 EXPERIMENTS = (("spin", 1.0, 2.0), ("spin", -1.0, 1.0), ("multisine",))
+# --design: the experiments above ("spin"), or three multisine experiments, the yaw near rest
+# ("multisine"), to measure what the spin adds.
+DESIGNS = {"spin": EXPERIMENTS, "multisine": (("multisine",),) * 3}
 X0 = ((-0.6, 0.0, 0.0, 0.0), (-0.4, 0.0, 1.0, 0.0), (0.0, 0.0, -1.0, 0.0))
 SEGMENT = 20.0               # [s] per experiment
 
@@ -96,17 +99,17 @@ def spin(t, direction, pitch_omega, phase_shift=0.0):
     return jnp.stack([th, al])
 
 
-def experiment_reference(i: int):
-    """The reference ``t -> (theta_r, alpha_r)`` of experiment ``i`` (:data:`EXPERIMENTS`)."""
+def experiment_reference(i: int, design: str = "spin"):
+    """The reference ``t -> (theta_r, alpha_r)`` of experiment ``i`` of ``design`` (:data:`DESIGNS`)."""
     import functools
-    kind, *args = EXPERIMENTS[i]
+    kind, *args = DESIGNS[design][i]
     if kind == "spin":
         return functools.partial(spin, direction=args[0], pitch_omega=args[1],
                                  phase_shift=1.3 * i)
     return functools.partial(excitation, phase_shift=1.3 * i)
 
 
-def make_logs(rig, seed: int):
+def make_logs(rig, seed: int, design: str = "spin"):
     """The closed-loop logs ``(t, V, y, experiment)`` of :data:`X0`, one segment each."""
     import jax
     import jax.numpy as jnp
@@ -120,7 +123,7 @@ def make_logs(rig, seed: int):
     ts, Vs, ys, es = [], [], [], []
     for i, x0 in enumerate(X0):
         key = jax.random.fold_in(root, i)
-        ref = references.from_function(experiment_reference(i))
+        ref = references.from_function(experiment_reference(i, design))
         x0 = jnp.asarray(x0, jnp.float64)
         tr = hj.simulate(hj.paper_gains(jnp.float64), ref, x0,
                          x_hat0=scenarios.initial_estimates(x0, config), params=rig.params,
@@ -212,8 +215,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the noise and the samples")
     p.add_argument("--iterations", type=int, default=40, help="tuner steps per tuning run")
     p.add_argument("--eval", type=int, default=32, help="initial states of the evaluation")
+    p.add_argument("--design", choices=sorted(DESIGNS), default="spin",
+                   help="the logs' excitation: yaw spins under pitch swings, or multisines only")
+    p.add_argument("--window", type=float, default=5.0, help="the identifier's shooting window [s]")
+    p.add_argument("--no-reweight", action="store_true",
+                   help="the identifier without its second, channel-reweighted pass")
+    p.add_argument("--identify-only", action="store_true",
+                   help="stop after the identification (no tuning, no evaluation)")
     args = p.parse_args(argv)
-    from heli_jax.io import OutputError, one_line, prepare_output_dir, write_json
+    from heli_jax.io import OutputError, one_line, prepare_output_dir
     from heli_jax.scenarios import check_seed
     try:
         check_seed(args.seed)
@@ -235,13 +245,14 @@ def main(argv: list[str] | None = None) -> int:
     rig = true_rig()
     hj.save_rig(rig, out / "true_rig.toml")
     t0 = time.time()
-    t, V, y, exp = make_logs(rig, args.seed)
+    t, V, y, exp = make_logs(rig, args.seed, args.design)
     write_log(out / "log.csv", t, V, y, exp)
     t_logs = time.time() - t0
     print(f"logs: {t.size} samples in {t_logs:.1f} s")
     t0 = time.time()
     code = cli.main(["--data", str(out / "log.csv"), "--rig", "quanser_2dof",
-                     "--out", str(out / "identified")])
+                     "--out", str(out / "identified"), "--window", str(args.window)]
+                    + ["--no-reweight"] * args.no_reweight)
     t_ident = time.time() - t0
     if code:
         return code
@@ -252,6 +263,16 @@ def main(argv: list[str] | None = None) -> int:
                     "rel_std": ident["combinations"][n]["rel_std"],
                     "identified_flag": ident["combinations"][n]["identified"]}
                 for i, n in enumerate(idf.NAMES)}
+    summary = {"true_rig": rig.to_dict(), "recovery": recovery,
+               "max_rel_error_identified": max(abs(r["rel_error"]) for r in recovery.values()
+                                               if r["identified_flag"]),
+               "identify_wall_s": ident["wall_time_s"], "identify_cli_wall_s": t_ident,
+               "logs_wall_s": t_logs, "settings": vars(args), "noise_std": NOISE_STD,
+               "multisine": MULTISINE, "spin": SPIN, "experiments": DESIGNS[args.design],
+               "experiments_x0": X0, "segment_s": SEGMENT,
+               "log_stats": log_stats(t, V, y, exp, rig.v_max)}
+    if args.identify_only:
+        return _write_summary(out, summary)
     jax.config.update("jax_enable_x64", False)  # the tuner's float32
     tuned, t_tune = {}, {}
     models = {"published": hj.get_rig("quanser_2dof").params,
@@ -275,23 +296,21 @@ def main(argv: list[str] | None = None) -> int:
         v["improvement"] = base - v["ise_mean"]
         v["fraction_of_true_improvement"] = (v["improvement"] / gain_true if gain_true > 0
                                              else None)
-    summary = {"true_rig": rig.to_dict(), "recovery": recovery,
-               "max_rel_error_identified": max(abs(r["rel_error"]) for r in recovery.values()
-                                               if r["identified_flag"]),
-               "identify_wall_s": ident["wall_time_s"], "identify_cli_wall_s": t_ident,
-               "logs_wall_s": t_logs, "tune_wall_s": t_tune, "evaluation": ev,
+    summary.update({"tune_wall_s": t_tune, "evaluation": ev,
                "evaluation_settings": {"case": "rig-tracking", "horizon_s": 10.0,
                                        "metric_start_s": 1.0, "samples": args.eval,
                                        "disturbance": "the case's bounded random one",
                                        "model": "each run's controller and observer use the "
                                                 "model its gains were tuned on",
                                        "loop": "the true rig's (limits, encoders, 1 kHz)"},
-               "settings": vars(args), "noise_std": NOISE_STD, "multisine": MULTISINE,
-               "spin": SPIN, "experiments": EXPERIMENTS, "experiments_x0": X0,
-               "segment_s": SEGMENT, "log_stats": log_stats(t, V, y, exp, rig.v_max),
-               "gains": {k: g.to_dict() for k, (g, _) in runs.items()}}
+                    "gains": {k: g.to_dict() for k, (g, _) in runs.items()}})
+    return _write_summary(out, summary)
+
+
+def _write_summary(out: Path, summary: dict) -> int:
+    from heli_jax.io import atomic_write_bytes, write_json
     write_json(out / "summary.json", summary)
-    (out / "table.md").write_text(_table(summary))
+    atomic_write_bytes(out / "table.md", _table(summary).encode())
     print(_table(summary))
     return 0
 
@@ -310,8 +329,10 @@ def _table(s: dict) -> str:
                else "rig-tracking + multisine")
         lines.append(f"| {name} | {ref} | [{st['theta_min']:.3f}, {st['theta_max']:.3f}] | "
                      f"{st['mean_yaw_rate']:+.3f} | {100 * st['yaw_saturated_fraction']:.1f} % |")
-    lines += ["", f"identification: {s['identify_wall_s']:.1f} s (compile included)", "",
-              "| gains (on the true rig) | mean ISE | improvement | share of the true-tuned "
+    lines += ["", f"identification: {s['identify_wall_s']:.1f} s (compile included)"]
+    if "evaluation" not in s:
+        return "\n".join(lines) + "\n"
+    lines += ["", "| gains (on the true rig) | mean ISE | improvement | share of the true-tuned "
               "improvement | failed |", "| --- | --- | --- | --- | --- |"]
     for k, v in s["evaluation"].items():
         frac = v["fraction_of_true_improvement"]
