@@ -12,7 +12,7 @@ quantiser. Two experiments spin the yaw (the slip ring makes it a free
 integrator) while the pitch swings, which excites the inertia ratios: the
 centrifugal term ``c_p alpha_dot^2 sin cos`` in pitch, and in yaw the
 ``cos^2 theta`` and Coriolis terms, ``-r d/dt(alpha_dot cos^2 theta)``. The
-third holds the yaw near rest and tracks a multisine, so that the spin-free
+third tracks a multisine with no sustained spin, so that the spin-free
 terms are told apart from the spin's. Then:
 
 1. ``tuning.identify`` identifies the rig from ``log.csv``, starting from the preset;
@@ -56,8 +56,8 @@ SPIN = {"rate": 2.9,          # [rad/s] the yaw's sustained rate
 # A fast swing moves cos^2(theta) fastest, for r; a slow swing gives the centrifugal torque
 # the longest pitch response, for c_p (measured: each lowers that one's standard deviation).
 EXPERIMENTS = (("spin", 1.0, 2.0), ("spin", -1.0, 1.0), ("multisine",))
-# --design: the experiments above ("spin"), or three multisine experiments, the yaw near rest
-# ("multisine"), to measure what the spin adds.
+# --design: the experiments above ("spin"), or three multisine experiments with no
+# sustained spin ("multisine"), to measure what the spin adds.
 DESIGNS = {"spin": EXPERIMENTS, "multisine": (("multisine",),) * 3}
 X0 = ((-0.6, 0.0, 0.0, 0.0), (-0.4, 0.0, 1.0, 0.0), (0.0, 0.0, -1.0, 0.0))
 SEGMENT = 20.0               # [s] per experiment
@@ -100,7 +100,7 @@ def spin(t, direction, pitch_omega, phase_shift=0.0):
 
 
 def experiment_reference(i: int, design: str = "spin"):
-    """The reference ``t -> (theta_r, alpha_r)`` of experiment ``i`` of ``design`` (:data:`DESIGNS`)."""
+    """The reference ``t -> (theta_r, alpha_r)`` of experiment ``i`` of :data:`DESIGNS`."""
     import functools
     kind, *args = DESIGNS[design][i]
     if kind == "spin":
@@ -142,7 +142,7 @@ def make_logs(rig, seed: int, design: str = "spin"):
 
 
 def log_stats(t, V, y, experiment, v_max) -> dict:
-    """Per experiment: the pitch range, the mean yaw rate and the yaw voltage's time at its limit."""
+    """Per experiment: the pitch range, the mean yaw rate, the yaw voltage's time at its limit."""
     import numpy as np
     e = np.asarray(experiment)
     out = {}

@@ -41,16 +41,16 @@ rates, and a wrong start would bias the nine shared parameters. The windows
 are not tied together by continuity constraints: each is an independent
 short experiment, which keeps the fit's Jacobian block-sparse.
 
-**Solver.** Levenberg-Marquardt (Marquardt's diagonal damping) on the
-residuals ``(y_sim - y_meas) / sigma`` (``sigma`` per channel: the encoder's
-quantisation ``step / sqrt(12)``, or 1 mrad; a second pass reweights the
-channels by the first pass's residuals). One jitted function (:func:`linearise`) takes every window at once (fixed shapes: windows
-padded to one length, padding weighted zero) and returns the residuals and the
-Gauss-Newton blocks, from a forward-mode Jacobian (``jax.jacfwd``, 13
+**Solver.** Levenberg-Marquardt on the residuals ``(y_sim - y_meas) / sigma``
+(``sigma`` per channel: the encoder's quantisation ``step / sqrt(12)``, or
+1 mrad; a second pass reweights the channels by the first pass's residuals).
+One jitted function (:func:`linearise`) takes every window at once (fixed
+shapes: windows padded to one length, padding weighted zero) and returns the
+residuals and the Gauss-Newton blocks, from a forward-mode Jacobian (13
 tangents per window: the nine shared parameters and the window's four initial
-states). The window states are eliminated by a Schur complement on the host.
-Positive combinations are fitted in log coordinates (``c_p`` in logit, it must
-stay below 1 for ``J_p > 0``), the accelerations per volt linearly.
+states), the window states eliminated by a Schur complement on the host. The
+coordinates: log for the positive combinations, logit for ``c_p`` (below 1 for
+``J_p > 0``), linear for the accelerations per volt.
 
 **What is reported** (by :mod:`heli_jax.rig_identify`): each combination
 with its standard deviation from the Gauss-Newton Hessian at the optimum (the
