@@ -16,14 +16,27 @@ that the two workers finish together instead of one waiting on a late big file.
 from __future__ import annotations
 
 import contextlib
+import os
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-import pytest
+# XLA:CPU's older fusion emitter compiles the closed loop in about 0.5-0.7x the
+# CPU time of the default MLIR emitters (measured: the README's 8-sample
+# value_and_grad, 25.8 -> 17.5 CPU-s; the default suite, 12m59s of CPU against
+# about 18m40s before), and compiles are most of this suite's time. It emits the same
+# arithmetic: ``tests/test_runtime.py`` checks the closed loop's arithmetic
+# against a fresh process on the default emitters. Set before JAX starts its
+# backends (they read XLA_FLAGS once); subprocesses inherit it; a user's own
+# ``--xla_cpu_use_fusion_emitters`` wins.
+TEST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAG}".strip()
 
-import heli_jax as hj
-from experiments.paper_setup import reference as paper_reference
+import jax  # noqa: E402  (after XLA_FLAGS)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import heli_jax as hj  # noqa: E402
+from experiments.paper_setup import reference as paper_reference  # noqa: E402
 
 # The most expensive files, costliest first (measured wall seconds per file,
 # default suite, one worker: compiles, mostly). With --dist loadfile and
@@ -32,12 +45,12 @@ from experiments.paper_setup import reference as paper_reference
 # keeps its place after them. Reorder when a measurement says so
 # (``python -m pytest --durations=0``).
 EXPENSIVE_FIRST = (
-    "test_tuning.py", "test_tuning_lm.py", "test_tuner_race.py", "test_rollout.py", "test_readme.py", "test_numpy_reference.py",
-    "test_batching.py", "test_monte_carlo.py", "test_paper.py", "test_sampled.py",
-    "test_rig_experiment.py", "test_adjoint.py", "test_gradients.py", "test_runtime.py",
-    "test_lqr_i.py", "test_integrators.py", "test_fuzz_simulate.py",
-    "test_model_mismatch.py", "test_power.py", "test_closed_loop.py", "test_scenarios.py",
-    "test_baselines.py", "test_benchmark.py", "test_trig.py", "test_mc_spec.py",
+    "test_tuning.py", "test_tuner_race.py", "test_sampled.py", "test_tuning_lm.py",
+    "test_monte_carlo.py", "test_readme.py", "test_rig_experiment.py", "test_runtime.py",
+    "test_batching.py", "test_rollout.py", "test_numpy_reference.py", "test_paper.py",
+    "test_lqr_i.py", "test_gradients.py", "test_adjoint.py", "test_mc_rig.py", "test_trig.py",
+    "test_closed_loop.py", "test_power.py", "test_controller.py", "test_fuzz_simulate.py",
+    "test_integrators.py", "test_benchmark.py", "test_scenarios.py", "test_fuzz.py",
 )
 
 

@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from heli_jax import runtime
@@ -104,3 +105,44 @@ def test_configure_cpu(env_nproc, platforms, before):
         assert ast.literal_eval(keys) == sorted(["NPROC"] + vec) and nproc == "1"
     else:
         assert ast.literal_eval(keys) == vec and nproc == env_nproc
+
+
+EMITTER_SNIPPET = """
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+import heli_jax as hj
+from heli_jax.controller import control
+from heli_jax.observer import observer_rhs
+from heli_jax.plant import plant_vf
+g, p, c = hj.paper_gains(), hj.PlantParams(), hj.SimConfig()
+@jax.jit
+def loop(key):
+    k = jax.random.split(key, 3)
+    x = 3.0 * jax.random.normal(k[0], (4, 256))
+    x_hat = x + 0.3 * jax.random.normal(k[1], (4, 256))
+    d = 2.0 * jax.random.uniform(k[2], (2, 256), minval=-1.0)
+    y = jnp.stack([x[0], x[2]])
+    V, psi = control(y, x_hat, hj.scenarios.reference("tracking")(0.3), g, p, c)
+    return V, psi, plant_vf(x, V, d, p), observer_rhs(x_hat, y, V, g, p, c)
+print(repr(np.concatenate([np.ravel(v) for v in loop(jax.random.key(0))]).tolist()))
+"""
+
+
+def test_the_suites_fusion_emitter_computes_what_the_default_one_does():
+    """The suite compiles with XLA:CPU's older fusion emitter (``tests/conftest.py``, for
+    compile time). The closed loop's arithmetic (the TSC, eq. 1 and the NSO at 256
+    random states, the transcendental functions included) agrees with a fresh
+    process on the default emitters to float64 rounding (in float32, extreme states
+    differ by up to 1.4e-5 relative, within the suite's float32 tolerance)."""
+    def run(flags):
+        env = dict(os.environ, XLA_FLAGS=flags)
+        out = subprocess.run([sys.executable, "-c", EMITTER_SNIPPET], env=env,
+                             capture_output=True, text=True, check=True, timeout=300)
+        return np.array(ast.literal_eval(out.stdout.strip().splitlines()[-1]))
+
+    from conftest import TEST_XLA_FLAG
+    assert TEST_XLA_FLAG in os.environ["XLA_FLAGS"]
+    default = os.environ["XLA_FLAGS"].replace(TEST_XLA_FLAG, "").strip()
+    suite, reference = run(os.environ["XLA_FLAGS"]), run(default)
+    assert suite.shape == reference.shape == (256 * 14,) and np.all(np.isfinite(suite))
+    np.testing.assert_allclose(suite, reference, rtol=1e-11, atol=1e-11)   # rounding
