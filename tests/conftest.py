@@ -20,12 +20,12 @@ import os
 
 # XLA:CPU's older fusion emitter compiles the closed loop in about 0.5-0.7x the
 # CPU time of the default MLIR emitters (measured: the README's 8-sample
-# value_and_grad, 25.8 -> 17.5 CPU-s; the default suite, 12m59s of CPU against
-# about 18m40s before), and compiles are most of this suite's time. It emits the same
-# arithmetic: ``tests/test_runtime.py`` checks the closed loop's arithmetic
-# against a fresh process on the default emitters. Set before JAX starts its
-# backends (they read XLA_FLAGS once); subprocesses inherit it; a user's own
-# ``--xla_cpu_use_fusion_emitters`` wins.
+# value_and_grad, 20-26 -> 13-18 CPU-s; the default suite on 2 cores, 420-465 s
+# against 630-700 s), and compiles are most of this suite's time. It computes
+# the same numbers to rounding: ``tests/test_runtime.py`` checks the closed
+# loop's arithmetic against a fresh process on the default emitters. Set before
+# JAX starts its backends (they read XLA_FLAGS once); subprocesses inherit it;
+# a user's own ``--xla_cpu_use_fusion_emitters`` wins.
 TEST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAG}".strip()
