@@ -62,6 +62,15 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
+# Gains that every entry point must refuse, naming the field: the factory
+# (test_params.py) and simulate, given them without the factory (test_loop_inputs.py).
+BAD_GAINS = [
+    ("T", [0.08, 0.08, 0.0, 0.08]), ("T", [0.08, -0.1, 0.08, 0.08]),
+    ("kappa", [2.0, 0.0]), ("kappa", [-2.0, 2.0]),
+    ("l", [40.0, -1.0]), ("l", [0.0, 40.0]),
+    ("D", [-1.0, 2.0]),
+]
+
 # Rounding-level agreement between two computations of the same thing in one dtype.
 TOL = {
     np.dtype("float32"): dict(rtol=2e-5, atol=2e-5),

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
+from conftest import BAD_GAINS
 
 X0 = jnp.array(hj.PAPER_X0)
 REF = hj.references.sinusoid()
@@ -29,12 +30,7 @@ def _raw_gains(**changes):
     return g._replace(**{k: jnp.asarray(v, jnp.float32) for k, v in changes.items()})
 
 
-@pytest.mark.parametrize("field, value", [
-    ("T", [0.08, 0.08, 0.0, 0.08]), ("T", [0.08, -0.1, 0.08, 0.08]),
-    ("kappa", [2.0, 0.0]), ("kappa", [-2.0, 2.0]),
-    ("l", [40.0, -1.0]), ("l", [0.0, 40.0]),
-    ("D", [-1.0, 2.0]),
-])
+@pytest.mark.parametrize("field, value", BAD_GAINS)
 def test_non_positive_gains(field, value):
     with raises(f"Gains.{field}"):
         hj.simulate(_raw_gains(**{field: value}), REF, X0, config=SHORT)

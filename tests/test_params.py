@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
+from conftest import BAD_GAINS
 
 
 def raises(field):
@@ -29,12 +30,7 @@ def test_paper_gains_are_section_4():
     assert hj.paper_gains(jnp.float16).T.dtype == jnp.float16
 
 
-@pytest.mark.parametrize("field, value", [
-    ("T", [0.08, 0.08, 0.0, 0.08]), ("T", [0.08, -0.1, 0.08, 0.08]),
-    ("kappa", [2.0, 0.0]), ("kappa", [-2.0, 2.0]),
-    ("l", [40.0, -1.0]), ("l", [0.0, 40.0]),
-    ("D", [-1.0, 2.0]),
-])
+@pytest.mark.parametrize("field, value", BAD_GAINS)
 def test_non_positive_gains(field, value):
     with raises(f"Gains.{field}"):
         hj.make_gains(**{**GOOD, field: value})
