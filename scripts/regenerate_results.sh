@@ -35,6 +35,7 @@ run python -m tuning.optimize --rig quanser_2dof --case rig-regulation --no-prog
 # The rig study reads the rig tuner's gains (results/rig/quanser_2dof/<case>/gains.json): after it.
 run python -m experiments.rig --no-progress
 run python -m experiments.rig --benchmark
+run python -m experiments.rig_energy --out results/rig/quanser_2dof --no-progress
 # Identify a rig from closed-loop logs, tune on it, validate on the true rig.
 if [ -z "${SKIP_IDENTIFY:-}" ]; then
   run python -m experiments.identify
