@@ -150,10 +150,10 @@ def study(rig: Any, case: str = "rig-tracking", knot: float = KNOT,
 
     1. the closed loops on the nominal sample (their ISE, energy and delivered
        voltages, the initial histories);
-    2. L-BFGS on a coarse grid (one RK4 step per knot) from every start, a warm
-       start only; 3. L-BFGS on the rig's ``dt`` from its result (``polish``
-       iterations); 4. every problem's best history replayed through
-       :func:`heli_jax.simulate`, whose numbers are the ones reported.
+    2. L-BFGS on a coarse grid (one RK4 step per knot) for every problem;
+    3. with ``polish``, that many more iterations at the rig's ``dt``;
+    4. every problem's best history replayed through :func:`heli_jax.simulate`,
+       whose numbers are the ones reported.
     """
     import jax
     import jax.numpy as jnp
@@ -163,10 +163,12 @@ def study(rig: Any, case: str = "rig-tracking", knot: float = KNOT,
     config = loop_config(rig, t_final)
     notes: list = []
     laws = _controllers(rig, case, tuned_dir, notes)
+    for line in notes:
+        print(f"note: {line}", file=sys.stderr)
     fine = make_setup(rig, case, t_final, knot)
     coarse = make_setup(rig, case, t_final, knot, dt=knot)
     K = fine.ref.shape[0]
-    if round(knot / config.control_period) * config.control_period - knot > 1e-9 * knot:
+    if abs(round(knot / config.control_period) * config.control_period - knot) > 1e-9 * knot:
         raise ValueError(f"--knot must be a whole number of control periods "
                          f"({config.control_period:g} s), got {knot!r}")
     v_lim = np.asarray(rig.v_max, float)
