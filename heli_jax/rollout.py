@@ -166,6 +166,42 @@ def _bcast(v: Any, like: Any) -> Any:
     return jnp.broadcast_to(v, (2,) + batch)
 
 
+def _seed_tangents(carry0: Carry, inputs: Any, config: SimConfig) -> Carry:
+    """``carry0`` with the leaves that any input's tangent reaches marked as tangent-carrying.
+
+    The identity on values. Under ``jvp``/``linearize`` JAX finds which scan
+    carries have nonzero tangents by a fixed point: it linearises the body,
+    widens the set, and repeats until it stops growing. The loop's state, the
+    observer, the accumulated costs and the held outputs start with symbolic
+    zero tangents when only the gains (say) are differentiated, and the set
+    grows over several passes; nested in the saved-block scan, each outer pass
+    re-runs the inner fixed point. Giving these leaves a zero tangent that
+    depends on every input (``where(False, sum(inputs), 0)`` is exactly 0, and
+    its tangent is structurally nonzero whenever any input has one) makes the
+    first pass the fixed point: the README's 8-sample ``value_and_grad`` traces
+    in about half the time, and the derivatives are the same. The count-type
+    costs (``sat_time``, ``t_out``), the time and the reference and disturbance
+    snapshots keep their own tangents, which are zero or fixed from the start.
+    """
+    floats = [v for v in jax.tree_util.tree_leaves(inputs)
+              if jnp.issubdtype(jnp.result_type(v), jnp.floating)]
+    dtype = jnp.result_type(carry0.x)
+    seed = jnp.where(False, sum(jnp.sum(v) for v in floats), 0.0).astype(dtype)
+
+    def add(tree):
+        return jax.tree_util.tree_map(
+            lambda v: v + seed if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v, tree)
+
+    acc = carry0.metrics
+    acc = acc._replace(ise=add(acc.ise), effort=add(acc.effort), obs_err=add(acc.obs_err),
+                       v_peak=add(acc.v_peak),
+                       sat_excess=acc.sat_excess if config.v_max is None else add(acc.sat_excess))
+    first = carry0.first._replace(x=add(carry0.first.x), x_hat=add(carry0.first.x_hat),
+                                  V=add(carry0.first.V), psi=add(carry0.first.psi))
+    return carry0._replace(x=add(carry0.x), x_hat=add(carry0.x_hat), metrics=acc, first=first,
+                           held=add(carry0.held), law_state=add(carry0.law_state))
+
+
 @functools.partial(jax.jit, static_argnames=("config",))
 def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Disturbance,
             params: PlantParams, config: SimConfig, controller: Any = None,
@@ -330,7 +366,9 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     # One policy for runs that cannot be trusted: non-finite (first bad step) or,
     # from the start, integrated outside the stability region (step 0).
     div0 = jnp.where(integration_stable(gains, config), -1, 0) + jnp.zeros(batch, jnp.int32)
-    carry0 = Carry(k0, x0, x_hat0, acc0, div0, first0, d0, held0, law_state0)
+    carry0 = _seed_tangents(Carry(k0, x0, x_hat0, acc0, div0, first0, d0, held0, law_state0),
+                            (gains, reference, x0, x_hat0, knots, params, model, controller),
+                            config)
     carry, saved = jax.lax.scan(block, carry0, None, length=n // every)
     k_end, x_end, xh_end, acc, div_at, _, d_end = carry[:7]
 
