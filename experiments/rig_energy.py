@@ -51,7 +51,7 @@ from .rig_shooting import MU, W_OUT, OpenLoop, knots, make_setup, shoot, solve, 
 KNOT = 0.01          # [s] default knot length of the voltage history
 ITERATIONS = 400     # default L-BFGS iterations on the coarse grid
 # default L-BFGS iterations at the rig's dt after it: none. Measured on rig-tracking, 50 of
-# them moved no replayed point by more than 0.0004 rad^2 s, and took 394 s (docs/rigs.md).
+# them moved no replayed point by more than 0.0008 rad^2 s, and took 377 s (docs/rigs.md).
 POLISH = 0
 # [V^2 s] the budget problems aim this far below the budget: the penalty's optimum
 # lies above its aim by about lam* / (2 mu), lam* ~ 1e-3 the front's slope there.
