@@ -139,7 +139,7 @@ def test_leaving_the_pitch_range_is_flagged():
     assert not bool(inside.left_range) and float(inside.metrics.t_out) == 0.0
 
 
-def test_noise_needs_a_key_is_reproducible_and_batch_equals_vmap():
+def test_noise_needs_a_key_is_reproducible_and_each_batch_row_is_its_keys_run():
     cfg = hj.SimConfig(t_final=0.1, control="sampled", control_every=2, noise_std=(1e-3, 1e-3),
                        encoder_step=STEP, v_max=(24.0, 15.0))
     g, x0 = hj.paper_gains(), jnp.array(X0)
@@ -153,11 +153,14 @@ def test_noise_needs_a_key_is_reproducible_and_batch_equals_vmap():
     a = hj.simulate(g, REF, x0, params=QUANSER.params, config=cfg, noise_key=keys[0])
     b = hj.simulate(g, REF, x0, params=QUANSER.params, config=cfg, noise_key=keys[1])
     assert not np.array_equal(np.asarray(a.x_hat), np.asarray(b.x_hat))   # the observer reads the noise
+    # Row i of a batch reads key i's noise: it is the single run with that key
+    # (row 1 also starts elsewhere, so the rows are told apart by more than the key).
     batch = hj.simulate_batch(g, REF, x0s, params=QUANSER.params, config=cfg, noise_key=keys)
-    vm = jax.vmap(lambda x, k: hj.simulate(g, REF, x, params=QUANSER.params, config=cfg,
-                                           noise_key=k))(x0s, keys)
-    np.testing.assert_allclose(np.asarray(batch.x), np.asarray(vm.x), rtol=1e-5, atol=1e-5)
+    b1 = hj.simulate(g, REF, x0s[1], params=QUANSER.params, config=cfg, noise_key=keys[1])
     np.testing.assert_allclose(np.asarray(batch.x[0]), np.asarray(a.x), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(batch.x[1]), np.asarray(b1.x), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(batch.x_hat[1]), np.asarray(b1.x_hat), rtol=1e-5,
+                               atol=1e-5)
 
 
 def test_a_stateful_law_runs_only_in_the_sampled_loop():

@@ -88,8 +88,12 @@ def _check_race(out, methods):
     return rep
 
 
-def test_race_end_to_end_gradient_free(tmp_path):
+def test_race_end_to_end_gradient_free(tmp_path, monkeypatch):
     """The race's whole path on a tiny budget: two worker processes, each compiling its own."""
+    # Both workers compile the same two programs (one batch and population size
+    # for all methods); a compilation cache shared by this test's worker
+    # processes lets the second one load them instead of compiling them again.
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax_cache"))
     out = tmp_path / "race"
     assert tuner_race.main(TINY + ["--cases", "tracking", "--methods", "cmaes,random",
                                    "--out", str(out)]) == 0
