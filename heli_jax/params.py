@@ -360,7 +360,8 @@ class SimConfig:
       remat: checkpoint each saved block of ``save_every`` steps in reverse mode,
         trading recomputation for memory on long horizons.
       adjoint: how reverse mode runs the time loop. ``"autodiff"`` (default):
-        JAX differentiates the scan; every transformation works. ``"recompute"``:
+        JAX differentiates the scan, each step under ``jax.checkpoint`` (only the
+        carry is saved per step); every transformation works. ``"recompute"``:
         a hand-scheduled reverse pass that recomputes each step from its saved
         carry (:mod:`heli_jax.adjoint`); the same gradient, faster on CPU, but
         reverse mode only (``jvp``/``jacfwd`` raise). The tuner uses it.
