@@ -169,19 +169,12 @@ def _bcast(v: Any, like: Any) -> Any:
 def _seed_tangents(carry0: Carry, inputs: Any, config: SimConfig) -> Carry:
     """``carry0`` with the leaves that any input's tangent reaches marked as tangent-carrying.
 
-    The identity on values. Under ``jvp``/``linearize`` JAX finds which scan
-    carries have nonzero tangents by a fixed point: it linearises the body,
-    widens the set, and repeats until it stops growing. The loop's state, the
-    observer, the accumulated costs and the held outputs start with symbolic
-    zero tangents when only the gains (say) are differentiated, and the set
-    grows over several passes; nested in the saved-block scan, each outer pass
-    re-runs the inner fixed point. Giving these leaves a zero tangent that
-    depends on every input (``where(False, sum(inputs), 0)`` is exactly 0, and
-    its tangent is structurally nonzero whenever any input has one) makes the
-    first pass the fixed point: the README's 8-sample ``value_and_grad`` traces
-    in about half the time, and the derivatives are the same. The count-type
-    costs (``sat_time``, ``t_out``), the time and the reference and disturbance
-    snapshots keep their own tangents, which are zero or fixed from the start.
+    The identity on values. JAX finds a scan's nonzero carry tangents by a fixed
+    point, one linearisation of the body per pass, and the saved-block scan
+    re-runs the inner one on each outer pass. A zero that depends on every input
+    (``where(False, sum(inputs), 0)``) gives these leaves a tangent from the
+    start, so the first pass is the fixed point: the README's ``value_and_grad``
+    traces in about half the time, with the same derivatives.
     """
     floats = [v for v in jax.tree_util.tree_leaves(inputs)
               if jnp.issubdtype(jnp.result_type(v), jnp.floating)]
@@ -330,13 +323,12 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         d_next = disturbance.at(knots, hold_steps, k + 1)
         return Carry(k + 1, x_new, xh_new, acc, div_at, first, d_next, held, law_state), None
 
-    # Reverse mode through plain autodiff saves every intermediate of every step
-    # (hundreds of arrays per step), and a saved block stacks them twice, once per
-    # scan level. Checkpointing the step keeps only its carry and recomputes the
-    # step's inside on the way back: the README's 64-sample value_and_grad over
-    # 2 s compiled in 23 CPU-s instead of 91 and ran 1.6x faster. Forward mode and
-    # plain evaluation are unchanged (``prevent_cse=False``: no barriers in a scan).
-    step_ad = jax.checkpoint(step, prevent_cse=False)
+    # Plain reverse mode saves hundreds of intermediates per step, stacked once per
+    # scan level; a checkpointed step saves its carry and recomputes the rest on
+    # the way back (``experiments.benchmark``, batch 256, 10 000 steps: 10.6 s
+    # instead of 17.2 s, compiled in 23 s instead of 34 s). Forward passes are
+    # unchanged. Under ``remat`` the block is checkpointed instead (both: 1.25x slower).
+    step_ad = step if config.remat else jax.checkpoint(step, prevent_cse=False)
 
     def block(carry, _):
         if config.adjoint == "recompute":
