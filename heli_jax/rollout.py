@@ -173,8 +173,8 @@ def _seed_tangents(carry0: Carry, inputs: Any, config: SimConfig) -> Carry:
     point, one linearisation of the body per pass, and the saved-block scan
     re-runs the inner one on each outer pass. A zero that depends on every input
     (``where(False, sum(inputs), 0)``) gives these leaves a tangent from the
-    start, so the first pass is the fixed point: the README's ``value_and_grad``
-    traces in about two thirds of the time, with the same derivatives.
+    start, so the first pass is the fixed point and a gradient traces in fewer
+    passes, with the same derivatives.
     """
     floats = [v for v in jax.tree_util.tree_leaves(inputs)
               if jnp.issubdtype(jnp.result_type(v), jnp.floating)]
