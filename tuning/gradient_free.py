@@ -51,16 +51,24 @@ def _finite_costs(costs: np.ndarray) -> np.ndarray:
 class CMAES:
     """pycma's CMA-ES on the tuned log-gains, inside the box."""
 
-    def __init__(self, v0: np.ndarray, problem: Problem, popsize: int = 8, sigma0: float = 0.5,
-                 seed: int = 0):
+    def __init__(self, v0: np.ndarray, problem: Problem, popsize: int | None = 8,
+                 sigma0: float = 0.5, seed: int = 0, bounds: Any = None):
+        """``bounds``: ``(lower, upper)`` of every entry of ``v0`` (all tuned), instead of the
+        problem's 10-vector box; ``popsize=None``: pycma's default for the dimension."""
         import cma
         self.v0 = np.asarray(v0, float)
-        self.idx = tpop.tuned_index(problem)
-        lo, hi = tpop.log_bounds(problem)
-        opts = {"bounds": [lo[self.idx].tolist(), hi[self.idx].tolist()], "popsize": popsize,
+        if bounds is None:
+            self.idx = tpop.tuned_index(problem)
+            lo, hi = tpop.log_bounds(problem)
+        else:
+            self.idx = np.arange(self.v0.size)
+            lo, hi = (np.asarray(b, float) for b in bounds)
+        opts = {"bounds": [lo[self.idx].tolist(), hi[self.idx].tolist()],
                 "seed": int(seed) + 1, "verbose": -9}   # pycma: seed 0 means "from the clock"
+        if popsize is not None:
+            opts["popsize"] = popsize
         self.es = cma.CMAEvolutionStrategy(self.v0[self.idx].tolist(), sigma0, opts)
-        self.popsize = popsize
+        self.popsize = self.es.popsize
         self._asked = None
 
     def _full(self, sub: np.ndarray) -> np.ndarray:
@@ -69,7 +77,7 @@ class CMAES:
         return v
 
     def ask(self) -> np.ndarray:
-        """``(K, 10)`` candidates of the next generation."""
+        """``(K, len(v0))`` candidates of the next generation."""
         self._asked = self.es.ask()
         return self._full(np.asarray(self._asked))
 
@@ -78,7 +86,7 @@ class CMAES:
         self.es.tell(self._asked, _finite_costs(costs).tolist())
 
     def incumbent(self) -> np.ndarray:
-        """The distribution mean, ``(10,)``: what CMA-ES would hand a user now."""
+        """The distribution mean, ``v0``'s shape: what CMA-ES would hand a user now."""
         return self._full(np.asarray(self.es.mean)[None])[0]
 
 
