@@ -53,6 +53,7 @@ def crossover(report: dict) -> dict:
             first = int(n)
             break
     return {"n": first, "largest_n": int(ns[-1]) if ns else None,
+            "adam_ahead_at": [int(n) for n in ns if ratio[n] < 1],
             "adam_over_cmaes_at_budget": ratio}
 
 
@@ -66,11 +67,17 @@ def statement(report: dict) -> str:
     if not all(GRADIENT in c["fixed_budget"] and BASELINE in c["fixed_budget"]
                for c in report["dimensions"].values()):
         return "Not both methods at every n: no crossover to report."
+    r = x["adam_over_cmaes_at_budget"]
+    ahead = x["adam_ahead_at"]
+    where = ", ".join(f"n = {n} ({r[str(n)]:.3f})" for n in ahead)
+    behind = ", ".join(f"n = {n} ({v:.3f})" for n, v in r.items() if int(n) not in ahead)
     if x["n"] is None:
-        return (f"No crossover up to n = {x['largest_n']}: at the full budget Adam's median "
-                f"held-out cost is not below CMA-ES's at every n from some n on.")
+        return (f"No crossover up to n = {x['largest_n']}: Adam's median held-out cost at the "
+                f"full budget is below CMA-ES's at " + (where or "no n") + " and not below it at "
+                + behind + " (Adam / CMA-ES in brackets), so it does not stay ahead from any n on.")
     return (f"Adam's median held-out cost at the full budget is below CMA-ES's from "
-            f"n = {x['n']} on (up to n = {x['largest_n']}, the largest measured).")
+            f"n = {x['n']} on, up to n = {x['largest_n']}, the largest measured (Adam / CMA-ES: "
+            + where + (f"; behind at {behind}" if behind else "") + ").")
 
 
 def summary(report: dict) -> str:
@@ -143,6 +150,7 @@ def plot(path: Path, report: dict) -> None:
     axes[0].set_xlabel("tuned parameters n = 4 K + 4")
     axes[0].set_ylabel("held-out cost at the budget")
     axes[0].set_xscale("log")
+    axes[0].xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
     axes[0].set_xticks(ns, [str(n) for n in ns])
     styles = ("-", "--", ":", "-.")
     for j, n in enumerate(ns):

@@ -162,12 +162,14 @@ def main(argv: list[str] | None = None) -> int:
         bar.close()
     if runs:
         runs.sort(key=lambda r: (r["knots"], methods.index(r["method"]), r["seed"]))
+        command = "python -m experiments.tuner_dimension " + " ".join(
+            sys.argv[1:] if argv is None else argv)
+        if a.report_only and (out / "dimension.json").exists():   # the command that ran them
+            command = json.loads((out / "dimension.json").read_text()).get("command", command)
         report = dimension_report.build(runs, {
             "case": a.case, "budget_s": a.budget, "seeds": len({r["seed"] for r in runs}),
             "seeds_requested": a.seeds, "eval_interval_s": interval, "batch": BATCH,
-            "sigma0": SIGMA0, "settings": settings(a),
-            "command": "python -m experiments.tuner_dimension "
-                       + " ".join(sys.argv[1:] if argv is None else argv)})
+            "sigma0": SIGMA0, "settings": settings(a), "command": command})
         write_json(out / "dimension.json", report)
         dimension_report.write(out, report)
         print(dimension_report.summary(report))

@@ -43,6 +43,9 @@ fi
 # The tuners against each other at equal compute: LM, Adam, CMA-ES, random search.
 if [ -z "${SKIP_RACE:-}" ]; then
   run python -m experiments.tuner_race --budget 30 --eval-interval 6
+  # The same race as the tuned dimension grows: T scheduled over pitch on K knots (~25 min).
+  run nice -n 5 python -m experiments.tuner_dimension --knots 1,4,16 --seeds 3 --budget 60 \
+    --out results/race/dimension --no-progress
 fi
 if [ -z "${SKIP_BENCHMARK:-}" ]; then
   run python -m experiments.benchmark
