@@ -46,8 +46,13 @@ TWO_DEVICES = textwrap.dedent("""
 
 @pytest.fixture(scope="module")
 def two_devices():
-    """The 2-device run, started first so that it overlaps the in-process tests."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+    """The 2-device run, started first so that it overlaps the in-process tests.
+
+    It keeps the suite's XLA flags (the same fusion emitter as the one-device
+    run it is compared with, and its shorter compiles) and adds the device count.
+    """
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(),
                PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen([sys.executable, "-c", TWO_DEVICES], env=env, cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -56,24 +56,26 @@ def test_bound_holds_for_admissible_inputs():
     y0, w0 = np.array([-0.7, 0.4, -0.1]), np.array([0.1, -1.0, 0.0])
     bound = rb.channel_bound(t, y0, w0, r, push)
     z_up, _ = rb.rate_envelope(t, w0, push.up, push.c_min, push.c_max)
-    for _ in range(20):
-        knots = rng.uniform(-push.down, push.up, size=(3, n // 500 + 1))
-        u = np.repeat(knots, 500, axis=1)[:, :n]
-        c = np.repeat(rng.uniform(push.c_min, push.c_max, size=(3, n // 500 + 1)), 500,
-                      axis=1)[:, :n]
-        y, w = y0.copy(), w0.copy()
-        ys, ws = [y], [w]
-        for k in range(n - 1):               # exact for piecewise-constant u, c over a step
-            a = np.exp(-c[:, k] * h)
-            w_new = u[:, k] / c[:, k] + (w - u[:, k] / c[:, k]) * a
-            y = y + u[:, k] / c[:, k] * h + (w - u[:, k] / c[:, k]) * (1 - a) / c[:, k]
-            w = w_new
-            ys.append(y)
-            ws.append(w)
-        ys, ws = np.array(ys).T, np.array(ws).T
-        assert np.all(ws <= z_up + 1e-9)
-        ise = np.trapezoid((ys - r) ** 2, t, axis=1)
-        assert np.all(ise >= bound * (1 - 1e-6))
+    # 20 random trials side by side (axis 1), so the step loop runs once.
+    trials = 20
+    knots = rng.uniform(-push.down, push.up, size=(3, trials, n // 500 + 1))
+    u = np.repeat(knots, 500, axis=2)[..., :n]
+    c = np.repeat(rng.uniform(push.c_min, push.c_max, size=(3, trials, n // 500 + 1)), 500,
+                  axis=2)[..., :n]
+    y = np.repeat(y0[:, None], trials, axis=1)
+    w = np.repeat(w0[:, None], trials, axis=1)
+    ys, ws = [y], [w]
+    for k in range(n - 1):               # exact for piecewise-constant u, c over a step
+        a = np.exp(-c[..., k] * h)
+        v = u[..., k] / c[..., k]
+        y = y + v * h + (w - v) * (1 - a) / c[..., k]
+        w = v + (w - v) * a
+        ys.append(y)
+        ws.append(w)
+    ys, ws = np.moveaxis(np.array(ys), 0, -1), np.moveaxis(np.array(ws), 0, -1)   # (3, trials, n)
+    assert np.all(ws <= z_up[:, None] + 1e-9)
+    ise = np.trapezoid((ys - r) ** 2, t, axis=-1)
+    assert np.all(ise >= bound[:, None] * (1 - 1e-6))
 
 
 def test_push_bounds_of_the_quanser_rig():

@@ -146,16 +146,19 @@ def test_a_controller_is_any_callable():
     def plain(y, x_hat, ref, gains, params, config):
         return hj.control(y, x_hat, ref, gains, params, config)
 
-    for law in (plain, jax.tree_util.Partial(plain), _ScaledTSC(jnp.asarray(1.0))):
+    for law in (plain, jax.tree_util.Partial(plain)):
         tr = hj.simulate(hj.paper_gains(), REF, x0, config=CONFIG, controller=law)
         np.testing.assert_allclose(tr.x, base.x, **TOL[np.dtype("float32")])
+    # A pytree law under an outer jit: its array leaves are traced, so new values
+    # do not recompile.
     sim = jax.jit(lambda law: hj.simulate(hj.paper_gains(), REF, x0, config=CONFIG,
-                                          controller=law).metrics.effort)
-    e1 = sim(_ScaledTSC(jnp.asarray(1.0)))
+                                          controller=law))
+    t1 = sim(_ScaledTSC(jnp.asarray(1.0)))
+    np.testing.assert_allclose(t1.x, base.x, **TOL[np.dtype("float32")])
     with _count_compiles() as compiled:
-        e2 = sim(_ScaledTSC(jnp.asarray(0.5)))
+        t2 = sim(_ScaledTSC(jnp.asarray(0.5)))
     assert compiled == [], compiled
-    assert float(e2) != float(e1)
+    assert float(t2.metrics.effort) != float(t1.metrics.effort)
     with pytest.raises(ValueError, match="controller must be None or a callable"):
         hj.simulate(hj.paper_gains(), REF, x0, config=CONFIG, controller=3.0)
 
