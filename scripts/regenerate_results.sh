@@ -4,7 +4,7 @@
 # Set SKIP_BENCHMARK=1 to leave results/benchmark.json as it is (the benchmark alone takes ~10 min),
 # SKIP_MILLION=1 to leave results/monte_carlo/n1000000 as it is (~18 min of two cores alone),
 # SKIP_IDENTIFY=1 to leave results/identify as it is (three tuning runs, ~6 min),
-# SKIP_RACE=1 to leave results/race as it is (~20 min; its wall times mean something only on an idle machine).
+# SKIP_RACE=1 to leave results/race as it is (~65 min with the dimension study; its wall times mean something only on an idle machine).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 log=results/regenerate.log
@@ -46,6 +46,9 @@ if [ -z "${SKIP_RACE:-}" ]; then
   # The same race as the tuned dimension grows: T scheduled over pitch on K knots (~25 min).
   run nice -n 5 python -m experiments.tuner_dimension --knots 1,4,16 --seeds 3 --budget 60 \
     --out results/race/dimension --no-progress
+  # n = 68 again with 2.5x the budget (~20 min).
+  run nice -n 5 python -m experiments.tuner_dimension --knots 16 --seeds 3 --budget 150 \
+    --out results/race/dimension_long --no-progress
 fi
 if [ -z "${SKIP_BENCHMARK:-}" ]; then
   run python -m experiments.benchmark
