@@ -169,6 +169,18 @@ def test_unusable_out_is_one_line_exit_2(capsys, tmp_path):
     assert err.count("\n") == 1 and "tuner_dimension: error:" in err
 
 
+def test_both_methods_and_every_k_get_the_race_s_heldout_set():
+    """The workers draw the held-out set as the race's do (the end-to-end test checks the runs)."""
+    settings = {"heldout": 3}
+    race = race_worker.fingerprint(race_worker.fixed_sets(
+        {"case": "tracking", "rig": None, "method": "lm", "settings": settings})[2])
+    for method in ("cmaes", "adam"):
+        for k in (1, 16):
+            spec = {"case": "tracking", "rig": None, "method": method, "knots": k,
+                    "settings": settings}
+            assert race_worker.fingerprint(race_worker.fixed_sets(spec)[2]) == race
+
+
 def test_processes_alternate_which_method_runs_first():
     assert tuner_dimension.order([1, 4, 16], ["cmaes", "adam"]) == [
         (1, "cmaes"), (1, "adam"), (4, "adam"), (4, "cmaes"), (16, "cmaes"), (16, "adam")]
