@@ -73,9 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _checked(a) -> tuple[list[int], list[str]]:
-    from heli_jax.scenarios import get
+def _checked(a) -> tuple[list[int], list[str], tuple[float, float]]:
+    """``(knots, methods, (lo, hi))``: the checked flags and the knots' pitch span."""
+    from tuning.options import TuneOptions
     from tuning.scheduled import check_knots, pitch_span
+
+    from .tuner_race import settings
     if a.case not in CASES:
         raise ValueError(f"unknown case {a.case!r}: choose from {', '.join(CASES)}")
     try:
@@ -86,9 +89,12 @@ def _checked(a) -> tuple[list[int], list[str]]:
         check_knots(k)
     if not knots or len(set(knots)) != len(knots):
         raise ValueError(f"--knots must name distinct K >= 1, got {a.knots!r}")
-    lo, hi = pitch_span(get(a.case).name)
+    rig = "quanser_2dof" if a.case == "rig-tracking" else None
+    horizon = TuneOptions.create(case=a.case, rig=rig, **settings(a)).horizon
+    lo, hi = pitch_span(a.case, horizon)
     if max(knots) > 1 and not lo < hi:
-        raise ValueError(f"case {a.case} has a constant reference pitch: only K = 1")
+        raise ValueError(f"case {a.case} has a constant reference pitch over the "
+                         f"{horizon} s training window: only K = 1")
     methods = [m for m in a.methods.split(",") if m]
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
@@ -100,7 +106,7 @@ def _checked(a) -> tuple[list[int], list[str]]:
         raise ValueError(f"--budget must be > 0, got {a.budget}")
     if a.eval_interval is not None and not a.eval_interval > 0:
         raise ValueError(f"--eval-interval must be > 0, got {a.eval_interval}")
-    return knots, methods
+    return knots, methods, (lo, hi)
 
 
 def order(knots: list[int], methods: list[str]) -> list[tuple[int, str]]:
@@ -118,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     from heli_jax.io import OutputError, one_line, prepare_output_dir, write_json
     from .tuner_race import settings
     try:
-        knots, methods = _checked(a)
+        knots, methods, span = _checked(a)
         out = prepare_output_dir(a.out)
         from tuning.options import TuneOptions
         rig = "quanser_2dof" if a.case == "rig-tracking" else None
@@ -150,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
                     "seeds": list(range(a.seeds)), "budget_s": a.budget,
                     "eval_interval_s": interval, "batch": BATCH,
                     "popsize": popsize(k) if method == "cmaes" else None, "sigma0": SIGMA0,
-                    "settings": settings(a), **base}
+                    "knot_span": list(span), "settings": settings(a), **base}
             bar.set_postfix(K=k, method=method)
             runs += _run(spec, out / "runs" / f"K{k}_{method}.json", a.resume)
             bar.update(a.seeds)

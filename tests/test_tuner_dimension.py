@@ -43,8 +43,10 @@ def test_flat_vector_round_trip_and_box():
     lo, hi = ts.log_bounds(3, problem)
     box = problem.log_box
     assert lo.shape == (16,) and np.all(lo[:12] == box[0].T) and hi[12] == box[1].kappa
-    assert ts.pitch_span("tracking") == (-1.0, 1.0)
-    assert ts.pitch_span("rig-tracking") == pytest.approx((-0.35, 0.35))
+    # The range the training window reaches: sin t on [0, 4] s; a full period spans all.
+    assert ts.pitch_span("tracking", 4.0) == pytest.approx((np.sin(4.0), 1.0), abs=1e-6)
+    assert ts.pitch_span("tracking", 0.3) == pytest.approx((0.0, np.sin(0.3)), abs=1e-6)
+    assert ts.pitch_span("rig-tracking", 7.0) == pytest.approx((-0.35, 0.35), abs=1e-6)
 
 
 @pytest.mark.parametrize("args, message", [

@@ -1,9 +1,11 @@
 """The TSC with its T_i scheduled over the reference's pitch angle, and its tuning problem.
 
 The law (:class:`ScheduledTSC`) holds a table ``log_T`` of shape ``(K, 4)``
-on ``K`` knots evenly spaced over the case's reference pitch range
-``[lo, hi]`` (:func:`pitch_span`; ``tracking``: ``r_theta = sin t``, so
-``[-1, 1]``). At each call it interpolates the table linearly at the
+on ``K`` knots evenly spaced over the reference pitch range that the
+training window reaches, ``[lo, hi]`` (:func:`pitch_span`; ``tracking`` with
+the 4 s window: ``r_theta = sin t`` on ``[0, 4]``, so ``[sin 4, 1] =
+[-0.757, 1]``). Every knot is read in training; beyond the range (the
+held-out runs are longer) the end values hold. At each call it interpolates the table linearly at the
 reference pitch ``r_theta`` (constant outside ``[lo, hi]``), takes
 ``T = exp(.)`` and runs :func:`heli_jax.control` with that ``T``::
 
@@ -78,18 +80,19 @@ def interpolate(table: Any, lo: Any, hi: Any, r: Any) -> Any:
 
 
 @functools.lru_cache(maxsize=None)
-def pitch_span(case: str) -> tuple[float, float]:
-    """``(lo, hi)``: the range of the case's reference pitch ``r_theta`` [rad].
+def pitch_span(case: str, horizon: float) -> tuple[float, float]:
+    """``(lo, hi)``: the range of the case's reference pitch ``r_theta`` over ``[0, horizon]`` [rad].
 
-    A sinusoid spans ``offset +- |amplitude|``; a set-point is one value (``lo == hi``).
+    The training window's range: a knot outside it would never be read in
+    training (its gradient exactly zero, its value whatever a search left
+    there), yet the longer held-out runs would read it. Sampled every 1 ms;
+    a set-point gives one value (``lo == hi``).
     """
     with jax.ensure_compile_time_eval():      # concrete numbers, also while tracing
         ref = hj.scenarios.reference(case)
-        if isinstance(ref, hj.references.Setpoint):
-            v = float(ref.angles[0])
-            return v, v
-        a, c = abs(float(ref.amplitude[0])), float(ref.offset[0])
-    return c - a, c + a
+        t = np.linspace(0.0, float(horizon), int(round(float(horizon) * 1000)) + 1)
+        r = np.asarray(jax.vmap(ref)(jnp.asarray(t))[0][:, 0], float)
+    return float(np.min(r)), float(np.max(r))
 
 
 def scheduled(log_T: Any, lo: float, hi: float) -> ScheduledTSC:
@@ -170,13 +173,13 @@ def project(theta: Theta, problem: tp.Problem) -> Theta:
                                             Theta(hi.T, hi.kappa, hi.l))
 
 
-def law_and_gains(theta: Theta, case: str) -> tuple[ScheduledTSC, hj.Gains]:
+def law_and_gains(theta: Theta, problem: tp.Problem) -> tuple[ScheduledTSC, hj.Gains]:
     """The law of ``theta`` and the :class:`heli_jax.Gains` it runs with (the paper's D).
 
     Leaves may carry trailing batch axes (``log_T`` ``(K, 4, N)``, ``log_kappa`` ``(2, N)``).
     ``Gains.T`` is the first knot's (the law replaces it; only the observer reads the gains).
     """
-    lo, hi = pitch_span(case)
+    lo, hi = pitch_span(problem.case, problem.horizon)
     paper = hj.paper_gains()
     batch = jnp.shape(theta.log_kappa)[1:]
     D = jnp.broadcast_to(jnp.reshape(paper.D, (2,) + (1,) * len(batch)), (2,) + batch)
@@ -196,7 +199,7 @@ def train_config(problem: tp.Problem) -> hj.SimConfig:
 def _column_costs(theta_cols: Theta, x0: Any, keys: Any, refs, weights, problem: tp.Problem):
     """Per-column costs ``(N,)`` of one batch-last rollout; column ``j`` runs ``theta_cols[..., j]``."""
     config = train_config(problem)
-    law, gains = law_and_gains(theta_cols, problem.case)
+    law, gains = law_and_gains(theta_cols, problem)
     x_hat0 = problem.scenario.observer_start(x0, config).T
     dist = hj.disturbances.BatchedDisturbance(
         hj.disturbances.bounded_random(keys, problem.dist_bound))
@@ -287,7 +290,7 @@ def make_evaluate(problem: tp.Problem):
 
     @jax.jit
     def run(theta, batch):
-        law, gains = law_and_gains(theta, problem.case)
+        law, gains = law_and_gains(theta, problem)
         return evaluate(gains, batch, law)
 
     return run
