@@ -98,10 +98,9 @@ def run(spec: dict, t0: float) -> list[dict]:
     """The runs ``spec`` describes (one per seed), timed as :func:`experiments.race_worker.run`."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
     from heli_jax import cost
     from tuning import problem as tp, scheduled as ts
-    from .race_worker import _Clock, fingerprint, fixed_sets
+    from .race_worker import _Clock, budgeted_run, fingerprint, fixed_sets
 
     clock = _Clock(t0)
     problem, opts, held, _ = fixed_sets(spec)
@@ -119,27 +118,10 @@ def run(spec: dict, t0: float) -> list[dict]:
     for seed in spec["seeds"]:
         load_start = os.getloadavg()
         advance = _stepper(spec, seed, program, problem, opts, refs, weights)
-        t_seed, eval_s = time.time(), 0.0
-        paper = spec["paper_heldout"]
-        inc = {"cost": paper["cost"], "ise": paper["ise"], "rms_voltage": paper["rms_voltage"]}
-        rows, rollouts, it, last_eval = [], 0, 0, 0.0
-        while True:
-            theta, n = advance()
-            it, rollouts = it + 1, rollouts + n
-            done = time.time() - t_seed >= spec["budget_s"]
-            if done or time.time() - t_seed - last_eval >= spec["eval_interval_s"]:
-                t = time.time()
-                s = tp.summarize(evaluate(theta, held), held_refs, weights, problem)
-                eval_s += time.time() - t
-                last_eval = time.time() - t_seed
-                if np.isfinite(s["cost"]) and s["cost"] < inc["cost"]:
-                    inc = {k: s[k] for k in ("cost", "ise", "rms_voltage")}
-                rows.append({"t": setup_s + last_eval, "t_compute": last_eval, "iteration": it,
-                             "rollouts": rollouts, "compile_s": compile_s, "eval_s": eval_s,
-                             "candidate_cost": s["cost"], "cost": inc["cost"],
-                             "ise": inc["ise"], "rms_voltage": inc["rms_voltage"]})
-            if done:
-                break
+        t_seed = time.time()
+        rows, it, rollouts, eval_s = budgeted_run(
+            advance, lambda theta: tp.summarize(evaluate(theta, held), held_refs, weights,
+                                                problem), spec, setup_s, compile_s)
         out.append({"case": spec["case"], "rig": spec["rig"], "method": spec["method"],
                     "knots": spec["knots"], "n": ts.dimension(spec["knots"]), "seed": seed,
                     "budget_s": spec["budget_s"], "popsize": spec.get("popsize"),
@@ -147,7 +129,7 @@ def run(spec: dict, t0: float) -> list[dict]:
                     "wall_s": setup_s + time.time() - t_seed, "setup_s": setup_s,
                     "compile_s": compile_s, "eval_s": eval_s, "iterations": it,
                     "rollouts": rollouts, "heldout_fingerprint": fingerprint(held),
-                    "paper_heldout": paper, "trace": rows, "load_start": load_start,
+                    "paper_heldout": spec["paper_heldout"], "trace": rows, "load_start": load_start,
                     "load_end": os.getloadavg(), "device": f"{dev.platform}:{dev.device_kind}"})
     return out
 

@@ -142,6 +142,41 @@ def _stepper(spec, seed, program, problem, opts, refs, weights):
     return advance
 
 
+def budgeted_run(advance, heldout, spec: dict, setup_s: float, compile_s: float):
+    """One seed's run for ``spec["budget_s"]`` of compute: ``(rows, iterations, rollouts, eval_s)``.
+
+    ``advance() -> (candidate, rollouts)`` takes one step of the method;
+    ``heldout(candidate) -> summary`` (with ``cost``, ``ise``, ``rms_voltage``)
+    evaluates a candidate on the held-out set. A candidate is evaluated whenever
+    ``spec["eval_interval_s"]`` has passed since the last evaluation, and once at
+    the end of the budget; the incumbent is the best finite held-out cost so far,
+    starting from the paper's gains (``spec["paper_heldout"]``). Each evaluation
+    is a trace row (times as :func:`run` describes).
+    """
+    import numpy as np
+    t_seed, eval_s = time.time(), 0.0
+    paper = spec["paper_heldout"]
+    inc = {"cost": paper["cost"], "ise": paper["ise"], "rms_voltage": paper["rms_voltage"]}
+    rows, rollouts, it, last_eval = [], 0, 0, 0.0
+    while True:
+        theta, n = advance()
+        it, rollouts = it + 1, rollouts + n
+        done = time.time() - t_seed >= spec["budget_s"]
+        if done or time.time() - t_seed - last_eval >= spec["eval_interval_s"]:
+            t = time.time()
+            s = heldout(theta)
+            eval_s += time.time() - t
+            last_eval = time.time() - t_seed
+            if np.isfinite(s["cost"]) and s["cost"] < inc["cost"]:
+                inc = {k: s[k] for k in ("cost", "ise", "rms_voltage")}
+            rows.append({"t": setup_s + last_eval, "t_compute": last_eval, "iteration": it,
+                         "rollouts": rollouts, "compile_s": compile_s, "eval_s": eval_s,
+                         "candidate_cost": s["cost"], "cost": inc["cost"],
+                         "ise": inc["ise"], "rms_voltage": inc["rms_voltage"]})
+        if done:
+            return rows, it, rollouts, eval_s
+
+
 def run(spec: dict, t0: float) -> list[dict]:
     """The runs ``spec`` describes (one per seed); returns their traces and timings.
 
@@ -154,7 +189,6 @@ def run(spec: dict, t0: float) -> list[dict]:
     """
     import jax
     import jax.numpy as jnp
-    import numpy as np
     import heli_jax as hj
     from heli_jax import cost
     from tuning import problem as tp
@@ -174,34 +208,16 @@ def run(spec: dict, t0: float) -> list[dict]:
     out = []
     for seed in spec["seeds"]:
         advance = _stepper(spec, seed, program, problem, opts, refs, weights)
-        t_seed, eval_s = time.time(), 0.0
-        paper = spec["paper_heldout"]
-        inc = {"cost": paper["cost"], "ise": paper["ise"], "rms_voltage": paper["rms_voltage"]}
-        rows, rollouts, it, last_eval = [], 0, 0, 0.0
-        while True:
-            theta, n = advance()
-            it, rollouts = it + 1, rollouts + n
-            done = time.time() - t_seed >= spec["budget_s"]
-            if done or time.time() - t_seed - last_eval >= spec["eval_interval_s"]:
-                t = time.time()
-                s = tp.summarize(evaluate(cost.from_log(theta), held), held_refs, weights,
-                                 problem)
-                eval_s += time.time() - t
-                last_eval = time.time() - t_seed
-                if np.isfinite(s["cost"]) and s["cost"] < inc["cost"]:
-                    inc = {k: s[k] for k in ("cost", "ise", "rms_voltage")}
-                rows.append({"t": setup_s + last_eval, "t_compute": last_eval, "iteration": it,
-                             "rollouts": rollouts, "compile_s": compile_s, "eval_s": eval_s,
-                             "candidate_cost": s["cost"], "cost": inc["cost"],
-                             "ise": inc["ise"], "rms_voltage": inc["rms_voltage"]})
-            if done:
-                break
+        t_seed = time.time()
+        rows, it, rollouts, eval_s = budgeted_run(
+            advance, lambda theta: tp.summarize(evaluate(cost.from_log(theta), held), held_refs,
+                                                weights, problem), spec, setup_s, compile_s)
         out.append({"case": spec["case"], "rig": spec["rig"], "method": spec["method"],
                     "seed": seed, "budget_s": spec["budget_s"],
                     "wall_s": setup_s + time.time() - t_seed, "setup_s": setup_s,
                     "compile_s": compile_s, "eval_s": eval_s, "iterations": it,
                     "rollouts": rollouts, "heldout_fingerprint": fingerprint(held),
-                    "paper_heldout": paper, "trace": rows, "load_avg": os.getloadavg(),
+                    "paper_heldout": spec["paper_heldout"], "trace": rows, "load_avg": os.getloadavg(),
                     "device": f"{dev.platform}:{dev.device_kind}"})
     return out
 
