@@ -196,14 +196,21 @@ def linearize(params: PlantParams, theta: float = 0.0, alpha: float = 0.0):
     ``jax.jacfwd`` of :func:`heli_jax.plant_vf`, so no equation is re-derived.
     Returns NumPy float64 arrays of shapes (4, 4), (4, 2), (2,).
     """
-    x = jnp.array([theta, 0.0, alpha, 0.0])
-    zero = jnp.zeros(2)
-    ref = (jnp.array([theta, alpha]), zero, zero)
-    V = _feedforward(ref, params)
-    A = jax.jacfwd(plant_vf, argnums=0)(x, V, zero, params)
-    B = jax.jacfwd(plant_vf, argnums=1)(x, V, zero, params)
+    A, B, V = _linearize(jnp.asarray(theta, float), jnp.asarray(alpha, float), params)
     return (np.asarray(A, np.float64), np.asarray(B, np.float64),
             np.asarray(V, np.float64))
+
+
+@jax.jit
+def _linearize(theta: Any, alpha: Any, params: PlantParams):
+    # One compiled program (per dtype) instead of the ~100 one-operation programs
+    # that eager jacfwd dispatches, each compiled on its first call.
+    zero = jnp.zeros(2, theta.dtype)
+    x = jnp.stack([theta, zero[0], alpha, zero[0]])
+    V = _feedforward((jnp.stack([theta, alpha]), zero, zero), params)
+    A = jax.jacfwd(plant_vf, argnums=0)(x, V, zero, params)
+    B = jax.jacfwd(plant_vf, argnums=1)(x, V, zero, params)
+    return A, B, V
 
 
 def care(A: Any, B: Any, Q: Any, R: Any) -> np.ndarray:

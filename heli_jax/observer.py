@@ -23,6 +23,7 @@ refuses such gains and the rollout flags them (``Trajectory.unstable``).
 """
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -73,6 +74,9 @@ def error_modes(gains: Gains, config: SimConfig):
     return jnp.stack([(-a + root) / 2.0, (-a - root) / 2.0])
 
 
+# Jitted: simulate checks concrete gains on the host before every run, and eagerly
+# each of the few operations here would be its own compiled program.
+@functools.partial(jax.jit, static_argnames=("config", "slack"))
 def integration_stable(gains: Gains, config: SimConfig, slack: float = 1e-6):
     """True where every observer error mode is inside the integrator's stability region.
 

@@ -32,6 +32,7 @@ samples in float32 and float64.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -161,6 +162,9 @@ def check_seed(seed: Any, name: str = "seed") -> int:
     return int(seed)
 
 
+# sample_keys and initial_states are jitted: eagerly, their vmapped splits and
+# draws are several compiled programs each (about 0.1-0.3 s apiece).
+@jax.jit
 def sample_keys(key: Any, index: Any):
     """Per-sample subkeys ``(disturbance, initial state, plant)``, each of shape (B,).
 
@@ -184,6 +188,7 @@ def uniform(keys: Any, n: int, dtype: Any = None, low: float = 0.0, high: float 
     return u.astype(dtype)
 
 
+@functools.partial(jax.jit, static_argnames=("dtype",))
 def initial_states(keys: Any, low: Any, high: Any, dtype: Any = None):
     """Initial plant states ``(B, 4)`` uniform in the box ``[low, high]`` (each (4,))."""
     dtype = jnp.result_type(float) if dtype is None else dtype

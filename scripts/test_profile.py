@@ -4,10 +4,10 @@
     python scripts/test_profile.py /tmp/prof          # the summary, by test and by file
 
 Each process (each xdist worker) writes ``<TEST_PROFILE_OUT>.<worker>.json``:
-per test id, ``cpu`` (user + system seconds of the test process, all its
-threads), ``child`` (of the subprocesses it waited for), ``compile`` (seconds
-inside XLA backend compiles, from JAX's ``/jax/core/compile/backend_compile_duration``
-event), ``compiles`` (their number) and, with a persistent compilation cache
+per test id, ``wall`` (seconds), ``cpu`` (user + system seconds of the test process, all its
+threads), ``child`` (of the subprocesses it waited for), ``trace``, ``lower`` and
+``compile`` (seconds tracing to jaxprs, lowering them to MLIR and inside XLA
+backend compiles, from JAX's ``/jax/core/compile/*_duration`` events), ``compiles`` (their number) and, with a persistent compilation cache
 (``JAX_COMPILATION_CACHE_DIR``), ``cache_hits`` and ``compile_saved`` (JAX's
 ``/jax/compilation_cache/compile_time_saved_sec``). CPU seconds, unlike wall
 seconds, hardly depend on what else runs on the machine, so two profiles of
@@ -21,6 +21,7 @@ import json
 import os
 import resource
 import sys
+import time
 
 _current = {"id": None}
 _acc: dict = collections.defaultdict(lambda: collections.defaultdict(float))
@@ -36,7 +37,11 @@ def _listener(event: str, duration: float, **kwargs) -> None:
     row = _acc[_current["id"]] if _current["id"] is not None else None
     if row is None:
         return
-    if event == "/jax/core/compile/backend_compile_duration":
+    if event == "/jax/core/compile/jaxpr_trace_duration":
+        row["trace"] += duration
+    elif event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+        row["lower"] += duration
+    elif event == "/jax/core/compile/backend_compile_duration":
         row["compile"] += duration
         row["compiles"] += 1
     elif event == "/jax/compilation_cache/compile_time_saved_sec":
@@ -53,14 +58,17 @@ def pytest_configure(config) -> None:
 def pytest_runtest_protocol(item, nextitem):
     del nextitem
     _current["id"] = item.nodeid
-    _current["t0"] = _cpu()
+    _current["t0"], _current["w0"] = _cpu(), time.perf_counter()
 
 
 def pytest_runtest_logfinish(nodeid, location) -> None:
     del location
+    if _current["id"] != nodeid:   # xdist's controller: the workers relay their tests' hooks
+        return
     (own0, kids0), (own, kids) = _current["t0"], _cpu()
     _acc[nodeid]["cpu"] += own - own0
     _acc[nodeid]["child"] += kids - kids0
+    _acc[nodeid]["wall"] += time.perf_counter() - _current["w0"]
 
 
 def pytest_sessionfinish(session) -> None:
@@ -81,7 +89,8 @@ def summary(prefix: str, top: int = 25) -> str:
     if not rows:
         raise SystemExit(f"no profile files {prefix}.*.json")
     total = lambda r: r.get("cpu", 0.0) + r.get("child", 0.0)   # noqa: E731
-    keys = ("cpu", "child", "compile", "compiles", "cache_hits", "compile_saved")
+    keys = ("wall", "cpu", "child", "trace", "lower", "compile", "compiles", "cache_hits",
+            "compile_saved")
     sums = {k: sum(r.get(k, 0.0) for r in rows.values()) for k in keys}
     lines = [f"{len(rows)} tests: " + ", ".join(f"{k} {sums[k]:.0f}" for k in keys)]
     files: dict = collections.defaultdict(lambda: collections.defaultdict(float))

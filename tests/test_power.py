@@ -70,14 +70,15 @@ def test_rpow_derivatives_and_finite_differences():
     r = 15 / 17
     with jax.enable_x64(True):
         a = jnp.geomspace(1e-6, 1e6, 41)
-        d1 = jax.vmap(jax.grad(lambda v: rpow(v, r)))(a)
-        d2 = jax.vmap(jax.jacfwd(jax.grad(lambda v: rpow(v, r))))(a)
+        # Jitted: eagerly every operation of the transformed function is its own compile.
+        d1 = jax.jit(jax.vmap(jax.grad(lambda v: rpow(v, r))))(a)
+        d2 = jax.jit(jax.vmap(jax.jacfwd(jax.grad(lambda v: rpow(v, r)))))(a)
         an = np.asarray(a)
         np.testing.assert_allclose(d1, r * an ** (r - 1), rtol=1e-13)
         np.testing.assert_allclose(d2, r * (r - 1) * an ** (r - 2), rtol=1e-12)
         x = jnp.asarray([0.3, 1.7, 40.0])
         f = lambda v: jnp.sum(rpow(v, r) * rpow(2.0 * v, 0.5))  # noqa: E731
-        g = jax.grad(f)(x)
+        g = jax.jit(jax.grad(f))(x)
         h = 1e-6 * x  # central differences, relative step: O(h^2) + O(eps/h) error
         fd = [(f(x.at[i].add(h[i])) - f(x.at[i].add(-h[i]))) / (2 * h[i]) for i in range(3)]
         np.testing.assert_allclose(g, fd, rtol=1e-8)
@@ -119,8 +120,9 @@ def test_jnp_kernel_under_transformations(monkeypatch):
         a = jnp.geomspace(1e-6, 1e6, 101)
         np.testing.assert_array_equal(jax.jit(lambda v: rpow(v, r))(a),
                                       jnp.exp(r * jnp.log(a)))
-        d1 = jax.vmap(jax.grad(lambda v: rpow(v, r)))(a)
-        d2 = jax.vmap(jax.jacfwd(jax.grad(lambda v: rpow(v, r))))(a)
+        # Jitted: eagerly every operation of the transformed function is its own compile.
+        d1 = jax.jit(jax.vmap(jax.grad(lambda v: rpow(v, r))))(a)
+        d2 = jax.jit(jax.vmap(jax.jacfwd(jax.grad(lambda v: rpow(v, r)))))(a)
     an = np.asarray(a)
     np.testing.assert_allclose(d1, r * an ** (r - 1), rtol=1e-13)
     np.testing.assert_allclose(d2, r * (r - 1) * an ** (r - 2), rtol=1e-13)

@@ -41,17 +41,24 @@ def _batch_inputs():
     return keys, x0, per_sample, masses
 
 
-def test_simulate_batch_equals_vmap_of_simulate():
+@pytest.fixture(scope="module")
+def vmapped():
+    """``vmap(simulate)`` over per-sample keys, x0, gains and masses (B samples)."""
     keys, x0, gains_b, masses = _batch_inputs()
-    dist = hj.disturbances.bounded_random(keys, 2.0)
-    got = hj.simulate_batch(gains_b, REF, x0, disturbance=dist,
-                            params=hj.PlantParams(m=masses), config=CONFIG)
 
     def one(g, x, k, m):
         return hj.simulate(g, REF, x, disturbance=hj.disturbances.bounded_random(k, 2.0),
                            params=hj.PlantParams(m=m), config=CONFIG)
 
-    want = jax.vmap(one)(gains_b, x0, keys, masses)
+    return jax.vmap(one)(gains_b, x0, keys, masses)
+
+
+def test_simulate_batch_equals_vmap_of_simulate(vmapped):
+    keys, x0, gains_b, masses = _batch_inputs()
+    dist = hj.disturbances.bounded_random(keys, 2.0)
+    got = hj.simulate_batch(gains_b, REF, x0, disturbance=dist,
+                            params=hj.PlantParams(m=masses), config=CONFIG)
+    want = vmapped
     n = CONFIG.n_steps // CONFIG.save_every + 1
     assert got.x.shape == want.x.shape == (B, n, 4)
     assert got.t.shape == want.t.shape == (B, n)
@@ -84,9 +91,8 @@ def test_simulate_batch_shared_inputs_and_errors():
                           disturbance=hj.disturbances.bounded_random(keys), config=CONFIG)
 
 
-def test_every_metric_takes_vmapped_trajectories():
-    _, x0, _, _ = _batch_inputs()
-    batch_jax = jax.vmap(lambda x: hj.simulate(hj.paper_gains(), REF, x, config=CONFIG))(x0)
+def test_every_metric_takes_vmapped_trajectories(vmapped):
+    batch_jax = vmapped
     # The comparisons run on NumPy copies (the NumPy path: no compiles); the
     # JAX path is checked on the batch at the end.
     batch = jax.tree_util.tree_map(np.asarray, batch_jax)

@@ -58,30 +58,31 @@ def test_sincos_pythagoras_and_bounds_far_out(x64):
     """Beyond the accurate range the values stay near the unit circle (no blow-up)."""
     x = np.geomspace(1e6, 1e30, 2001)
     x = jnp.asarray(np.concatenate([x, -x]), x64)
-    s, c = (np.asarray(v, np.float64) for v in sincos(x))
+    s, c = (np.asarray(v, np.float64) for v in jax.jit(sincos)(x))
     assert np.all(np.isfinite(s)) and np.all(np.isfinite(c))
     np.testing.assert_allclose(s ** 2 + c ** 2, 1.0, rtol=1e-5)
-    s, c = sincos(jnp.asarray([np.inf, -np.inf, np.nan], x64))
+    s, c = jax.jit(sincos)(jnp.asarray([np.inf, -np.inf, np.nan], x64))
     assert np.all(np.isnan(s)) and np.all(np.isnan(c))
 
 
 def test_sincos_derivatives(x64):
     x = jnp.linspace(-7.0, 7.0, 101, dtype=x64)
-    ds = jax.vmap(jax.grad(lambda v: sincos(v)[0]))(x)
-    dc = jax.vmap(jax.grad(lambda v: sincos(v)[1]))(x)
+    # Jitted: eagerly every operation of the transformed function is its own compile.
+    ds = jax.jit(jax.vmap(jax.grad(lambda v: sincos(v)[0])))(x)
+    dc = jax.jit(jax.vmap(jax.grad(lambda v: sincos(v)[1])))(x)
     tol = dict(rtol=1e-6, atol=1e-6) if x64 == np.float32 else dict(rtol=1e-14, atol=1e-14)
     np.testing.assert_allclose(ds, np.cos(np.asarray(x, np.float64)), **tol)
     np.testing.assert_allclose(dc, -np.sin(np.asarray(x, np.float64)), **tol)
     # second derivatives go through the custom rule again: sin'' = -sin
-    d2s = jax.vmap(jax.jacfwd(jax.grad(lambda v: sincos(v)[0])))(x)
+    d2s = jax.jit(jax.vmap(jax.jacfwd(jax.grad(lambda v: sincos(v)[0]))))(x)
     np.testing.assert_allclose(d2s, -np.sin(np.asarray(x, np.float64)), **tol)
 
 
 def test_sincos_finite_difference():
     with jax.enable_x64(True):
         x = jnp.asarray([0.3, 1.7, -2.9, 40.0])
-        f = lambda v: jnp.sum(sincos(v)[0] * sincos(2.0 * v)[1])  # noqa: E731
-        g = jax.grad(f)(x)
+        f = jax.jit(lambda v: jnp.sum(sincos(v)[0] * sincos(2.0 * v)[1]))
+        g = jax.jit(jax.grad(f))(x)
         h = 1e-6
         fd = [(f(x.at[i].add(h)) - f(x.at[i].add(-h))) / (2 * h) for i in range(4)]
         np.testing.assert_allclose(g, fd, rtol=1e-8)

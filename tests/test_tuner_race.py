@@ -88,20 +88,21 @@ def _check_race(out, methods):
     return rep
 
 
-def test_race_end_to_end_gradient_free(tmp_path, monkeypatch):
-    """The race's whole path on a tiny budget: two worker processes, each compiling its own."""
-    # Both workers compile the same two programs (one batch and population size
-    # for all methods); a compilation cache shared by this test's worker
-    # processes lets the second one load them instead of compiling them again.
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax_cache"))
+def test_race_end_to_end_gradient_free(tmp_path):
+    """The race's whole path on a tiny budget: calibration, a worker process, the report.
+
+    One method (CMA-ES, two seeds): each further method is one more worker process
+    of the same kind (about 10 s here). The report's tables across methods and
+    every method's held-out set are tested above, and all the methods end to end
+    in the slow test that follows.
+    """
     out = tmp_path / "race"
-    assert tuner_race.main(TINY + ["--cases", "tracking", "--methods", "cmaes,random",
-                                   "--out", str(out)]) == 0
-    _check_race(out, ["cmaes", "random"])
+    argv = TINY + ["--cases", "tracking", "--methods", "cmaes", "--out", str(out)]
+    assert tuner_race.main(argv) == 0
+    _check_race(out, ["cmaes"])
     # --resume reuses the finished runs (no new process: the same bytes).
     before = (out / "runs" / "tracking_cmaes.json").read_bytes()
-    assert tuner_race.main(TINY + ["--cases", "tracking", "--methods", "cmaes,random",
-                                   "--out", str(out), "--resume"]) == 0
+    assert tuner_race.main(argv + ["--resume"]) == 0
     assert (out / "runs" / "tracking_cmaes.json").read_bytes() == before
 
 

@@ -246,17 +246,26 @@ def test_optimizer_is_adam_then_box_projection():
     theta = cost.to_log(hj.paper_gains(), prob.box)
     ref_theta, ref_state = theta, optax.scale_by_adam().init(theta)
     state = tp.init_opt_state(theta, 0.0)
+
+    @jax.jit   # both updates jitted: eagerly each optax operation is its own compile
+    def ours(g, state, theta, lr):
+        u, state = tp.OPTIMIZER.update(g, tp.set_learning_rate(state, lr), theta)
+        return tp.project(optax.apply_updates(theta, u), prob), state
+
+    @jax.jit
+    def reference(g, ref_state, ref_theta, lr):
+        ru, ref_state = optax.scale_by_adam().update(g, ref_state)
+        return hj.Gains(*(jnp.clip(t - lr * v, a, b)
+                          for t, v, a, b in zip(ref_theta, ru, lo, hi))), ref_state
+
     for i, k in enumerate(keys):
         lr = 2.0 / (i + 1)
         g = jax.tree_util.tree_map(lambda t, kk=k: 5 * jax.random.normal(kk, t.shape), theta)
         if i == 2:   # a non-finite gradient is skipped by both
             g = g._replace(T=g.T.at[0].set(jnp.nan))
-        u, state = tp.OPTIMIZER.update(g, tp.set_learning_rate(state, lr), theta)
-        theta = tp.project(optax.apply_updates(theta, u), prob)
+        theta, state = ours(g, state, theta, lr)
         if i != 2:
-            ru, ref_state = optax.scale_by_adam().update(g, ref_state)
-            ref_theta = hj.Gains(*(jnp.clip(t - lr * v, a, b)
-                                   for t, v, a, b in zip(ref_theta, ru, lo, hi)))
+            ref_theta, ref_state = reference(g, ref_state, ref_theta, lr)
         for a, b in zip(theta, ref_theta):
             np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
     assert int(state.total_notfinite) == 1
