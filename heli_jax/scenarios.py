@@ -162,8 +162,10 @@ def check_seed(seed: Any, name: str = "seed") -> int:
     return int(seed)
 
 
-# sample_keys and initial_states are jitted: eagerly, their vmapped splits and
-# draws are several compiled programs each (about 0.1-0.3 s apiece).
+# sample_keys and uniform are jitted: eagerly, their vmapped splits and draws are
+# several compiled programs each (about 0.1-0.3 s apiece). Both are bit
+# operations (and exact scalings), so jit changes no bit; initial_states' affine
+# map stays eager, where XLA cannot fuse it into a differently rounded FMA.
 @jax.jit
 def sample_keys(key: Any, index: Any):
     """Per-sample subkeys ``(disturbance, initial state, plant)``, each of shape (B,).
@@ -177,6 +179,7 @@ def sample_keys(key: Any, index: Any):
     return keys[:, 0], keys[:, 1], keys[:, 2]
 
 
+@functools.partial(jax.jit, static_argnames=("n", "dtype", "low", "high"))
 def uniform(keys: Any, n: int, dtype: Any = None, low: float = 0.0, high: float = 1.0):
     """``(B, n)`` uniform variates on ``[low, high)``, one row per key.
 
@@ -188,7 +191,6 @@ def uniform(keys: Any, n: int, dtype: Any = None, low: float = 0.0, high: float 
     return u.astype(dtype)
 
 
-@functools.partial(jax.jit, static_argnames=("dtype",))
 def initial_states(keys: Any, low: Any, high: Any, dtype: Any = None):
     """Initial plant states ``(B, 4)`` uniform in the box ``[low, high]`` (each (4,))."""
     dtype = jnp.result_type(float) if dtype is None else dtype
