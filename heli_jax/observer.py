@@ -67,22 +67,31 @@ def error_modes(gains: Gains, config: SimConfig):
     Axis 0: the two roots; axis 1: pitch and yaw; trailing axes: any batch of
     the gains. See the module docstring.
     """
-    a = jnp.asarray(gains.kappa) / config.eps_o
-    l = jnp.asarray(gains.l)
+    return _modes(gains.kappa, gains.l, config.eps_o)
+
+
+def _modes(kappa: Any, l: Any, eps_o: Any):
+    a = jnp.asarray(kappa) / eps_o
+    l = jnp.asarray(l)
     ctype = jnp.result_type(a.dtype, jnp.complex64)
     root = jnp.sqrt((a * a - 4.0 * a * l).astype(ctype))
     return jnp.stack([(-a + root) / 2.0, (-a - root) / 2.0])
 
 
-# Jitted: simulate checks concrete gains on the host before every run, and eagerly
-# each of the few operations here would be its own compiled program.
-@functools.partial(jax.jit, static_argnames=("config", "slack"))
 def integration_stable(gains: Gains, config: SimConfig, slack: float = 1e-6):
     """True where every observer error mode is inside the integrator's stability region.
 
     Shape: the batch shape of the gains (``()`` for one set). A flag, not
     differentiated.
     """
-    lam = error_modes(jax.lax.stop_gradient(gains), config)
-    r = jnp.abs(integrators.amplification(config.integrator, config.control_period * lam))
+    kappa, l = jax.lax.stop_gradient((gains.kappa, gains.l))
+    return _stable(kappa, l, config.eps_o, config.control_period, config.integrator, slack)
+
+
+# Jitted, because simulate checks concrete gains on the host before every run and
+# eagerly each operation here would be its own compiled program; the config's
+# numbers are arguments, so that a new dt or eps_o compiles nothing.
+@functools.partial(jax.jit, static_argnames=("integrator", "slack"))
+def _stable(kappa: Any, l: Any, eps_o: Any, period: Any, integrator: str, slack: float):
+    r = jnp.abs(integrators.amplification(integrator, period * _modes(kappa, l, eps_o)))
     return jnp.all(r <= 1.0 + slack, axis=(0, 1))
