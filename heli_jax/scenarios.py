@@ -163,9 +163,10 @@ def check_seed(seed: Any, name: str = "seed") -> int:
 
 
 # sample_keys and uniform are jitted: eagerly, their vmapped splits and draws are
-# several compiled programs each (about 0.1-0.3 s apiece). Both are bit
-# operations (and exact scalings), so jit changes no bit; initial_states' affine
-# map stays eager, where XLA cannot fuse it into a differently rounded FMA.
+# several compiled programs each (about 0.1-0.3 s apiece). Both are bit operations
+# and, for the ranges drawn here ([0, 1) and [-1, 1): power-of-two widths), exact
+# scalings, so jit changes no bit. initial_states' affine map stays eager, where
+# XLA cannot fuse it into a differently rounded FMA.
 @jax.jit
 def sample_keys(key: Any, index: Any):
     """Per-sample subkeys ``(disturbance, initial state, plant)``, each of shape (B,).
