@@ -4,10 +4,12 @@
     python scripts/test_profile.py /tmp/prof          # the summary, by test and by file
 
 Each process (each xdist worker) writes ``<TEST_PROFILE_OUT>.<worker>.json``:
-per test id, ``wall`` (seconds), ``cpu`` (user + system seconds of the test process, all its
-threads), ``child`` (of the subprocesses it waited for), ``trace``, ``lower`` and
-``compile`` (seconds tracing to jaxprs, lowering them to MLIR and inside XLA
-backend compiles, from JAX's ``/jax/core/compile/*_duration`` events), ``compiles`` (their number) and, with a persistent compilation cache
+per test id, ``wall`` (seconds), ``cpu`` (user + system seconds of the test
+process, all its threads), ``child`` (of the subprocesses it waited for),
+``trace``, ``lower`` and ``compile`` (seconds tracing to jaxprs, lowering them
+to MLIR and inside XLA backend compiles, from JAX's
+``/jax/core/compile/*_duration`` events), ``compiles`` (their number) and,
+with a persistent compilation cache
 (``JAX_COMPILATION_CACHE_DIR``), ``cache_hits`` and ``compile_saved`` (JAX's
 ``/jax/compilation_cache/compile_time_saved_sec``). CPU seconds, unlike wall
 seconds, hardly depend on what else runs on the machine, so two profiles of
