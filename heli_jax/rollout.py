@@ -40,12 +40,11 @@ with the TSC the two differ only in the observer's input, held over the step
 here and the continuous angles inside the RK4 stages there: a difference of
 first order in ``dt`` (``tests/test_sampled.py``). The observer's discretisation is
 stable when its linear-zone error modes ``lambda`` (:func:`heli_jax.observer.error_modes`,
-rates up to ``kappa / eps_o``) satisfy ``|R(control_period * lambda)| <= 1``
-for the integrator's amplification ``R`` -- the same check as for the
-continuous loop with ``dt`` replaced by the control period; the tuner's ``kappa``
-box is built from it. A stateful law (``init``/``step``, such as the lab's
-LQR+I in :mod:`heli_jax.lqr_i`) keeps its discrete state in the carry and runs
-only here.
+rates up to ``kappa / eps_o``) satisfy ``|R(control_period * lambda)| <= 1`` for the
+integrator's amplification ``R`` (the continuous loop's check with the control period
+for ``dt``; the tuner's ``kappa`` box is built from it). A stateful law
+(``init``/``step``, such as the lab's LQR+I in :mod:`heli_jax.lqr_i`) keeps its
+discrete state in the carry and runs only here.
 """
 from __future__ import annotations
 
@@ -107,8 +106,9 @@ def _closed_loop(gains, reference, params, model, config, controller):
         x, x_hat = z
         y = jnp.stack([x[0], x[2]])
         if V_hold is None:
-            ref = _as_dtype(reference(t), jnp.result_type(t))  # a closure may hold float64
-            V_cmd, psi = controller(y, x_hat, ref, gains, model, config)
+            dtype = jnp.result_type(t)
+            ref = _as_dtype(reference(t), dtype)               # a closure may hold float64
+            V_cmd, psi = _as_dtype(controller(y, x_hat, ref, gains, model, config), dtype)
             r_ang = ref[0]
         else:
             V_cmd, psi, r_ang = V_hold
@@ -204,8 +204,8 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     Accepts trailing batch axes on any array input (broadcast together);
     ``noise_key`` is one key or one per sample (shape ``batch``). The loop runs
     in the floating dtype of ``x0`` and ``x_hat0``; floating gains, parameters,
-    disturbances and arrays held by the reference or the control law are cast
-    to it (gradients flow back in their own dtype).
+    disturbances, arrays held by the reference or the law, and the law's outputs
+    are cast to it (gradients flow back in their own dtype).
     """
     controller = as_law(controller)
     model = params if model_params is None else model_params
@@ -259,6 +259,7 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
                                                     config)
         else:
             V_cmd, psi = controller(y_m, x_hat, ref, gains, model, config)
+        V_cmd, psi = _as_dtype((V_cmd, psi), dtype)     # the placeholders' dtype
         V_cmd = jnp.broadcast_to(V_cmd, (2,) + batch)
         psi = jnp.broadcast_to(psi, (4,) + batch)
         V = _saturate(V_cmd, config)
@@ -349,20 +350,19 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         _, V, psi, r = aux_at(t, x, x_hat, d)
         return V, psi, r
 
-    zeros = jnp.zeros(batch, dtype)
-    acc0 = Metrics(*(zeros,) * len(Metrics._fields))
+    acc0 = Metrics(*(jnp.zeros(batch, dtype),) * len(Metrics._fields))
     k0 = jnp.zeros((), jnp.int32)
     d0 = disturbance.at(knots, hold_steps, k0)
-    held0 = law_state0 = None
-    if sampled:
-        if stateful:
-            y0 = sensors.measure(jnp.stack([x0[0], x0[2]]), config, noise_at(k0))
-            law_state0 = controller.init(y0, _as_dtype(reference(jnp.zeros((), dtype)), dtype),
-                                         model, config)
-        held0, _, _ = control_update(k0, x0, x_hat0, law_state0)
-    Vapp0, psi0, r0 = outputs_at(k0, x0, x_hat0, d0, law_state0)
-    first0 = Snapshot(jnp.zeros((), dtype), x0, x_hat0, Vapp0 + zeros, _bcast(r0, x0),
-                      psi0 + zeros, _bcast(d0, x0))
+    law_state0 = None
+    if sampled and stateful:
+        y0 = sensors.measure(jnp.stack([x0[0], x0[2]]), config, noise_at(k0))
+        law_state0 = controller.init(y0, _as_dtype(reference(jnp.zeros((), dtype)), dtype),
+                                     model, config)
+    # Placeholders, which step 0 overwrites (it starts a saved block and is a control
+    # instant): evaluated here, the outputs would add a copy of the loop to the program.
+    z2, z4 = jnp.zeros((2,) + batch, dtype), jnp.zeros((4,) + batch, dtype)
+    held0 = (z2, z2, z4) if sampled else None
+    first0 = Snapshot(jnp.zeros((), dtype), x0, x_hat0, z2, z2, z4, _bcast(d0, x0))
     # One policy for runs that cannot be trusted: non-finite (first bad step) or,
     # from the start, integrated outside the stability region (step 0).
     div0 = jnp.where(integration_stable(gains, config), -1, 0) + jnp.zeros(batch, jnp.int32)

@@ -140,9 +140,9 @@ def _scaled_sinusoid(amp, t):
 
 @jax.enable_x64(True)
 def test_rollout_runs_in_the_state_dtype_whatever_the_other_inputs():
-    """float32 states with float64 gains, params, disturbance and a float64-closing
-    reference (possible only under x64) run in float32 and equal the all-float32 run;
-    gradients come back in the gains' own dtype."""
+    """float32 states with float64 gains, params, disturbance, a float64-closing
+    reference and a law that answers in float64 (possible only under x64) run in
+    float32 and equal the all-float32 run; gradients come back in the gains' own dtype."""
     wide = jnp.float64
     g64 = jax.tree.map(lambda a: jnp.asarray(a, wide), hj.paper_gains())
     g32 = jax.tree.map(lambda a: a.astype(jnp.float32), g64)
@@ -151,10 +151,15 @@ def test_rollout_runs_in_the_state_dtype_whatever_the_other_inputs():
     x0 = jnp.asarray(hj.PAPER_X0, jnp.float32)
     cfg = hj.SimConfig(t_final=0.05, save_every=50)
 
-    def run(g, ref):
-        return hj.rollout(g, ref, x0, jnp.zeros(4, jnp.float32), dist, hj.PlantParams(), cfg)
+    def wide_law(*args):
+        return jax.tree.map(lambda a: a.astype(wide), hj.control(*args))
 
-    mixed, same = run(g64, ref64), run(g32, hj.references.sinusoid())
+    def run(g, ref, law=None):
+        return hj.rollout(g, ref, x0, jnp.zeros(4, jnp.float32), dist, hj.PlantParams(), cfg,
+                          law)
+
+    mixed = run(g64, ref64, jax.tree_util.Partial(wide_law))
+    same = run(g32, hj.references.sinusoid())
     assert mixed.x.dtype == jnp.float32 and mixed.metrics.ise.dtype == jnp.float32
     np.testing.assert_allclose(np.asarray(mixed.x), np.asarray(same.x), rtol=1e-6, atol=1e-6)
     # tracing the gradient is where mixed dtypes used to fail (scan carry types)
