@@ -11,7 +11,8 @@ to MLIR and inside XLA backend compiles, from JAX's
 ``/jax/core/compile/*_duration`` events), ``compiles`` (their number) and,
 with a persistent compilation cache
 (``JAX_COMPILATION_CACHE_DIR``), ``cache_hits`` and ``compile_saved`` (JAX's
-``/jax/compilation_cache/compile_time_saved_sec``). CPU seconds, unlike wall
+``/jax/compilation_cache/compile_time_saved_sec``), and ``programs``: the
+name and seconds of each backend compile of 1 s or more. CPU seconds, unlike wall
 seconds, hardly depend on what else runs on the machine, so two profiles of
 the suite compare even on a loaded machine. Setup and teardown count towards
 the test that ran them (a module fixture: its first test).
@@ -27,6 +28,8 @@ import time
 
 _current = {"id": None}
 _acc: dict = collections.defaultdict(lambda: collections.defaultdict(float))
+_programs: dict = collections.defaultdict(list)   # test id -> [(function name, seconds)]
+BIG = 1.0                                          # seconds: a compile worth naming
 
 
 def _cpu() -> tuple[float, float]:
@@ -35,7 +38,6 @@ def _cpu() -> tuple[float, float]:
 
 
 def _listener(event: str, duration: float, **kwargs) -> None:
-    del kwargs
     row = _acc[_current["id"]] if _current["id"] is not None else None
     if row is None:
         return
@@ -46,6 +48,8 @@ def _listener(event: str, duration: float, **kwargs) -> None:
     elif event == "/jax/core/compile/backend_compile_duration":
         row["compile"] += duration
         row["compiles"] += 1
+        if duration >= BIG:
+            _programs[_current["id"]].append((str(kwargs.get("fun_name", "?")), duration))
     elif event == "/jax/compilation_cache/compile_time_saved_sec":
         row["compile_saved"] += duration
         row["cache_hits"] += 1
@@ -78,7 +82,8 @@ def pytest_sessionfinish(session) -> None:
     out = os.environ.get("TEST_PROFILE_OUT", "test_profile")
     worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
     with open(f"{out}.{worker}.json", "w", encoding="utf-8") as f:
-        json.dump({k: dict(v) for k, v in _acc.items()}, f, indent=1)
+        json.dump({k: dict(v, programs=_programs.get(k, [])) for k, v in _acc.items()}, f,
+                  indent=1)
 
 
 def summary(prefix: str, top: int = 25) -> str:
@@ -104,6 +109,15 @@ def summary(prefix: str, top: int = 25) -> str:
         for name, r in sorted(table.items(), key=lambda kv: -total(kv[1]))[:top]:
             lines.append(f"{total(r):7.1f} {r.get('compile', 0.0):7.1f} "
                          f"{int(r.get('compiles', 0)):5d}  {name}")
+    by_name: dict = collections.defaultdict(list)
+    for r in rows.values():
+        for name, seconds in r.get("programs", []):
+            by_name[name].append(seconds)
+    n_big = sum(len(v) for v in by_name.values())
+    lines.append(f"\n{n_big} compiles of {BIG:g} s or more, "
+                 f"{sum(map(sum, by_name.values())):.0f} s, by function [s; compiles]")
+    for name, v in sorted(by_name.items(), key=lambda kv: -sum(kv[1]))[:top]:
+        lines.append(f"{sum(v):7.1f} {len(v):5d}  {name}")
     return "\n".join(lines)
 
 
