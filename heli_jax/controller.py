@@ -34,8 +34,8 @@ __all__ = ["terminal_law", "linear_law", "control", "synergetic_control",
            "settling_time_bound", "sat"]
 
 # |psi/T| below this is treated as this value inside the power law. It keeps the
-# value *and* every derivative of W and W' finite at psi == 0 (pitfall 1 of the
-# design note: finite-time convergence plus rounding does land on exactly 0).
+# value *and* every derivative of W and W' finite at psi == 0 (finite-time
+# convergence plus rounding does land on exactly 0).
 # W' = -(r/T) a^(r-1) is infinite at a = 0; at the floor it is 26 r/T, and its
 # own derivative ~ a^(r-2) stays below 3e13, finite in float32. The floor only
 # changes the law where |psi| < 1e-12 T, far below float32 resolution.
