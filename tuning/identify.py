@@ -19,13 +19,14 @@ import sys
 from pathlib import Path
 
 from heli_jax.io import ArgumentParser
+from heli_jax.log_sources import add_log_arguments
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The flags (``--help`` documents each)."""
     p = ArgumentParser(prog="python -m tuning.identify", description=__doc__.split("\n\n")[0],
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--data", required=True, help="the CSV log")
+    add_log_arguments(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--rig", default=None, help="initial-guess rig preset (paper, "
                    "quanser_2dof); quanser_2dof when neither --rig nor --rig-file is given")
@@ -79,18 +80,22 @@ def main(argv: list[str] | None = None) -> int:
 
     from heli_jax import identification as idf
     from heli_jax import rig as hr
-    from heli_jax.logs import read_log
+    from heli_jax.log_sources import allow_from_args, check_logs, read_logs
+    from heli_jax.logs import join_logs
     try:
         rig = hr.load_rig(args.rig_file) if args.rig_file else hr.get_rig(args.rig or
                                                                           "quanser_2dof")
         options = idf.IdentifyOptions(window=args.window, holdout_every=args.holdout_every,
                                       max_iter=args.max_iter, rel_std_limit=args.rel_std_limit,
                                       reweight=not args.no_reweight)
-        log = read_log(args.data, v_max=rig.v_max, min_samples=10)
-        idf.make_windows(log, options)       # too short a log fails here, before any output
+        runs = read_logs(args.data, args.mapping, min_samples=10, ignore_rates=args.ignore_rates)
+        idf.make_windows(join_logs(runs), options)  # too short a log fails here, before any output
+        log = join_logs(check_logs(runs, rig, allow_from_args(args)))
         out = prepare_output_dir(args.out or f"results/identify/{rig.name}")
     except (ValueError, OutputError) as e:
         return fail(e)
+    for note in log.notes:
+        print(f"note: {one_line(note)}", file=sys.stderr)
     from tqdm.auto import tqdm
     from heli_jax.rig_identify import identify
     bar = tqdm(desc="identify", unit="it", disable=args.no_progress)
