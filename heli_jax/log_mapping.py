@@ -95,6 +95,11 @@ class Mapping:
     source: str = "mapping"
 
     @property
+    def label(self) -> str:
+        """How messages name the mapping (``"the mapping m.toml"``)."""
+        return self.source if self.source.startswith("the ") else f"the mapping {self.source}"
+
+    @property
     def experiment_column(self) -> str | None:
         """The CSV column of experiment labels, or ``None``."""
         sig = self.signals.get("experiment")
@@ -123,7 +128,8 @@ class Mapping:
 
 
 def _fail(source: str, msg: str) -> ValueError:
-    return ValueError(one_line(f"mapping {source}: {msg}"))
+    where = source if source.startswith("the ") else f"mapping {source}"
+    return ValueError(one_line(f"{where}: {msg}"))
 
 
 def _finite(v: Any) -> bool:
@@ -175,7 +181,7 @@ def _signal(source: str, name: str, entry: Any) -> Signal:
                   scale=float(scale), offset=float(offset))
 
 
-def mapping_from_dict(d: Any, source: str = "mapping") -> Mapping:
+def mapping_from_dict(d: Any, source: str = "the mapping") -> Mapping:
     """A validated :class:`Mapping` from the file's table (see the module docstring).
 
     Raises:
@@ -200,8 +206,8 @@ def mapping_from_dict(d: Any, source: str = "mapping") -> Mapping:
     if ("theta_dot" in d) != ("alpha_dot" in d):
         raise _fail(source, "theta_dot and alpha_dot go together (give both or neither)")
     signals = {name: _signal(source, name, d[name]) for name in SIGNALS if name in d}
-    placed = [s for s in signals.values() if s.name != "t" or s.row is not None or
-              s.column is not None]
+    placed = [s for s in signals.values() if s.name != "experiment" and
+              (s.name != "t" or s.row is not None or s.column is not None)]
     kinds = {"mat" if s.row is not None else "csv" if s.column is not None else None
              for s in placed}
     if None in kinds:

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from .log_mapping import Mapping
-from .logs import Log, check_finite, check_length, check_time, fail
+from .io import one_line
+from .logs import Log, LogError, check_finite, check_length, check_time, fail
 
 __all__ = ["load_matrix", "read_mat_run"]
 
@@ -95,14 +96,14 @@ def _time(path: str, m: np.ndarray, scale: float) -> np.ndarray:
 
 def _same_base(a: str, ta: np.ndarray, b: str, tb: np.ndarray, dt: float) -> None:
     if ta.size != tb.size:
-        raise fail(a, f"and {b} do not share a time base: {ta.size} samples "
+        raise LogError(one_line(f"{a} and {b} do not share a time base: {ta.size} samples "
                    f"({ta[0]:.6g} ... {ta[-1]:.6g} s) against {tb.size} "
-                   f"({tb[0]:.6g} ... {tb[-1]:.6g} s); one run's files come from one model")
+                   f"({tb[0]:.6g} ... {tb[-1]:.6g} s); one run's files come from one model"))
     off = np.flatnonzero(np.abs(ta - tb) > 1e-3 * dt)
     if off.size:
         k = int(off[0])
-        raise fail(a, f"and {b} do not share a time base: sample {k} is at {ta[k]:.9g} s "
-                   f"against {tb[k]:.9g} s")
+        raise LogError(one_line(f"{a} and {b} do not share a time base: sample {k} is at "
+                                f"{ta[k]:.9g} s against {tb[k]:.9g} s"))
 
 
 def _resolve(run: str, paths: list[Path], mapping: Mapping) -> dict:
@@ -114,14 +115,14 @@ def _resolve(run: str, paths: list[Path], mapping: Mapping) -> dict:
             if len(paths) != 1:
                 sig = next(s.name for s in mapping.signals.values() if s.row is not None and
                            s.file is None)
-                raise fail(run, f"the mapping {mapping.source} gives no file for {sig} and "
+                raise fail(run, f"{mapping.label} gives no file for {sig} and "
                            f"the run has {len(paths)} files; name it (file = \"...\")")
             out[None] = paths[0]
             continue
         hit = by_name.get(f) or by_name.get(f + ".mat")
         if hit is None:
             sig = next(s.name for s in mapping.signals.values() if s.file == f)
-            raise fail(run, f"has no file {f!r} (the mapping {mapping.source}'s {sig}); the "
+            raise fail(run, f"has no file {f!r} (named by {mapping.label} for {sig}); the "
                        f"run has {', '.join(sorted(by_name)) or 'no .mat file'}")
         out[f] = hit
     return out
@@ -145,16 +146,16 @@ def read_mat_run(paths: list[Path], mapping: Mapping, *, source: str | None = No
     """
     run = source or ",".join(map(str, paths))
     if mapping.kind != "mat":
-        raise fail(run, f"is a .mat run, but the mapping {mapping.source} names CSV columns; "
+        raise fail(run, f"is a .mat run, but {mapping.label} names CSV columns; "
                    f"a .mat log needs rows (row = ...)")
     files = _resolve(run, list(paths), mapping)
     t_scale = mapping.signals["t"].scale
     mats, times = {}, {}
     for f, p in files.items():
-        variables = {s.variable for s in mapping.signals.values() if s.row is not None and
+        variables = {s.variable for s in mapping.signals.values() if s.name != "t" and
                      s.file == f}
         if len(variables) > 1:
-            raise fail(str(p), f"the mapping {mapping.source} names two variables of it "
+            raise fail(str(p), f"{mapping.label} names two variables of it "
                        f"({', '.join(sorted(repr(v) for v in variables))})")
         mats[f] = load_matrix(p, variables.pop())
         times[f] = _time(str(p), mats[f], t_scale)

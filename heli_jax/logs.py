@@ -278,7 +278,7 @@ def read_log(path: str | Path, *, mapping: Any = None, min_samples: int = 2) -> 
     if not p.is_file():
         raise fail(source, "not found (or not a file)")
     if mapping.kind != "csv":
-        raise fail(source, f"is read as CSV, but the mapping {mapping.source} names .mat "
+        raise fail(source, f"is read as CSV, but {mapping.label} names .mat "
                    f"rows; a CSV log needs columns (column = \"...\")")
     try:
         data = p.read_bytes()
