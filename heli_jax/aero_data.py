@@ -40,12 +40,17 @@ MAPPINGS = {
 
 
 def find() -> Path | None:
-    """The folder of the logs (``$HELI_JAX_AERO_DATA``, else ``../shared/data/quanser_aero``
-    beside the checkout or its worktree folder), or ``None`` if absent."""
+    """The folder of the logs, or ``None`` if absent.
+
+    ``$HELI_JAX_AERO_DATA`` when set (and only it), else ``shared/data/quanser_aero``
+    in the checkout, beside it (``../shared``), or beside its worktrees' folder.
+    """
     env = os.environ.get(ENV)
-    candidates = [Path(env)] if env else []
-    candidates += [base / "shared" / "data" / "quanser_aero"
-                   for base in (_ROOT, _ROOT.parent, _ROOT.parent.parent)]
+    if env:
+        candidates = [Path(env)]
+    else:
+        candidates = [base / "shared" / "data" / "quanser_aero"
+                      for base in (_ROOT, _ROOT.parent, _ROOT.parent.parent)]
     for c in candidates:
         if c.is_dir() and any((c / run).is_dir() for run in RUNS):
             return c

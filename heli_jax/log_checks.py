@@ -94,11 +94,13 @@ def _check_range(log: Log, j: int, name: str, lim: tuple, what: str) -> None:
     x = log.y[:, j]
     if x.min() >= lo - pad and x.max() <= hi + pad:
         return
-    hint = ""
+    hints = []
+    if np.ptp(x) <= hi - lo + 2 * pad:
+        hints.append("an offset? (offset = ... in the mapping)")
     if x.min() * DEG >= lo - pad and x.max() * DEG <= hi + pad:
-        hint = f": in degrees? (as radians it would span {_span(x * DEG)}; scale = {DEG:.9g})"
-    elif np.ptp(x) <= hi - lo + 2 * pad:
-        hint = ": an offset? (offset = ... in the mapping)"
+        hints.append(f"in degrees? (as radians it would span {_span(x * DEG)}; "
+                     f"scale = {DEG:.9g})")
+    hint = (": " + " or ".join(hints)) if hints else ""
     raise _refuse(log, "angles", f"{name} spans {_span(x)} rad, beyond the rig's {what} "
                   f"{lo:.4g} ... {hi:.4g} rad{hint}")
 
@@ -153,7 +155,7 @@ def _check_rates(log: Log, rig) -> None:
 
 
 def _clip(log: Log, rig, allow: Allow) -> Log:
-    if rig.v_max is None:
+    if rig.v_max is None or np.all(np.abs(log.V) <= np.asarray(rig.v_max) * (1 + 1e-9)):
         return log
     V = log.V.copy()
     notes = list(log.notes)

@@ -88,7 +88,8 @@ def _time(path: str, m: np.ndarray, scale: float) -> np.ndarray:
     def where(k):
         hint = ""
         if k == 1 and m.shape[1] < m.shape[0] and np.all(np.diff(m[:, 0]) > 0):
-            hint = " (the matrix looks transposed: time in column 0; the To File layout has it in row 0)"
+            hint = (" (the matrix looks transposed: time in column 0; the To File layout has "
+                    "it in row 0)")
         return f"row 0 (time), sample {k}{hint}"
     check_time(path, t, np.zeros(t.size, np.int64), where)
     return t

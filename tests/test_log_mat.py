@@ -91,7 +91,8 @@ def _bad_files(tmp_path):
     ok = np.stack([t, t, t, t, t])
     return [
         ("mismatched time", lambda d: scipy.io.savemat(d / "real_control.mat", {
-            "x": np.stack([t[:-5], t[:-5], t[:-5]])}), "real_control.mat and .*measurements.mat do not share a time base: 395 samples"),
+            "x": np.stack([t[:-5], t[:-5], t[:-5]])}),
+         "real_control.mat and .*measurements.mat do not share a time base: 395 samples"),
         ("shifted time", lambda d: scipy.io.savemat(d / "real_control.mat", {
             "x": np.stack([t + 0.5, t, t])}), "do not share a time base: sample 0"),
         ("truncated", lambda d: (d / "measurements.mat").write_bytes(
@@ -235,3 +236,19 @@ def test_fuzz_mappings_and_bytes_never_escape_as_anything_but_one_line(tmp_path)
             assert "\n" not in str(e) and str(e)
             outcomes["error"] += 1
     assert outcomes["log"] > 5 and outcomes["error"] > 50, outcomes
+
+
+def test_the_documented_mappings_load():
+    """docs/identify.md's TOML examples are valid; the Aero one is the shipped file."""
+    import pathlib
+    import re
+    import tomllib
+    root = pathlib.Path(__file__).resolve().parents[1]
+    blocks = re.findall(r"```toml\n(.*?)```", (root / "docs" / "identify.md").read_text(),
+                        re.S)
+    assert len(blocks) == 2
+    maps = [mapping_from_dict(tomllib.loads(b)) for b in blocks]
+    assert maps[0].kind == "mat" and maps[1].kind == "csv"
+    shipped = load_mapping(root / "mappings" / "quanser_aero_closed_loop.toml")
+    assert maps[0].signals == shipped.signals
+    assert maps[1].signals["V_y"].sign == -1 and maps[1].experiment_column == "run"

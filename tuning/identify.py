@@ -1,10 +1,14 @@
-"""Identify a rig's eq. (1) parameters from a CSV log of voltages and angles (command line).
+"""Identify a rig's eq. (1) parameters from logs of voltages and angles (command line).
 
     python -m tuning.identify --data log.csv --rig quanser_2dof --out results/identify/mine
+    python -m tuning.identify --data run1/ --data run2/ --mapping setup.toml --rig-file my.toml
 
-The log format is in ``docs/identify.md`` (columns ``t, V_p, V_y, theta,
-alpha``, optional ``experiment``). The rig (``--rig`` or ``--rig-file``) is
-the initial guess; its hardware and mass carry over. Writes into ``--out``
+The log formats are in ``docs/identify.md``: CSV (columns ``t, V_p, V_y,
+theta, alpha``, optional ``experiment``) or MATLAB/QUARC "To File" ``.mat``
+files, with a ``--mapping`` saying which row or column is which signal;
+``--data`` repeats for several runs. Each run is checked against the rig
+before the fit (``--allow-*`` override the checks). The rig (``--rig`` or
+``--rig-file``) is the initial guess; its hardware and mass carry over. Writes into ``--out``
 (default ``results/identify/<rig>``): ``rig.toml`` (the identified rig, for
 ``python -m tuning.optimize --rig-file``), ``identify.json`` (combinations,
 uncertainties, conditioning, residuals, warnings, settings) and
@@ -88,8 +92,9 @@ def main(argv: list[str] | None = None) -> int:
         options = idf.IdentifyOptions(window=args.window, holdout_every=args.holdout_every,
                                       max_iter=args.max_iter, rel_std_limit=args.rel_std_limit,
                                       reweight=not args.no_reweight)
-        runs = read_logs(args.data, args.mapping, min_samples=10, ignore_rates=args.ignore_rates)
-        idf.make_windows(join_logs(runs), options)  # too short a log fails here, before any output
+        runs = read_logs(args.data, args.mapping, min_samples=10,
+                         ignore_rates=args.ignore_rates)
+        idf.make_windows(join_logs(runs), options)  # too short a log fails here, before output
         log = join_logs(check_logs(runs, rig, allow_from_args(args)))
         out = prepare_output_dir(args.out or f"results/identify/{rig.name}")
     except (ValueError, OutputError) as e:
