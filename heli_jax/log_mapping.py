@@ -217,6 +217,13 @@ def mapping_from_dict(d: Any, source: str = "the mapping") -> Mapping:
         raise _fail(source, "mixes rows (.mat files) and columns (CSV); one mapping is for "
                     "one kind of log")
     kind = kinds.pop()
+    places: dict = {}
+    for s in placed:
+        key = (s.file, s.variable, s.row, s.column)
+        if s.name != "t" and key in places:
+            raise _fail(source, f"{places[key]} and {s.name} both read {s.place()}; each "
+                        f"signal has its own row or column")
+        places[key] = s.name
     if kind == "mat":
         if "experiment" in signals:
             raise _fail(source, "experiment: a .mat run is one experiment; give each run "

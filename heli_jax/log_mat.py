@@ -173,9 +173,11 @@ def read_mat_run(paths: list[Path], mapping: Mapping, *, source: str | None = No
         if sig.row >= m.shape[0]:
             raise fail(path, f"the mapping's {name} is row {sig.row}, but the matrix has rows "
                        f"0 ... {m.shape[0] - 1} (time and {m.shape[0] - 1} signal(s))")
-        values[name] = sig.apply(m[sig.row])
-        check_finite(path, values[name], lambda k: f"row {sig.row} ({name}), sample {k} "
+        check_finite(path, m[sig.row], lambda k: f"row {sig.row} ({name}), sample {k} "
                      f"(t = {t[k]:.6g} s)")
+        values[name] = sig.apply(m[sig.row])
+        check_finite(path, values[name], lambda k: f"row {sig.row} ({name}), sample {k}, "
+                     f"times the mapping's scale {sig.scale:g}")
     rates = None
     if "theta_dot" in values:
         rates = np.stack([values["theta_dot"], values["alpha_dot"]], axis=1)

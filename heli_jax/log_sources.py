@@ -24,7 +24,7 @@ from pathlib import Path
 from .log_checks import FLAGS, Allow, check_log
 from .log_mapping import Mapping, load_mapping
 from .log_mat import read_mat_run
-from .logs import Log, fail, read_log
+from .logs import Log, LogError, fail, read_log
 
 __all__ = ["read_run", "read_logs", "check_logs", "add_log_arguments", "allow_from_args"]
 
@@ -41,19 +41,25 @@ _ALLOW_HELP = {
 
 def _mat_paths(spec: str) -> tuple[list[Path], bool] | None:
     """The ``.mat`` files of a run spec, and whether the user listed them; ``None``: a CSV."""
+    if not spec.strip():
+        raise LogError("--data must name a log (a file or a folder), got an empty string")
     p = Path(spec)
     if p.is_dir():
         try:
             files = sorted(f for f in p.iterdir() if f.suffix.lower() == ".mat" and f.is_file())
+            runs = [] if files else sorted(d.name for d in p.iterdir()
+                                           if d.is_dir() and any(d.glob("*.mat")))
         except OSError as e:
             raise fail(spec, f"cannot be listed: {e.strerror or e}") from None
         if not files:
-            raise fail(spec, "is a folder with no .mat file (a folder is one run of .mat "
-                       "files; give a CSV log by its file name)")
+            hint = (f"; its folders {', '.join(runs)} hold runs: give each as its own --data"
+                    if runs else "; give a CSV log by its file name")
+            raise fail(spec, f"is a folder with no .mat file (a folder is one run of .mat "
+                       f"files{hint})")
         return files, False
     if p.is_file():
         return ([p], True) if p.suffix.lower() == ".mat" else None
-    parts = [s.strip() for s in spec.split(",")]
+    parts = [s.strip() for s in spec.split(",") if s.strip()]
     if len(parts) > 1:
         for s in parts:
             if not Path(s).is_file():
@@ -87,6 +93,8 @@ def read_run(spec: str, mapping: Mapping | None = None, *, min_samples: int = 2,
     """
     if mapping is not None and ignore_rates:
         mapping = mapping.without_rates()
+    if spec.strip(" ,") != spec and not Path(spec).exists():
+        spec = spec.strip(" ,")                 # "a.mat," from a shell loop
     mats = _mat_paths(spec)
     if mats is None:
         return read_log(spec, mapping=mapping, min_samples=min_samples)
@@ -120,6 +128,10 @@ def read_logs(specs: list[str], mappings: list[str] | None = None, *, min_sample
     if len(mappings) not in (0, 1, len(specs)):
         raise ValueError(f"--mapping is given {len(mappings)} times for {len(specs)} --data; "
                          f"give it once (for every log) or once per --data")
+    seen = [str(Path(s).resolve()) if s.strip() else s for s in specs]
+    twice = [s for k, s in enumerate(specs) if seen[k] in seen[:k]]
+    if twice:
+        raise ValueError(f"--data names {twice[0]!r} twice; each run is given once")
     loaded = {m: load_mapping(m) for m in mappings}
     chosen = [loaded[mappings[0]]] * len(specs) if len(mappings) == 1 else (
         [loaded[m] for m in mappings] if mappings else [None] * len(specs))

@@ -346,7 +346,7 @@ def join_logs(logs: list[Log]) -> Log:
         rates = np.concatenate([log.rates for log in logs])
     elif any(with_rates):
         none = ", ".join(log.source for log in logs if log.rates is None)
-        notes += (f"logged rates dropped: {none} logs none",)
+        notes += (f"logged rates dropped: {none} logged none",)
     return Log(t=np.concatenate([log.t for log in logs]),
                V=np.concatenate([log.V for log in logs]),
                y=np.concatenate([log.y for log in logs]),

@@ -64,7 +64,7 @@ def _variants(run):
     other = "nominal_pd" if run == "open_loop" else "open_loop"
     out.append({k: {"row": s.row, "file": s.file} for k, s in _mapping(other).signals.items()
                 if k != "t"})
-    return [mapping_from_dict(m, source=f"variant {i}") for i, m in enumerate(out)]
+    return out
 
 
 def _outcome(fn):
@@ -86,7 +86,7 @@ def test_every_file_combination_and_mapping_is_a_log_or_one_line():
             spec = ",".join(map(str, subset))
             for m in variants:
                 def go():
-                    log = read_run(spec, m, min_samples=10)
+                    log = read_run(spec, mapping_from_dict(m, "variant"), min_samples=10)
                     for rig in RIGS:
                         outcomes[_outcome(lambda: check_log(log, rig))] += 1
                 outcomes[_outcome(go)] += 1

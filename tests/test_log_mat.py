@@ -252,3 +252,21 @@ def test_the_documented_mappings_load():
     shipped = load_mapping(root / "mappings" / "quanser_aero_closed_loop.toml")
     assert maps[0].signals == shipped.signals
     assert maps[1].signals["V_y"].sign == -1 and maps[1].experiment_column == "run"
+
+
+def test_run_specs_as_people_type_them(tmp_path):
+    run = _run(tmp_path / "run")
+    m = mapping_from_dict(CLOSED)
+    spec = f"{run / 'measurements.mat'}, {run / 'real_control.mat'},"
+    assert read_run(spec, m).n_samples == N
+    with pytest.raises(LogError, match="--data must name a log"):
+        read_run("  ", m)
+    with pytest.raises(ValueError, match="names .* twice; each run is given once"):
+        read_logs([str(run), str(run) + "/"], [])
+    with pytest.raises(ValueError, match="theta and alpha both read measurements.mat row 1"):
+        mapping_from_dict({**CLOSED, "alpha": CLOSED["theta"]})
+    t = np.arange(N) * DT
+    scipy.io.savemat(run / "real_control.mat", {"ans": np.stack([t, 1e3 * t, t])})
+    big = {**CLOSED, "V_p": {"file": "real_control.mat", "row": 1, "scale": 1e308}}
+    with pytest.raises(LogError, match="row 1 \\(V_p\\), sample 1, times the mapping's scale"):
+        read_run(str(run), mapping_from_dict(big))
