@@ -41,6 +41,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .io import atomic_write_bytes, one_line
+from .log_mapping import CSV_MAPPING, Mapping
 
 __all__ = ["Log", "LogError", "COLUMNS", "read_log", "write_log", "join_logs", "check_time",
            "check_finite", "UNIFORM_TOL"]
@@ -223,6 +224,7 @@ def parse_csv(source: str, data: bytes, columns: dict[str, str], label: str | No
     if twice:
         raise fail(source, f"line 1: column {twice[0]!r} appears more than once")
     idx = {s: header.index(c) for s, c in columns.items()}
+    names = {s: c if c == s else f"{c} ({s})" for s, c in columns.items()}
     exp_col = header.index(label) if label and label in header else None
     need = max([*idx.values(), exp_col or 0]) + 1
     cols: dict[str, list] = {s: [] for s in columns}
@@ -241,10 +243,10 @@ def parse_csv(source: str, data: bytes, columns: dict[str, str], label: str | No
                 try:
                     v = _number(field, delim != ",")
                 except ValueError:
-                    raise fail(source, f"line {line}, column {columns[s]}: not a number: "
+                    raise fail(source, f"line {line}, column {names[s]}: not a number: "
                                f"{field[:30]!r}") from None
                 if not math.isfinite(v):
-                    raise fail(source, f"line {line}, column {columns[s]}: {field} is not "
+                    raise fail(source, f"line {line}, column {names[s]}: {field} is not "
                                f"finite")
                 cols[s].append(v)
             labels.append(row[exp_col].strip() if exp_col is not None else "")
@@ -254,7 +256,7 @@ def parse_csv(source: str, data: bytes, columns: dict[str, str], label: str | No
     return {s: np.asarray(v, np.float64) for s, v in cols.items()}, labels, lines
 
 
-def read_log(path: str | Path, *, mapping: Any = None, min_samples: int = 2) -> Log:
+def read_log(path: str | Path, *, mapping: Mapping | None = None, min_samples: int = 2) -> Log:
     """Read and validate a CSV log (see the module docstring for the format).
 
     Args:
@@ -271,7 +273,6 @@ def read_log(path: str | Path, *, mapping: Any = None, min_samples: int = 2) -> 
     Raises:
       LogError: one line naming the file, the line and the column.
     """
-    from .log_mapping import CSV_MAPPING
     mapping = CSV_MAPPING if mapping is None else mapping
     source = str(path)
     p = Path(path)

@@ -76,7 +76,11 @@ def _outcome(fn):
         return "refused"
 
 
-def test_every_file_combination_and_mapping_is_a_log_or_one_line():
+def test_every_file_combination_and_mapping_is_a_log_or_one_line(monkeypatch):
+    import functools
+    import scipy.io
+    # Each file is parsed once (the reader only indexes what loadmat returns).
+    monkeypatch.setattr(scipy.io, "loadmat", functools.lru_cache(maxsize=None)(scipy.io.loadmat))
     outcomes = {"ok": 0, "refused": 0}
     files = {run: [DATA / run / f for f in names] for run, names in aero_data.RUNS.items()}
     for run, paths in files.items():
