@@ -250,13 +250,14 @@ def main(argv: list[str] | None = None) -> int:
     t_logs = time.time() - t0
     print(f"logs: {t.size} samples in {t_logs:.1f} s")
     t0 = time.time()
-    code = cli.main(["--data", str(out / "log.csv"), "--rig", "quanser_2dof",
+    from heli_jax.io import staged_path   # the log is read back before the outputs move in place
+    code = cli.main(["--data", str(staged_path(out / "log.csv")), "--rig", "quanser_2dof",
                      "--out", str(out / "identified"), "--window", str(args.window)]
                     + ["--no-reweight"] * args.no_reweight)
     t_ident = time.time() - t0
     if code:
         return code
-    ident = json.loads((out / "identified" / "identify.json").read_text())
+    ident = json.loads(staged_path(out / "identified" / "identify.json").read_text())
     truth = idf.combinations(rig.params)
     recovery = {n: {"true": float(truth[i]), "identified": ident["combinations"][n]["value"],
                     "rel_error": ident["combinations"][n]["value"] / float(truth[i]) - 1.0,
@@ -343,4 +344,5 @@ def _table(s: dict) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from heli_jax.interrupt import run_main
+    run_main(main, "experiments.identify")

@@ -331,8 +331,8 @@ def main(argv=None) -> int:
     try:
         return _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead)
     except KeyboardInterrupt:
-        sys.stderr.write(f"interrupted: the state after the last completed chunk is in "
-                         f"{out / 'resume'}; rerun the same command with --resume\n")
+        print(f"interrupted: the state after the last completed chunk is in "
+              f"{out / 'resume'}; rerun the same command with --resume", flush=True)
         return 130
 
 
@@ -457,4 +457,5 @@ def _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from heli_jax.interrupt import run_main
+    run_main(main, "experiments.monte_carlo")

@@ -358,4 +358,5 @@ def cli(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    from heli_jax.interrupt import run_main
+    run_main(cli, "experiments.paper")

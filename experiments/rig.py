@@ -408,7 +408,7 @@ def cli(argv=None) -> int:
             hj.SimConfig(t_final=args.t_final)          # validates the horizon
         rig.config(hj.SimConfig())                      # the rate fits dt
         default_out = Path("results") / "rig" / ("" if args.benchmark else rig.name)
-        out = hj.io.prepare_output_dir(args.out or default_out)
+        out = hj.io.prepare_output_dir(default_out if args.out is None else args.out)
     except (ValueError, OSError) as e:
         print(f"error: {hj.io.one_line(e)}", file=sys.stderr)
         return 2
@@ -429,11 +429,11 @@ def cli(argv=None) -> int:
         print(f"error: {hj.io.one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted: every file written so far is complete (atomic writes); rerun "
-              "the same command", file=sys.stderr)
+        print("interrupted: rerun the same command", flush=True)
         return 130
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    from heli_jax.interrupt import run_main
+    run_main(cli, "experiments.rig")

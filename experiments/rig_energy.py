@@ -301,7 +301,7 @@ def cli(argv=None) -> int:
         return 2
     except KeyboardInterrupt:
         print("interrupted: nothing was written (the files are written at the end)",
-              file=sys.stderr)
+              flush=True)
         return 130
     lq = res["at_energy"]["lqr_i"]
     print(f"at the LQR+I's energy {lq['energy']:.1f} V^2 s: least ISE found "
@@ -312,4 +312,5 @@ def cli(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    from heli_jax.interrupt import run_main
+    run_main(cli, "experiments.rig_energy")

@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
             bar.update(a.seeds)
     except KeyboardInterrupt:
         interrupted = True
-        print("interrupted: the finished processes are kept; the report covers them",
+        print("interrupted: the finished processes are kept in runs/ (--resume reuses them)",
               flush=True)
     finally:
         bar.close()
@@ -191,7 +191,7 @@ def _run(spec: dict, path: Path, resume: bool) -> list[dict]:
         if same(saved.get("spec")) == same(spec):
             return saved["runs"]
     spec_path = path.with_suffix(".spec.json")
-    write_json(spec_path, spec)
+    write_json(spec_path, spec, staged=False)   # read by the worker, and resume state
     load_before = os.getloadavg()
     t = time.time()
     subprocess.run([sys.executable, "-m", "experiments.dimension_worker", str(spec_path),
@@ -200,10 +200,11 @@ def _run(spec: dict, path: Path, resume: bool) -> list[dict]:
     for r in result["runs"]:
         r.update(load_before=load_before)
     result.update(process_s=time.time() - t, load_after=os.getloadavg(), spec=spec)
-    write_json(path, result)
+    write_json(path, result, staged=False)
     spec_path.unlink()
     return result["runs"]
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from heli_jax.interrupt import run_main
+    run_main(main, "experiments.tuner_dimension")

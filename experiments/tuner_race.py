@@ -150,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
                 bar.set_postfix(case=case, method=method)
     except KeyboardInterrupt:
         interrupted = True
-        print("interrupted: the finished runs are kept; the report covers them", flush=True)
+        print("interrupted: the finished runs are kept in runs/ (--resume reuses them)",
+              flush=True)
     finally:
         bar.close()
     if runs:
@@ -177,7 +178,7 @@ def _run(spec: dict, path: Path, resume: bool) -> list[dict]:
             return saved["runs"]
     from heli_jax.io import write_json
     spec_path = path.with_suffix(".spec.json")
-    write_json(spec_path, spec)
+    write_json(spec_path, spec, staged=False)   # read by the worker, and resume state
     load_before = os.getloadavg()
     t = time.time()
     subprocess.run([sys.executable, "-m", "experiments.race_worker", str(spec_path),
@@ -186,10 +187,11 @@ def _run(spec: dict, path: Path, resume: bool) -> list[dict]:
     for r in result["runs"]:
         r.update(load_before=load_before)
     result.update(process_s=time.time() - t, spec=spec)
-    write_json(path, result)
+    write_json(path, result, staged=False)
     spec_path.unlink()
     return result["runs"]
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from heli_jax.interrupt import run_main
+    run_main(main, "experiments.tuner_race")

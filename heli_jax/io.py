@@ -1,7 +1,9 @@
 """Result files of every command-line tool: checked output folders, atomic writes, JSON, config files.
 
 * :func:`prepare_output_dir` -- called by every CLI before any simulation: the
-  folder exists (or is created) and a file can be written in it.
+  folder exists (or is created) and a file can be written in it. Inside an
+  :func:`output_session` (every CLI runs in one, see :mod:`heli_jax.interrupt`)
+  the folder is also locked and its outputs are staged: see "Output sessions".
 * :func:`atomic_write_bytes` and its users write through a temporary file and
   ``os.replace``, so an interrupted run leaves the old file or the new one,
   never half of one; the file gets the mode the umask gives a new file.
@@ -10,19 +12,39 @@
 * :class:`ArgumentParser` -- the tools' flag parser: a bad flag is one line on
   stderr and exit status 2, and a flag is never guessed from a prefix;
   :func:`one_line` makes any error message one line.
+
+Output sessions
+---------------
+A command's outputs are written all or nothing. :func:`prepare_output_dir`
+takes ``<out>/.lock`` (one run per folder: a second one is refused with one
+line naming the first one's pid; the lock of a process that no longer runs is
+taken over) and :func:`atomic_write_bytes` writes each file under ``<out>``
+into the staging folder ``<out>/.staging`` instead. A command that succeeds
+moves the staged files into place (:func:`output_session`); one that fails or
+is interrupted leaves the previous results as they were. A staging folder left
+by a killed run is removed by the next run, or finished if the kill came
+during the moves (a ``COMMIT`` marker lists them). Resume state (checkpoints,
+worker files read back during the run) is written in place with
+``staged=False``: it must survive an interrupted run.
+
+A file a command reads (:func:`register_input`: config, gains and rig files)
+is never replaced by an output: the write is refused with one line (exit 2).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import io
 import json
 import math
 import os
+import shutil
+import signal
 import tempfile
 import tomllib
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
@@ -69,11 +91,101 @@ def _umask() -> int:
     return mask
 
 
-def prepare_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
+LOCK = ".lock"           # <out>/.lock: the pid of the run writing there
+STAGING = ".staging"     # <out>/.staging: a running command's outputs
+COMMIT = "COMMIT"        # <out>/.staging/COMMIT: the staged files being moved into place
+
+
+class _Session:
+    """The output folders a running command has opened, and the files it reads."""
+
+    def __init__(self, prog: str):
+        self.prog = prog
+        self.roots: list[Path] = []     # locked folders, resolved
+        self.inputs: set[Path] = set()  # files read, resolved
+        self.commit = False             # set by the command when it succeeded
+
+    def root_of(self, path: Path) -> Path | None:
+        path = path.resolve()
+        for r in self.roots:
+            if path == r or r in path.parents:
+                return r
+        return None
+
+
+_session: _Session | None = None
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:   # alive, another user's
+        return True
+    return True
+
+
+def _take_lock(root: Path, flag: str) -> None:
+    """Create ``root/.lock`` holding this pid; a live holder's lock is refused."""
+    lock = root / LOCK
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().strip() or "0")
+            except (OSError, ValueError):
+                pid = 0   # unreadable: a run killed while writing its pid
+            if pid and pid != os.getpid() and _pid_alive(pid):
+                raise OutputError(f"{flag} {str(root)!r} is in use by another run (pid {pid}; "
+                                  f"lock file {lock}): wait for it or choose another {flag}")
+            lock.unlink(missing_ok=True)   # stale: its process is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{os.getpid()}\n")
+        return
+    raise OutputError(f"{flag} {str(root)!r}: cannot take the lock file {lock}")
+
+
+def _move_staged(staging: Path, root: Path) -> None:
+    """Move every staged file into place (``os.replace`` each), then drop the staging folder."""
+    for src in sorted(staging.rglob("*")):
+        if src.is_file() and src != staging / COMMIT:
+            dst = root / src.relative_to(staging)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, dst)
+    shutil.rmtree(staging, ignore_errors=True)
+
+
+def _recover(root: Path) -> None:
+    """Finish the moves of a run killed while committing; drop any other leftover staging."""
+    staging = root / STAGING
+    if (staging / COMMIT).is_file():
+        _move_staged(staging, root)
+    elif staging.exists():
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def prepare_output_dir(path: str | os.PathLike, flag: str = "--out",
+                       writes: Iterable[str] = (), reads: Iterable[Any] = ()) -> Path:
     """Create ``path`` if needed and check that a file can be written in it.
 
+    In an :func:`output_session` the folder is also locked for this run and its
+    outputs are staged (see the module docstring).
+
+    Args:
+      path: the output folder.
+      flag: the flag that named it, for the messages.
+      writes: file names the command will write there, checked now against the
+        files it reads (``reads``, and in a session every :func:`register_input`),
+        so that a clash is refused before any work.
+      reads: the command's input files (None entries are skipped).
+
     Raises:
-      OutputError: naming ``flag``, if ``path`` is empty, is a file, or is not writable.
+      OutputError: naming ``flag``, if ``path`` is empty, is a file, is not
+        writable, is locked by another live run, or holds an input the command
+        would overwrite.
     """
     if path is None or str(path).strip() == "":
         raise OutputError(f"{flag} must be a directory path, got an empty string")
@@ -87,17 +199,101 @@ def prepare_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
         os.unlink(probe)
     except OSError as e:
         raise OutputError(f"{flag} {str(p)!r} is not writable: {e.strerror or e}") from None
+    inputs = {Path(r).resolve() for r in reads if r is not None}
+    for name in writes:
+        _check_not_input(p / name, flag, inputs)
+    s = _session
+    if s is not None and s.root_of(p) is None:
+        root = p.resolve()
+        _take_lock(root, flag)
+        s.roots.append(root)
+        _recover(root)
     return p
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+def register_input(path: str | os.PathLike) -> None:
+    """Record that the running command reads ``path``: no output may replace it."""
+    if _session is not None:
+        _session.inputs.add(Path(path).resolve())
+
+
+def _check_not_input(path: Path, flag: str = "--out", inputs: set | None = None) -> None:
+    inputs = (inputs or set()) | (set() if _session is None else _session.inputs)
+    if path.resolve() in inputs:
+        raise OutputError(f"refusing to overwrite the input file {str(path)!r} with an output: "
+                          f"choose another {flag} (or move the input)")
+
+
+def staged_path(path: str | os.PathLike) -> Path:
+    """Where a write to ``path`` lands now: under ``<out>/.staging`` in a session, else ``path``.
+
+    A command that reads back a file it wrote in this run reads it from here.
+    """
+    path = Path(path)
+    root = None if _session is None else _session.root_of(path)
+    if root is None:
+        return path
+    return root / STAGING / path.resolve().relative_to(root)
+
+
+@contextlib.contextmanager
+def output_session(prog: str) -> Iterator[_Session | None]:
+    """Run a command's body with staged, locked outputs (see the module docstring).
+
+    The body sets ``session.commit = True`` when it succeeded; the staged files
+    are then moved into place, and dropped otherwise (an error, an exception,
+    Ctrl-C). Ctrl-C is held back during the moves, so that they finish. Yields
+    None inside another session of this process (one command run by another):
+    the outer one decides.
+    """
+    global _session
+    if _session is not None:
+        yield None
+        return
+    s = _session = _Session(prog)
+    try:
+        yield s
+    except BaseException:
+        s.commit = False
+        raise
+    finally:
+        _session = None
+        _close(s)
+
+
+def _close(s: _Session) -> None:
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if s.commit else None
+    try:
+        for root in s.roots:
+            staging = root / STAGING
+            if s.commit and staging.exists():
+                atomic_write_bytes(staging / COMMIT, b"", staged=False)
+                _move_staged(staging, root)
+            else:
+                shutil.rmtree(staging, ignore_errors=True)
+            (root / LOCK).unlink(missing_ok=True)
+    finally:
+        if old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, staged: bool = True) -> None:
     """Write ``data`` to ``path`` via a temporary file and ``os.replace``.
 
     An interrupted run leaves either the old file or the new one, never half of
     one. The file gets ``0o666 & ~umask``, as ``open`` would give it (``mkstemp``
-    alone leaves 0600).
+    alone leaves 0600). In an :func:`output_session` a file under an output
+    folder goes to its staging folder (:func:`staged_path`) unless ``staged`` is
+    False (resume state, which must outlive an interrupted run).
+
+    Raises:
+      OutputError: in a session, if ``path`` is a file the command reads.
     """
     path = Path(path)
+    if _session is not None:
+        _check_not_input(path, "--out")
+        if staged:
+            path = staged_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -130,9 +326,11 @@ def to_jsonable(obj: Any) -> Any:
     return obj
 
 
-def write_json(path: str | os.PathLike, obj: Any) -> None:
-    """Atomically write ``obj`` as indented JSON (NaN/inf become null)."""
-    atomic_write_bytes(path, (json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n").encode())
+def write_json(path: str | os.PathLike, obj: Any, staged: bool = True) -> None:
+    """Atomically write ``obj`` as indented JSON (NaN/inf become null); ``staged``: as
+    :func:`atomic_write_bytes`."""
+    atomic_write_bytes(path, (json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n").encode(),
+                       staged)
 
 
 def write_csv(path: str | os.PathLike, rows: Iterable[dict], fields: list[str]) -> None:
@@ -162,6 +360,7 @@ def load_config_file(path: str) -> dict:
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"config file not found: {path}")
+    register_input(p)
     try:
         if p.suffix.lower() == ".toml":
             data = tomllib.loads(p.read_text())
@@ -194,6 +393,7 @@ def load_gains(path: str | os.PathLike) -> Any:
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"gains file not found: {path}")
+    register_input(p)
     try:
         data = json.loads(p.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:

@@ -152,7 +152,7 @@ class Checkpoint:
                  next_chunk=progress.next_chunk, env_counts=counts,
                  chunk_s=np.asarray(progress.chunk_s, np.float64),
                  record_dtype=json.dumps([[f, dtype[f].str] for f in fields]))
-        hio.atomic_write_bytes(self.state_path, buf.getvalue())
+        hio.atomic_write_bytes(self.state_path, buf.getvalue(), staged=False)   # resume state
         self._saved = progress.done
 
     def remove(self) -> None:

@@ -21,6 +21,9 @@ from pathlib import Path
 from heli_jax.io import ArgumentParser
 
 
+OUTPUTS = ("rig.toml", "identify.json", "heldout.png")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The flags (``--help`` documents each)."""
     p = ArgumentParser(prog="python -m tuning.identify", description=__doc__.split("\n\n")[0],
@@ -88,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
                                       reweight=not args.no_reweight)
         log = read_log(args.data, v_max=rig.v_max, min_samples=10)
         idf.make_windows(log, options)       # too short a log fails here, before any output
-        out = prepare_output_dir(args.out or f"results/identify/{rig.name}")
+        out = prepare_output_dir(f"results/identify/{rig.name}" if args.out is None else args.out,
+                                 writes=OUTPUTS, reads=(args.rig_file, args.data))
     except (ValueError, OutputError) as e:
         return fail(e)
     from tqdm.auto import tqdm
@@ -100,10 +104,6 @@ def main(argv: list[str] | None = None) -> int:
         bar.set_postfix(cost=f"{cost:.6g}")
     try:
         result = identify(log, rig, options, progress)
-    except KeyboardInterrupt:
-        bar.close()
-        print("interrupted: nothing written", file=sys.stderr)
-        return 130
     except ValueError as e:
         bar.close()
         return fail(e)
@@ -133,4 +133,5 @@ def _print(report: dict, out: Path) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from heli_jax.interrupt import run_main
+    run_main(main, "tuning.identify")

@@ -134,7 +134,8 @@ def run(opts: TuneOptions) -> dict:
         loop(ctx, state)
     except KeyboardInterrupt:
         interrupted = True
-        print("interrupted: saving the best gains so far", flush=True)
+        print("interrupted: saving the best gains so far in checkpoint.npz "
+              "(--resume continues from it)", flush=True)
     finally:
         save(ctx, state)
     brief = {"case": opts.case, "interrupted": True, "iterations_done": state.iteration,
@@ -144,8 +145,8 @@ def run(opts: TuneOptions) -> dict:
     try:
         return report(ctx, state, interrupted)
     except KeyboardInterrupt:
-        print(f"interrupted during the final evaluation: {ctx.out}/gains.json holds the best "
-              f"gains; summary.json and the figures were not written", flush=True)
+        print(f"interrupted during the final evaluation: {ctx.out}/checkpoint.npz holds the "
+              f"best gains; --resume writes the results", flush=True)
         return brief
 
 
@@ -391,7 +392,7 @@ def save_checkpoint(path: Path, state: State, opts: TuneOptions) -> None:
     # Python's json writes NaN and Infinity, so non-finite costs round-trip.
     np.savez(buf, meta=np.array(json.dumps(meta)),
              **{jax.tree_util.keystr(p): np.asarray(x) for p, x in leaves})
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue(), staged=False)   # resume state: outlives a Ctrl-C
 
 
 def load_checkpoint(path: Path, template: State, opts: TuneOptions) -> State:

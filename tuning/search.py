@@ -183,4 +183,5 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from heli_jax.interrupt import run_main
+    run_main(main, "tuning.search")
