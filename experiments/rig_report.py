@@ -59,9 +59,19 @@ def table_rows(res: dict) -> list[dict]:
                     ss_error_max=s["ss_error_max"], ss_counts_max=s.get("ss_counts_max"),
                     v_rms_p=s["v_rms"][0], v_rms_y=s["v_rms"][1], rms_voltage=s["rms_voltage"],
                     v_peak_p=s["v_peak"][0], v_peak_y=s["v_peak"][1],
-                    sat_fraction=s["sat_fraction"], chattering_p=s["chattering"][0],
-                    chattering_y=s["chattering"][1]))
+                    sat_fraction=s["sat_fraction"], chattering_p=_at(s["chattering"], 0),
+                    chattering_y=_at(s["chattering"], 1)))
     return rows
+
+
+def _at(v, i):
+    """``v[i]``, or None where ``v`` is (every run failed: no value per channel)."""
+    return None if v is None else v[i]
+
+
+def _met(v, target: float):
+    """``v >= target``, or None where the ratio is undefined."""
+    return None if v is None else v >= target
 
 
 def _get(res, case, name, enc="encoders_on"):
@@ -69,7 +79,12 @@ def _get(res, case, name, enc="encoders_on"):
 
 
 def targets(res: dict) -> dict:
-    """The issue's targets on ``rig-tracking`` with encoders, from the computed summaries."""
+    """The issue's targets on ``rig-tracking`` with encoders, from the computed summaries.
+
+    A ratio over a set where a run of either controller failed is None, and so
+    is whether its target is met (:func:`tuning.reporting.ratio`).
+    """
+    from tuning.reporting import ratio
     out: dict = {}
     for case in res["cases"]:
         tuned, paper, lab = (_get(res, case, n) for n in ("tuned", "paper", "lqr_i"))
@@ -78,34 +93,41 @@ def targets(res: dict) -> dict:
             t["note"] = "no tuned gains: the targets that compare them are not evaluated"
         else:
             if lab is not None:
-                t["ise_lqr_i_over_tuned"] = lab["ise"] / tuned["ise"]
-                t["ise_met_2x"] = t["ise_lqr_i_over_tuned"] >= 2.0
-                t["ise_met_3x"] = t["ise_lqr_i_over_tuned"] >= 3.0
+                t["ise_lqr_i_over_tuned"] = ratio(lab["ise"], tuned["ise"], lab, tuned)
+                t["ise_met_2x"] = _met(t["ise_lqr_i_over_tuned"], 2.0)
+                t["ise_met_3x"] = _met(t["ise_lqr_i_over_tuned"], 3.0)
                 t["rms_voltage_tuned_vs_lqr_i"] = [tuned["rms_voltage"], lab["rms_voltage"]]
-                t["no_more_voltage_than_lqr_i"] = tuned["rms_voltage"] <= lab["rms_voltage"]
+                t["no_more_voltage_than_lqr_i"] = _met(
+                    ratio(lab["rms_voltage"], tuned["rms_voltage"], lab, tuned), 1.0)
             if paper is not None:
-                t["rms_error_paper_over_tuned"] = (paper["rms_error_total"]
-                                                   / tuned["rms_error_total"])
-                t["rms_error_met_1_5x"] = t["rms_error_paper_over_tuned"] >= 1.5
-                t["rms_error_met_2x"] = t["rms_error_paper_over_tuned"] >= 2.0
+                t["rms_error_paper_over_tuned"] = ratio(paper["rms_error_total"],
+                                                        tuned["rms_error_total"], paper, tuned)
+                t["rms_error_met_1_5x"] = _met(t["rms_error_paper_over_tuned"], 1.5)
+                t["rms_error_met_2x"] = _met(t["rms_error_paper_over_tuned"], 2.0)
                 t["rms_voltage_tuned_vs_paper"] = [tuned["rms_voltage"], paper["rms_voltage"]]
-                t["no_more_voltage_than_paper"] = tuned["rms_voltage"] <= paper["rms_voltage"]
+                t["no_more_voltage_than_paper"] = _met(
+                    ratio(paper["rms_voltage"], tuned["rms_voltage"], paper, tuned), 1.0)
             if "ss_counts_max" in tuned:
                 t["ss_counts_tuned_mean_worst"] = [tuned["ss_counts_max"],
                                                    tuned["ss_counts_worst"]]
-                t["ss_within_2_counts"] = tuned["ss_counts_worst"] <= 2.0
+                t["ss_within_2_counts"] = (None if tuned["ss_counts_worst"] is None
+                                           else tuned["ss_counts_worst"] <= 2.0)
         out[case] = t
     return out
 
 
 def _f(v, fmt="{:.3g}", scale=1.0):
-    if v is None or (isinstance(v, float) and not np.isfinite(v)):
-        return "–" if v is None else ("∞" if v > 0 else "nan")
-    return fmt.format(v * scale)
+    from tuning.reporting import fmt as show
+    return show(v, fmt, scale)
 
 
 def _pair(v, fmt="{:.3g}", scale=1.0):
-    return " / ".join(_f(x, fmt, scale) for x in v) if v is not None else "–"
+    from tuning.reporting import fmt_all
+    return fmt_all(v, fmt, scale, sep=" / ")
+
+
+def _verdict(met) -> str:
+    return "undefined (failed runs)" if met is None else ("met" if met else "not met")
 
 
 def case_table(res: dict, case: str) -> str:
@@ -153,7 +175,7 @@ def voltage_split(res: dict, case: str) -> list[str]:
     parts = []
     for name, label in (("paper", "paper gains"), ("tuned", "tuned gains"), ("lqr_i", "LQR+I")):
         s = _get(res, case, name)
-        if s is not None and "energy_transient" in s:
+        if s is not None and "energy_transient" in s and s.get("rms_voltage") is not None:
             per_ch = ""
             if s.get("energy_transient_channels") is not None:
                 (tp_, ty), (ap, ay) = s["energy_transient_channels"], s["energy_after_channels"]
@@ -163,7 +185,7 @@ def voltage_split(res: dict, case: str) -> list[str]:
                          f"{s['v_rms_after'][1]:.2f} V{per_ch})")
     lab = _get(res, case, "lqr_i")
     L[0] += " " + "; ".join(parts) + "."
-    if lab is not None and "energy_transient" in lab:
+    if lab is not None and "energy_transient" in lab and lab.get("rms_voltage") is not None:
         total = lab["energy_transient"] + lab["energy_after"]
         L[0] += (f" At the LQR+I's RMS |V| ({lab['rms_voltage']:.2f} V, {total:.0f} V²s), a "
                  f"controller that tracks exactly from {w:g} s has at most "
@@ -215,25 +237,26 @@ def report(res: dict) -> str:
             L += [f"- {t['note']}", ""]
             continue
         if "ise_lqr_i_over_tuned" in t:
-            L.append(f"- ISE of LQR+I over the tuned gains' ISE: {t['ise_lqr_i_over_tuned']:.2f}× "
-                     f"(target ≥ 2×: {'met' if t['ise_met_2x'] else 'not met'}; goal 3×: "
-                     f"{'met' if t['ise_met_3x'] else 'not met'}); at no more RMS |V|: "
-                     f"{'met' if t['no_more_voltage_than_lqr_i'] else 'not met'} (tuned "
-                     f"{t['rms_voltage_tuned_vs_lqr_i'][0]:.2f} V, LQR+I "
-                     f"{t['rms_voltage_tuned_vs_lqr_i'][1]:.2f} V).")
+            L.append(f"- ISE of LQR+I over the tuned gains' ISE: "
+                     f"{_f(t['ise_lqr_i_over_tuned'], '{:.2f}')}× "
+                     f"(target ≥ 2×: {_verdict(t['ise_met_2x'])}; goal 3×: "
+                     f"{_verdict(t['ise_met_3x'])}); at no more RMS |V|: "
+                     f"{_verdict(t['no_more_voltage_than_lqr_i'])} (tuned "
+                     f"{_f(t['rms_voltage_tuned_vs_lqr_i'][0], '{:.2f}')} V, LQR+I "
+                     f"{_f(t['rms_voltage_tuned_vs_lqr_i'][1], '{:.2f}')} V).")
         if "rms_error_paper_over_tuned" in t:
             L.append(f"- RMS error from 2 s, paper's over tuned: "
-                     f"{t['rms_error_paper_over_tuned']:.2f}× (target ≥ 1.5×: "
-                     f"{'met' if t['rms_error_met_1_5x'] else 'not met'}; goal 2×: "
-                     f"{'met' if t['rms_error_met_2x'] else 'not met'}); at no more RMS |V|: "
-                     f"{'met' if t['no_more_voltage_than_paper'] else 'not met'} (tuned "
-                     f"{t['rms_voltage_tuned_vs_paper'][0]:.2f} V, paper "
-                     f"{t['rms_voltage_tuned_vs_paper'][1]:.2f} V).")
+                     f"{_f(t['rms_error_paper_over_tuned'], '{:.2f}')}× (target ≥ 1.5×: "
+                     f"{_verdict(t['rms_error_met_1_5x'])}; goal 2×: "
+                     f"{_verdict(t['rms_error_met_2x'])}); at no more RMS |V|: "
+                     f"{_verdict(t['no_more_voltage_than_paper'])} (tuned "
+                     f"{_f(t['rms_voltage_tuned_vs_paper'][0], '{:.2f}')} V, paper "
+                     f"{_f(t['rms_voltage_tuned_vs_paper'][1], '{:.2f}')} V).")
         if "ss_counts_tuned_mean_worst" in t:
             m, w = t["ss_counts_tuned_mean_worst"]
-            L.append(f"- Tuned steady-state error, worse channel: {m:.2f} counts on average, "
-                     f"{w:.2f} in the worst sample (target ≤ 2: "
-                     f"{'met' if t['ss_within_2_counts'] else 'not met'}).")
+            L.append(f"- Tuned steady-state error, worse channel: {_f(m, '{:.2f}')} counts on "
+                     f"average, {_f(w, '{:.2f}')} in the worst sample (target ≤ 2: "
+                     f"{_verdict(t['ss_within_2_counts'])}).")
         L.append("- The test-set cost of the tuned against the paper's gains is the tuner's "
                  "number (its `table.md` beside `gains.json`).")
         L.append("")

@@ -362,7 +362,12 @@ def make_evaluate(problem: Problem):
 
 def summarize(traj: hj.Trajectory, refs: cost.CostRefs, weights: cost.CostWeights,
               problem: Problem) -> dict:
-    """Held-out statistics of a batched :class:`heli_jax.Trajectory` (numpy floats)."""
+    """Held-out statistics of a batched :class:`heli_jax.Trajectory` (numpy floats).
+
+    A metric whose window the horizon does not hold (the steady-state error's
+    last :data:`SS_WINDOW` s, the rig's figures from :data:`RMS_START` s) is
+    NaN: undefined, not 0. ``n`` is the number of runs.
+    """
     cfg = problem.eval_config
     m = traj.metrics
     c = np.asarray(cost.sample_cost(m, refs, weights, cfg.t_final, cfg.v_max))
@@ -371,8 +376,11 @@ def summarize(traj: hj.Trajectory, refs: cost.CostRefs, weights: cost.CostWeight
     err = np.where(np.isfinite(err), err, np.inf)
     ts = np.max(hm.settling_time(t, err, band=SETTLE_BAND, scale=1.0), axis=0)
     ss = np.max(hm.steady_state_error(t, err, SS_WINDOW), axis=0)
+    if cfg.t_final < SS_WINDOW:
+        ss = np.full_like(ss, np.nan)
     V = np.asarray(traj.V)
     return {
+        "n": int(err.shape[-1]),
         "cost": float(np.mean(c)),
         "ise": float(np.mean(m.ise)),
         "ise_median": float(np.median(m.ise)),
@@ -402,6 +410,11 @@ def _rig_figures(traj, t, err, V, problem: Problem) -> dict:
     cfg = problem.eval_config
     rms2 = np.asarray(hm.rms(t, err, RMS_START))                       # (2, B)
     ss = np.asarray(hm.steady_state_error(t, err, SS_WINDOW))          # (2, B)
+    after = t >= RMS_START - 1e-9
+    if cfg.t_final <= RMS_START:   # no window after the transient: undefined, not 0
+        rms2 = np.full_like(rms2, np.nan)
+    if cfg.t_final < SS_WINDOW:
+        ss = np.full_like(ss, np.nan)
     step = problem.rig_spec.encoder_step
     counts = np.max(ss / np.asarray(step)[:, None], axis=0) if step is not None else None
     Vabs = np.abs(V)                                                   # (B, n, 2) delivered
@@ -414,8 +427,8 @@ def _rig_figures(traj, t, err, V, problem: Problem) -> dict:
         "ss_error_counts": None if counts is None else float(np.mean(counts)),
         "ss_error_counts_worst": None if counts is None else float(np.max(counts)),
         "rms_voltage_channels": np.sqrt(np.mean(V ** 2, axis=(0, 1))).tolist(),
-        "rms_voltage_channels_2s": np.sqrt(np.mean(V[:, t >= RMS_START - 1e-9] ** 2,
-                                                   axis=(0, 1))).tolist(),
+        "rms_voltage_channels_2s": (np.sqrt(np.mean(V[:, after] ** 2, axis=(0, 1))).tolist()
+                                    if cfg.t_final > RMS_START else [np.nan, np.nan]),
         "peak_voltage_channels": np.max(Vabs, axis=(0, 1)).tolist(),
         "sat_fraction": float(np.mean(np.asarray(traj.metrics.sat_time)) / cfg.t_final),
         "failures": int(np.sum(np.asarray(traj.failed))),

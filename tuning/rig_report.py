@@ -9,18 +9,15 @@ by the same code.
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
 from heli_jax.io import atomic_write_bytes
 
+from .reporting import failed_note, fmt, fmt_all, ratio, ratios
+
 CONTROLLERS = (("paper", "paper gains"), ("tuned", "tuned gains"), ("lqr_i", "LQR+I (lab)"))
 SETS = (("heldout", "held-out"), ("test", "test"))
-
-
-def _ratios(a: list, b: list) -> list:
-    return [x / y if y else math.inf for x, y in zip(a, b)]
 
 
 def compare_rig(paper: dict, tuned: dict, lab: dict) -> dict:
@@ -28,19 +25,23 @@ def compare_rig(paper: dict, tuned: dict, lab: dict) -> dict:
 
     ``*_reduction`` is the other controller's value over the tuned gains' (above
     1: the tuned gains are better); ``*_ratio`` is the tuned gains' over the other's
-    (at most 1: no more voltage).
+    (at most 1: no more voltage). A ratio over a set where a run of either
+    controller failed, or of an undefined metric, is None
+    (:func:`tuning.reporting.ratio`).
     """
+    pt, lt = (paper, tuned), (lab, tuned)
     return {
         "lqr_i": lab,
-        "ise_reduction_vs_lqr_i": lab["ise_whole"] / tuned["ise_whole"],
-        "ise_whole_reduction": paper["ise_whole"] / tuned["ise_whole"],
-        "rms_voltage_ratio_vs_lqr_i": tuned["rms_voltage"] / lab["rms_voltage"],
-        "rms_voltage_channels_ratio_vs_lqr_i": _ratios(tuned["rms_voltage_channels"],
-                                                       lab["rms_voltage_channels"]),
-        "rms_voltage_channels_ratio": _ratios(tuned["rms_voltage_channels"],
-                                              paper["rms_voltage_channels"]),
-        "rms_error_2s_reduction": _ratios(paper["rms_error_2s"], tuned["rms_error_2s"]),
-        "rms_error_2s_reduction_vs_lqr_i": _ratios(lab["rms_error_2s"], tuned["rms_error_2s"]),
+        "ise_reduction_vs_lqr_i": ratio(lab["ise_whole"], tuned["ise_whole"], *lt),
+        "ise_whole_reduction": ratio(paper["ise_whole"], tuned["ise_whole"], *pt),
+        "rms_voltage_ratio_vs_lqr_i": ratio(tuned["rms_voltage"], lab["rms_voltage"], *lt),
+        "rms_voltage_channels_ratio_vs_lqr_i": ratios(tuned["rms_voltage_channels"],
+                                                      lab["rms_voltage_channels"], *lt),
+        "rms_voltage_channels_ratio": ratios(tuned["rms_voltage_channels"],
+                                             paper["rms_voltage_channels"], *pt),
+        "rms_error_2s_reduction": ratios(paper["rms_error_2s"], tuned["rms_error_2s"], *pt),
+        "rms_error_2s_reduction_vs_lqr_i": ratios(lab["rms_error_2s"], tuned["rms_error_2s"],
+                                                  *lt),
     }
 
 
@@ -56,14 +57,15 @@ def loop_settings(problem: Any) -> dict:
 
 def _rows(s: dict) -> list[tuple[str, Any]]:
     """``(label, value of one controller's summary -> str)`` for every row of the table."""
-    ms = lambda v: f"{1e3 * v:.3g}"                             # rad -> mrad
-    ch = lambda key, j, f=lambda v: f"{v:.3g}": (lambda d: f(d[key][j]))
-    counts = lambda d: ("n/a" if d["ss_error_counts"] is None else
-                        f"{d['ss_error_counts']:.2f} ({d['ss_error_counts_worst']:.2f})")
+    ms = lambda v: fmt(v, "{:.3g}", 1e3)                        # rad -> mrad
+    ch = lambda key, j, f=fmt: (lambda d: f(d[key][j]))
+    counts = lambda d: ("n/a" if d["ss_error_counts"] is None else     # no encoders
+                        f"{fmt(d['ss_error_counts'], '{:.2f}')} "
+                        f"({fmt(d['ss_error_counts_worst'], '{:.2f}')})")
     return [
-        ("cost (paper gains = 1 + ρ + sat.)", lambda d: f"{d['cost']:.4g}"),
-        ("ISE, whole horizon [rad² s]", lambda d: f"{d['ise_whole']:.4g}"),
-        ("ISE from the cost's start [rad² s]", lambda d: f"{d['ise']:.4g}"),
+        ("cost (paper gains = 1 + ρ + sat.)", lambda d: fmt(d["cost"], "{:.4g}")),
+        ("ISE, whole horizon [rad² s]", lambda d: fmt(d["ise_whole"], "{:.4g}")),
+        ("ISE from the cost's start [rad² s]", lambda d: fmt(d["ise"], "{:.4g}")),
         ("RMS error from 2 s, θ [mrad]", ch("rms_error_2s", 0, ms)),
         ("RMS error from 2 s, α [mrad]", ch("rms_error_2s", 1, ms)),
         ("steady-state error, worst channel [counts] mean (worst)", counts),
@@ -73,7 +75,7 @@ def _rows(s: dict) -> list[tuple[str, Any]]:
         ("RMS delivered V_y from 2 s [V]", ch("rms_voltage_channels_2s", 1)),
         ("peak delivered V_p [V]", ch("peak_voltage_channels", 0)),
         ("peak delivered V_y [V]", ch("peak_voltage_channels", 1)),
-        ("time saturated [%]", lambda d: f"{100 * d['sat_fraction']:.2f}"),
+        ("time saturated [%]", lambda d: fmt(d["sat_fraction"], "{:.2f}", 100.0)),
         ("failures (diverged or left the pitch range)", lambda d: str(d["failures"])),
     ]
 
@@ -93,17 +95,28 @@ def table_lines(s: dict) -> list[str]:
         "Quantisation floor (step/√12): " + (
             "none (no encoders)" if floor is None else
             f"θ {1e3 * floor[0]:.3g} mrad, α {1e3 * floor[1]:.3g} mrad") + ".",
-        f"Test set: ISE {t['ise_reduction_vs_lqr_i']:.2f}x below LQR+I's at "
-        f"{_pair(t['rms_voltage_channels_ratio_vs_lqr_i'])}x its RMS voltage per channel; "
-        f"RMS error from 2 s {_pair(t['rms_error_2s_reduction'])}x below the paper gains' at "
-        f"{_pair(t['rms_voltage_channels_ratio'])}x their RMS voltage per channel; "
-        f"cost {t['tuned']['cost']:.4g} against the paper gains' {t['paper']['cost']:.4g}.",
+        _test_line(t),
     ]
     return lines
 
 
+def _test_line(t: dict) -> str:
+    """The test set's comparison, or which runs failed where that leaves it undefined."""
+    failed = failed_note(((label, t[key]) for key, label in CONTROLLERS))
+    if failed:
+        return (f"Test set: {failed}; the ratios between the controllers are undefined "
+                f"(cost {fmt(t['tuned']['cost'], '{:.4g}')} against the paper gains' "
+                f"{fmt(t['paper']['cost'], '{:.4g}')}, failed runs included).")
+    return (f"Test set: ISE {fmt(t['ise_reduction_vs_lqr_i'], '{:.2f}')}x below LQR+I's at "
+            f"{_pair(t['rms_voltage_channels_ratio_vs_lqr_i'])}x its RMS voltage per channel; "
+            f"RMS error from 2 s {_pair(t['rms_error_2s_reduction'])}x below the paper gains' "
+            f"at {_pair(t['rms_voltage_channels_ratio'])}x their RMS voltage per channel; "
+            f"cost {fmt(t['tuned']['cost'], '{:.4g}')} against the paper gains' "
+            f"{fmt(t['paper']['cost'], '{:.4g}')}.")
+
+
 def _pair(v: list) -> str:
-    return "(" + ", ".join(f"{x:.2f}" for x in v) + ")"
+    return "(" + fmt_all(v, "{:.2f}") + ")"
 
 
 def _loop_phrase(loop: dict) -> str:

@@ -356,8 +356,11 @@ def _refs_of(ctx: Context, batch: Any):
 
 
 def _compare(paper: dict, tuned: dict, lab: dict | None = None) -> dict:
-    out = {"paper": paper, "tuned": tuned, "ise_reduction": paper["ise"] / tuned["ise"],
-           "rms_voltage_ratio": tuned["rms_voltage"] / paper["rms_voltage"]}
+    """Both (three) set summaries and their ratios; a ratio over failed runs is None."""
+    from .reporting import ratio
+    out = {"paper": paper, "tuned": tuned,
+           "ise_reduction": ratio(paper["ise"], tuned["ise"], paper, tuned),
+           "rms_voltage_ratio": ratio(tuned["rms_voltage"], paper["rms_voltage"], paper, tuned)}
     if lab is not None:
         from .rig_report import compare_rig
         out.update(compare_rig(paper, tuned, lab))
@@ -453,16 +456,23 @@ def _few(names: list[str]) -> str:
 
 
 def _print_summary(s: dict, out: Path) -> None:
+    from .reporting import failed_note, fmt
     h, t = s["heldout"], s["test"]
     print(f"\n{s['case']}: {s['iterations_done']} iterations in {s['wall_time_s']:.0f} s "
           f"(best at {s['best_iteration']})")
     print(f"{'':18s}{'paper':>12s}{'tuned':>12s}")
     for k, label in (("ise", "held-out ISE"), ("rms_voltage", "RMS |V| [V]"),
                      ("peak_voltage", "peak |V| [V]"), ("settling_time", "settling [s]"),
-                     ("ss_error", "ss error [rad]")):
-        print(f"{label:18s}{h['paper'][k]:12.4g}{h['tuned'][k]:12.4g}")
-    print(f"ISE reduction: held-out {h['ise_reduction']:.2f}x, test {t['ise_reduction']:.2f}x; "
-          f"RMS voltage ratio {h['rms_voltage_ratio']:.2f}")
+                     ("ss_error", "ss error [rad]"), ("diverged", "diverged runs")):
+        print(f"{label:18s}{fmt(h['paper'].get(k), '{:.4g}'):>12s}"
+              f"{fmt(h['tuned'].get(k), '{:.4g}'):>12s}")
+    print(f"ISE reduction: held-out {fmt(h['ise_reduction'], '{:.2f}')}x, test "
+          f"{fmt(t['ise_reduction'], '{:.2f}')}x; RMS voltage ratio "
+          f"{fmt(h['rms_voltage_ratio'], '{:.2f}')}")
+    for name, c in (("held-out", h), ("test", t)):
+        note = failed_note((("paper gains", c["paper"]), ("tuned gains", c["tuned"])))
+        if note:
+            print(f"{name}: {note}: the ratios over that set are undefined")
     fd = s["gradient"]["fd_check"].get("start")
     if fd and "cos_method_vs_fd" in fd:
         print(f"gradient vs finite differences of the held-out cost (cosine): "

@@ -77,8 +77,9 @@ def main(argv: list[str] | None = None) -> int:
     result = search(run_summary, opts, sigma=a.sigma, seed=a.seed, progress=not a.no_progress)
     write_json(Path(a.run) / "random_search.json", result)
     g, r = run_summary["test"], result["test"]
-    print(f"test ISE reduction: gradient {g['ise_reduction']:.2f}x, "
-          f"(1+1)-ES {r['ise_reduction']:.2f}x with "
+    from .reporting import fmt
+    print(f"test ISE reduction: gradient {fmt(g['ise_reduction'], '{:.2f}')}x, "
+          f"(1+1)-ES {fmt(r['ise_reduction'], '{:.2f}')}x with "
           f"{budget_phrase(result['rollouts'], result['budget_rollouts'])}")
     return 0
 
@@ -88,7 +89,8 @@ def read_run(run_dir: str) -> tuple[dict, TuneOptions]:
 
     Raises:
       UsageError: one line naming the file, if it is missing, not JSON, or lacks
-        (or has malformed) ``settings``, ``rollouts`` or ``test.ise_reduction``.
+        (or has malformed) ``settings``, ``rollouts`` or ``test.ise_reduction``
+        (a number, or null where a run failed).
     """
     path = Path(run_dir) / "summary.json"
     if not path.is_file():
@@ -103,8 +105,8 @@ def read_run(run_dir: str) -> tuple[dict, TuneOptions]:
     if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
         raise UsageError(f"{path}: 'rollouts' must be a positive integer, got {rollouts!r}")
     ise = s.get("test", {}).get("ise_reduction") if isinstance(s.get("test"), dict) else None
-    if isinstance(ise, bool) or not isinstance(ise, (int, float)):
-        raise UsageError(f"{path}: 'test.ise_reduction' must be a number, got {ise!r}")
+    if ise is not None and (isinstance(ise, bool) or not isinstance(ise, (int, float))):
+        raise UsageError(f"{path}: 'test.ise_reduction' must be a number or null, got {ise!r}")
     return s, TuneOptions.from_mapping(s.get("settings"), f"{path} settings")
 
 
@@ -172,13 +174,16 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
            "same_rollouts": used == budget, "iterations": n_iter,
            "success_rate": successes / n_iter, "final_sigma": float(sigma), "wall_time_s": wall,
            "gains": cost.from_log(theta).to_dict()}
+    from .reporting import ratio
     for name, key, n in (("heldout", k_held, opts.heldout), ("test", k_test, opts.test)):
         batch = sample_batch(key, n, problem)
         brefs = calibrate(batch, problem, problem.eval_config)
         paper = summarize(evaluate(hj.paper_gains(), batch), brefs, weights, problem)
         found = summarize(evaluate(cost.from_log(theta), batch), brefs, weights, problem)
-        out[name] = {"paper": paper, "es": found, "ise_reduction": paper["ise"] / found["ise"],
-                     "rms_voltage_ratio": found["rms_voltage"] / paper["rms_voltage"]}
+        out[name] = {"paper": paper, "es": found,
+                     "ise_reduction": ratio(paper["ise"], found["ise"], paper, found),
+                     "rms_voltage_ratio": ratio(found["rms_voltage"], paper["rms_voltage"],
+                                                paper, found)}
     return out
 
 
