@@ -5,7 +5,8 @@ A :class:`Rig` is what a user knows about the helicopter on their bench:
 * ``params`` -- the constants of eq. (1) (the fields of Table 1,
   :class:`~heli_jax.PlantParams`);
 * ``v_max`` -- the per-channel voltage limits ``(v_p, v_y)`` [V];
-* ``encoder_counts`` -- the encoders' counts per revolution ``(pitch, yaw)``;
+* ``encoder_counts`` -- the encoders' counts per revolution ``(pitch, yaw)``,
+  at least :data:`MIN_ENCODER_COUNTS` each;
 * ``pitch_range`` -- the mechanical pitch range ``(low, high)`` [rad];
 * ``control_rate`` -- the digital loop's rate [Hz] (``None``: continuous control);
 * ``name``, ``source`` (where the values come from) and ``units`` (the volt
@@ -36,6 +37,9 @@ from .params import PlantParams, SimConfig, numeric, show
 __all__ = ["Rig", "RIGS", "get_rig", "load_rig", "save_rig"]
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*\Z")  # it names a results folder
+# The coarsest encoder a rig may have [counts/rev]: a step of 0.098 rad (5.6 deg), a
+# quarter of the 0.35 rad pitch swing of rig-tracking. Real rigs read 1000s of counts.
+MIN_ENCODER_COUNTS = 64
 _OPTIONAL = ("v_max", "encoder_counts", "pitch_range", "control_rate")
 _FIELDS = ("name", "source", "units", *_OPTIONAL, "params")
 _FILE_KEYS = ("base", *_FIELDS)
@@ -84,6 +88,10 @@ def _checked(label: str, field: str, value: Any) -> Any:
         if not (_pair(value) and all(isinstance(v, int) and not isinstance(v, bool) and v > 0
                                      for v in value)):
             raise bad("a pair of integers > 0 [counts/rev]")
+        if min(value) < MIN_ENCODER_COUNTS:
+            raise bad(f"at least {MIN_ENCODER_COUNTS} counts/rev on each axis (fewer reads "
+                      f"the angle in steps over {2 * math.pi / MIN_ENCODER_COUNTS:.2f} rad, "
+                      f"coarser than the rig cases' references: a typo or another unit?)")
         return tuple(int(v) for v in value)
     if field == "pitch_range":
         if not (_pair(value) and all(_number(v) for v in value) and value[0] < value[1]):

@@ -23,7 +23,7 @@ PAPER = rg.RIGS["paper"]
 # non-ASCII, DEL; floats that only repr writes back exactly.
 ODD = rg.Rig(name="odd-rig.v2", source='a "quoted" \\ path\nsecond line\tand µ°\x7f',
              units="volts ✓", params=hj.PlantParams(J_p=0.1 + 0.2, l_cm=1e-300, K_yp=-0.0),
-             v_max=(1e-5, 12.5), encoder_counts=(1, 2 ** 40), pitch_range=(-math.pi, 0.1),
+             v_max=(1e-5, 12.5), encoder_counts=(rg.MIN_ENCODER_COUNTS, 2 ** 40), pitch_range=(-math.pi, 0.1),
              control_rate=333.0)
 
 
@@ -46,10 +46,10 @@ def test_presets_and_get_rig():
 
 
 def test_rigs_are_hashable_and_normalised():
-    r = rg.Rig(name="x", source="s", units="u", v_max=[24, 15], encoder_counts=[10, 20],
+    r = rg.Rig(name="x", source="s", units="u", v_max=[24, 15], encoder_counts=[100, 200],
                pitch_range=[-1, 1], control_rate=500)
     assert r.v_max == (24.0, 15.0) and isinstance(r.v_max[0], float)
-    assert r.encoder_counts == (10, 20) and r.pitch_range == (-1.0, 1.0)
+    assert r.encoder_counts == (100, 200) and r.pitch_range == (-1.0, 1.0)
     assert r.control_rate == 500.0 and isinstance(r.control_rate, float)
     assert {r: 1, QUANSER: 2, PAPER: 3}[r] == 1
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -184,6 +184,7 @@ BAD_TOML = [
     ("v_max = 24", r"v_max must be a pair"),
     ("encoder_counts = [4096.0, 8192]", r"encoder_counts must be a pair of integers > 0"),
     ("encoder_counts = [0, 8192]", r"encoder_counts must be a pair of integers > 0"),
+    ("encoder_counts = [1, 1]", r"encoder_counts must be at least 64 counts/rev on each axis"),
     ("encoder_counts = [4096, 8192, 1]", r"encoder_counts must be a pair"),
     ("pitch_range = [0.7, -0.7]", r"pitch_range must be a pair of numbers \(low, high\) with low < high"),
     ("pitch_range = [0.7, 0.7]", r"pitch_range must be a pair"),
