@@ -95,10 +95,12 @@ class _Interrupts:
         raise KeyboardInterrupt
 
 
-def run_main(main: Callable[[], int], prog: str) -> NoReturn:
+def run_main(main: Callable[[], int], prog: str, complete: tuple[int, ...] = (0,)) -> NoReturn:
     """Run a tool's ``main()`` and end the process with its exit status.
 
-    0 moves the staged outputs into place; any other status, an exception or
+    A status in ``complete`` (0, and those a tool documents as a complete set of
+    outputs with a verdict, such as tuning.identify's 3) moves the staged
+    outputs into place; any other status, an exception or
     Ctrl-C leaves the output folder as it was (the tool's resume state aside).
     Ctrl-C, raised to here or handled by ``main`` (which returns 130 and may
     print what it kept on stdout): one line on stderr, exit 130;
@@ -111,10 +113,10 @@ def run_main(main: Callable[[], int], prog: str) -> NoReturn:
         with hio.output_session(prog) as session:
             code = main()
             code = 0 if code is None else int(code)
-            if interrupts.raised and code == 0:   # a Ctrl-C the tool swallowed is still one
+            if interrupts.raised and code in complete:   # a Ctrl-C the tool swallowed
                 code = EXIT_INTERRUPTED
             if session is not None:
-                session.commit = code == 0
+                session.commit = code in complete
     except KeyboardInterrupt:
         code = EXIT_INTERRUPTED
     except hio.OutputError as e:

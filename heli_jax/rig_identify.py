@@ -3,13 +3,20 @@
 :func:`identify` runs :func:`heli_jax.identification.fit` from the rig's
 parameters (the initial guess; an equation-error regression,
 :func:`heli_jax.identification.equation_error`, gives the shooting fit its
-start), computes each combination's standard
-deviation and the conditioning from the Gauss-Newton Hessian, flags the
-combinations the data does not excite (reported as not identified, without a
-standard deviation, the others' conditional on them), and builds the identified :class:`~heli_jax.Rig`: the rig's hardware
-with eq. (1)'s parameters mapped back from the combinations, the scale fixed
-by the rig's mass (see :mod:`heli_jax.identification`). The fit runs in
-float64.
+start), computes each combination's marginal standard
+deviation (from the full covariance of all nine: an unexcited combination's
+uncertainty spreads to those it is tied with, never held fixed as if known)
+and the conditioning from the Gauss-Newton Hessian, flags the combinations
+whose relative uncertainty is over the limit (reported as not identified,
+without a standard deviation), and builds the identified
+:class:`~heli_jax.Rig`: the rig's hardware with eq. (1)'s parameters mapped
+back from the combinations, the scale fixed by the rig's mass (see
+:mod:`heli_jax.identification`). The fit runs in float64.
+
+:func:`fit_status` says whether the result can stand as a rig: the fit
+converged, the Jacobian has full rank in the nine combinations, and every
+combination is identified. Where it cannot, ``report["status"]`` says why and
+which parameters carry the initial guess (:func:`from_initial_guess`).
 """
 from __future__ import annotations
 
@@ -28,6 +35,16 @@ from .rig import Rig
 __all__ = ["Identified", "identify", "residual_sigma", "reweighted_sigma"]
 
 WEAK_DIRECTION = 1e-6   # an eigenvalue of the unit-diagonal Hessian below this is unexcited
+RANK_TOL = 1e-12        # ... below this (relative to the largest), the Jacobian is rank-deficient
+
+# Which combinations each parameter of eq. (1) is mapped back from
+# (heli_jax.identification.to_params): a parameter is identified only if they all are.
+PARAM_SOURCES = {
+    "J_p": ("G", "c_p"), "l_cm": ("G", "c_p"), "J_y": ("G", "c_p", "r"),
+    "D_p": ("G", "c_p", "d_p"), "D_y": ("G", "c_p", "r", "d_y"),
+    "K_pp": ("G", "c_p", "b_pp"), "K_py": ("G", "c_p", "b_py"),
+    "K_yp": ("G", "c_p", "r", "b_yp"), "K_yy": ("G", "c_p", "r", "b_yy"),
+}
 
 
 @dataclasses.dataclass
@@ -54,22 +71,42 @@ def residual_sigma(rig: Rig) -> np.ndarray:
     return np.asarray(rig.encoder_step) / math.sqrt(12.0)
 
 
-def _uncertainty(res: idf.FitResult, windows: idf.Windows, free: np.ndarray):
-    """Standard deviations (9,) of the combinations, the scaled Hessian's spectrum, ``s^2``.
-
-    A combination the residuals do not depend on at all (a zero row of the
-    Hessian: a motor never driven) has an infinite standard deviation and is
-    left out of the spectrum.
-    """
+def _uncertainty(res: idf.FitResult, windows: idf.Windows):
+    """Marginal standard deviations (9,), the scaled Hessian's spectrum, ``s^2`` and the
+    combinations the residuals depend on (:func:`marginal_std` of the fit's Hessian)."""
     S = idf.schur_hessian(res.lin, windows.fit)
     n_fit = int(np.sum(windows.w[windows.fit])) * 2
-    dof = max(n_fit - int(free.sum()) - 4 * int(windows.fit.sum()), 1)
+    dof = max(n_fit - 9 - 4 * int(windows.fit.sum()), 1)
     s2 = float(np.sum(np.asarray(res.lin.cost)[windows.fit])) / dof
+    std, evals, evecs, seen = marginal_std(S, s2, idf.internal_slope(res.z))
+    return std, evals, evecs, s2, seen
+
+
+def marginal_std(S: np.ndarray, s2: float, slope: np.ndarray):
+    """Each combination's marginal standard deviation from the Gauss-Newton Hessian ``S``.
+
+    The covariance is ``s2 S^-1`` over all nine coordinates together, so a
+    combination tied to a barely excited one carries that uncertainty too
+    (holding the barely excited one fixed would report the conditional
+    uncertainty, as if it were known). A coordinate the residuals do not depend
+    on at all (a zero row of ``S``: a motor never driven) is uncorrelated with
+    the others; it gets an infinite standard deviation and is left out of the
+    spectrum.
+
+    Args:
+      S: (9, 9) Hessian in the solver's coordinates.
+      s2: the residual variance.
+      slope: (9,) ``d combination / d coordinate`` (the delta method).
+
+    Returns:
+      ``(std (9,), eigenvalues (k,), eigenvectors (k, k), seen (9,) bool)``, the
+      spectrum of the unit-diagonal Hessian of the ``k`` seen coordinates.
+    """
     diag = np.diag(S)
-    seen = free & (diag > 1e-12 * max(float(np.max(diag[free], initial=0.0)), 1e-300))
-    std = np.full(9, np.inf)
+    seen = diag > 1e-12 * max(float(np.max(diag, initial=0.0)), 1e-300)
+    std = np.full(S.shape[0], np.inf)
     if not seen.any():
-        return std, np.zeros(0), np.zeros((0, 0)), s2, seen
+        return std, np.zeros(0), np.zeros((0, 0)), seen
     Sf = S[np.ix_(seen, seen)]
     d = np.sqrt(np.diag(Sf))
     C = Sf / np.outer(d, d)                       # unit diagonal: conditioning without units
@@ -79,8 +116,43 @@ def _uncertainty(res: idf.FitResult, windows: idf.Windows, free: np.ndarray):
     # outside it their own.
     floor = 1e-14 * float(evals.max())
     var_scaled = (evecs ** 2) @ (1.0 / np.maximum(evals, floor))
-    std[seen] = (np.sqrt(s2 * var_scaled) / d) * idf.internal_slope(res.z)[seen]
-    return std, evals, evecs, s2, seen
+    std[seen] = (np.sqrt(s2 * var_scaled) / d) * np.asarray(slope)[seen]
+    return std, evals, evecs, seen
+
+
+def fit_status(converged: bool, evals: np.ndarray, seen: np.ndarray,
+               identified: np.ndarray) -> dict:
+    """Whether a fit can stand as a rig, and why not.
+
+    Returns:
+      ``{"converged", "rank_deficient", "identified": k of 9, "complete", "problems"}``:
+      rank-deficient where a combination does not move the residuals at all or
+      the unit-diagonal Hessian has an eigenvalue under :data:`RANK_TOL` of its
+      largest; complete where the fit converged, has full rank and identified
+      all nine.
+    """
+    evals = np.asarray(evals)
+    singular = bool(evals.size and evals.min() < RANK_TOL * evals.max())
+    rank_deficient = bool(not np.all(seen) or singular)
+    problems = []
+    if not converged:
+        problems.append("the fit did not converge")
+    if rank_deficient:
+        problems.append("the Jacobian is rank-deficient ("
+                        + (f"{int(np.sum(~np.asarray(seen)))} combination(s) do not move the "
+                           "residuals" if not np.all(seen) else "a singular direction") + ")")
+    missing = [n for n, ok in zip(idf.NAMES, identified) if not ok]
+    if missing:
+        problems.append(f"not identified: {', '.join(missing)}")
+    return {"converged": bool(converged), "rank_deficient": rank_deficient,
+            "identified": int(np.sum(identified)), "complete": not problems,
+            "problems": problems}
+
+
+def from_initial_guess(identified: np.ndarray) -> list[str]:
+    """The parameters of eq. (1) whose value depends on a combination not identified."""
+    missing = {n for n, ok in zip(idf.NAMES, identified) if not ok}
+    return [p for p, srcs in PARAM_SOURCES.items() if missing & set(srcs)]
 
 
 def reweighted_sigma(res: idf.FitResult, windows: idf.Windows, sigma: np.ndarray) -> np.ndarray:
@@ -160,26 +232,22 @@ def _identify(log, rig, options, progress, t_start):
         first = idf.fit(first.z, windows, sigma, p0.m, p0.g, log.dt, options,
                         progress=progress, X0=first.X0)
         passes.append(first)
-    free = np.ones(9, bool)
-    std, evals, evecs, s2, seen = _uncertainty(first, windows, free)
-    c1 = idf.from_internal(first.z)
-    rel = std / np.maximum(np.abs(c1), 1e-300)
-    flagged = ~(rel <= options.rel_std_limit)
     final = first
-    if flagged.any():
-        # The others' uncertainties given the flagged ones held (no refit: they stay where
-        # the fit left them, which for a combination nothing excites is the start).
-        free = ~flagged
-        std, evals, evecs, s2, seen = _uncertainty(final, windows, free)
+    std, evals, evecs, s2, seen = _uncertainty(final, windows)
     c = idf.from_internal(final.z)
+    rel = std / np.maximum(np.abs(c), 1e-300)
+    flagged = ~(rel <= options.rel_std_limit)
+    free = ~flagged
+    status = fit_status(final.converged, evals, seen, free)
+    status["params_from_initial_guess"] = from_initial_guess(free)
     params = idf.to_params(c, p0.m, p0.g)
     params = type(params)(*(float(v) for v in params))
     warnings = []
     for i in np.flatnonzero(flagged):
         warnings.append(f"{idf.NAMES[i]} ({idf.DESCRIPTIONS[idf.NAMES[i]]}) is "
                         f"not excited by this log: relative uncertainty "
-                        f"{rel[i]:.3g} > {options.rel_std_limit:g}; not identified, held at "
-                        f"{c[i]:.6g} (the initial guess: {c0[i]:.6g})")
+                        f"{rel[i]:.3g} > {options.rel_std_limit:g} (marginal); not identified "
+                        f"(the fit left it at {c[i]:.6g}, the initial guess is {c0[i]:.6g})")
     names_free = [n for n, f in zip(idf.NAMES, seen) if f]
     for val, vec in zip(evals, evecs.T):
         if val < WEAK_DIRECTION:
@@ -228,6 +296,7 @@ def _identify(log, rig, options, progress, t_start):
                       "heldout_rms_rad": _rms(r[hold], windows.w[hold], sigma),
                       "heldout_rms_initial_rad": _rms(r0[hold], windows.w[hold], sigma)},
         "warnings": warnings,
+        "status": status,
         "solver": {"iterations": sum(f.iterations for f in passes),
                    "iterations_per_pass": [f.iterations for f in passes],
                    "stages": "first without c_p and r, then all nine"

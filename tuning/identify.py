@@ -11,6 +11,13 @@ uncertainties, conditioning, residuals, warnings, settings) and
 ``heldout.png`` (measured against simulated angles on the held-out windows).
 A bad log is one line on stderr (exit 2) and nothing is written. The method
 is :mod:`heli_jax.identification`.
+
+Exit status: 0 -- every combination identified by a converged fit of full
+rank; 3 -- the fit finished but cannot stand as a rig (it did not converge, its
+Jacobian is rank-deficient, or a combination is not identified): the summary
+and ``identify.json`` (``status``) say why and which parameters would carry the
+initial guess, ``heldout.png`` is written and ``rig.toml`` is not; 2 -- bad
+input (nothing written); 130 -- interrupted (nothing written).
 """
 from __future__ import annotations
 
@@ -22,6 +29,7 @@ from heli_jax.io import ArgumentParser
 
 
 OUTPUTS = ("rig.toml", "identify.json", "heldout.png")
+EXIT_INCOMPLETE = 3   # the fit finished, but not every number of a rig file was identified
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,30 +116,41 @@ def main(argv: list[str] | None = None) -> int:
         bar.close()
         return fail(e)
     bar.close()
-    hr.save_rig(result.rig, out / "rig.toml")
+    complete = result.report["status"]["complete"]
+    if complete:   # a rig file holds identified numbers only
+        hr.save_rig(result.rig, out / "rig.toml")
     write_json(out / "identify.json", dict(result.report, rig=result.rig.to_dict(),
+                                           rig_file="rig.toml" if complete else None,
                                            initial_rig=rig.name))
     plot_heldout(out / "heldout.png", result.heldout)
     _print(result.report, out)
-    return 0
+    return 0 if complete else EXIT_INCOMPLETE
 
 
 def _print(report: dict, out: Path) -> None:
+    from .reporting import fmt, fmt_all
     print(f"{'combination':>12} {'initial':>11} {'identified':>12} {'rel. std':>9}")
     for name, c in report["combinations"].items():
-        rel = "not ident." if not c["identified"] else f"{100 * c['rel_std']:.3f} %"
+        rel = "not ident." if not c["identified"] else f"{fmt(c['rel_std'], '{:.3f}', 100)} %"
         print(f"{name:>12} {c['initial']:11.5g} {c['value']:12.6g} {rel:>10}")
     res = report["residuals"]
-    print(f"held-out RMS residual (theta, alpha): {res['heldout_rms_rad'][0]:.3g}, "
-          f"{res['heldout_rms_rad'][1]:.3g} rad (initial guess "
-          f"{res['heldout_rms_initial_rad'][0]:.3g}, {res['heldout_rms_initial_rad'][1]:.3g})")
-    print(f"condition number {report['conditioning']['cond']:.3g}; "
-          f"{report['wall_time_s']:.1f} s")
+    print(f"held-out RMS residual (theta, alpha): {fmt_all(res['heldout_rms_rad'])} rad "
+          f"(initial guess {fmt_all(res['heldout_rms_initial_rad'])})")
+    cond = report["conditioning"]["cond"]
+    print(f"condition number {fmt(cond) if cond is not None else 'undefined (nothing excited)'}"
+          f"; {report['wall_time_s']:.1f} s")
     for w in report["warnings"]:
         print(f"warning: {w}")
-    print(f"wrote {out}/rig.toml, identify.json, heldout.png")
+    status = report["status"]
+    if status["complete"]:
+        print(f"wrote {out}/rig.toml, identify.json, heldout.png")
+        return
+    guessed = ", ".join(status["params_from_initial_guess"]) or "none"
+    print(f"not a rig: {'; '.join(status['problems'])}; rig.toml not written (parameters that "
+          f"would carry the initial guess: {guessed}); wrote {out}/identify.json, heldout.png "
+          f"(exit status {EXIT_INCOMPLETE})")
 
 
 if __name__ == "__main__":
     from heli_jax.interrupt import run_main
-    run_main(main, "tuning.identify")
+    run_main(main, "tuning.identify", complete=(0, EXIT_INCOMPLETE))
