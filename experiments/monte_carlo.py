@@ -298,7 +298,9 @@ def main(argv=None) -> int:
         if args.distributed:
             dispatch.check_distributed(args.coordinator, args.num_processes, args.process_id,
                                        args.init_timeout)
-        out = hj.io.prepare_output_dir(args.out)
+        # The processes of one distributed run share the folder: each locks its own part.
+        part = (args.process_id if args.process_id is not None else os.getpid())
+        out = hj.io.prepare_output_dir(args.out, part=part if args.distributed else None)
         spec, config = spec_and_config(args)
         if args.replay is not None and not 0 <= args.replay < spec.n:
             raise ValueError(f"--replay index must lie in [0, N={spec.n}), got {args.replay}")

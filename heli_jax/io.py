@@ -101,7 +101,7 @@ class _Session:
 
     def __init__(self, prog: str):
         self.prog = prog
-        self.roots: list[Path] = []     # locked folders, resolved
+        self.roots: dict[Path, str] = {}  # locked folders (resolved) -> their part suffix
         self.inputs: set[Path] = set()  # files read, resolved
         self.commit = False             # set by the command when it succeeded
 
@@ -126,9 +126,9 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _take_lock(root: Path, flag: str) -> None:
-    """Create ``root/.lock`` holding this pid; a live holder's lock is refused."""
-    lock = root / LOCK
+def _take_lock(root: Path, flag: str, part: str) -> None:
+    """Create ``root/.lock<part>`` holding this pid; a live holder's lock is refused."""
+    lock = root / (LOCK + part)
     for _ in range(3):
         try:
             fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
@@ -158,9 +158,9 @@ def _move_staged(staging: Path, root: Path) -> None:
     shutil.rmtree(staging, ignore_errors=True)
 
 
-def _recover(root: Path) -> None:
+def _recover(root: Path, part: str) -> None:
     """Finish the moves of a run killed while committing; drop any other leftover staging."""
-    staging = root / STAGING
+    staging = root / (STAGING + part)
     if (staging / COMMIT).is_file():
         _move_staged(staging, root)
     elif staging.exists():
@@ -168,7 +168,8 @@ def _recover(root: Path) -> None:
 
 
 def prepare_output_dir(path: str | os.PathLike, flag: str = "--out",
-                       writes: Iterable[str] = (), reads: Iterable[Any] = ()) -> Path:
+                       writes: Iterable[str] = (), reads: Iterable[Any] = (),
+                       part: int | None = None) -> Path:
     """Create ``path`` if needed and check that a file can be written in it.
 
     In an :func:`output_session` the folder is also locked for this run and its
@@ -181,6 +182,8 @@ def prepare_output_dir(path: str | os.PathLike, flag: str = "--out",
         files it reads (``reads``, and in a session every :func:`register_input`),
         so that a clash is refused before any work.
       reads: the command's input files (None entries are skipped).
+      part: this process's index where the processes of one distributed run
+        share the folder: each locks and stages its own part (``.lock.p<i>``).
 
     Raises:
       OutputError: naming ``flag``, if ``path`` is empty, is a file, is not
@@ -204,10 +207,10 @@ def prepare_output_dir(path: str | os.PathLike, flag: str = "--out",
         _check_not_input(p / name, flag, inputs)
     s = _session
     if s is not None and s.root_of(p) is None:
-        root = p.resolve()
-        _take_lock(root, flag)
-        s.roots.append(root)
-        _recover(root)
+        root, suffix = p.resolve(), "" if part is None else f".p{int(part)}"
+        _take_lock(root, flag, suffix)
+        s.roots[root] = suffix
+        _recover(root, suffix)
     return p
 
 
@@ -233,7 +236,7 @@ def staged_path(path: str | os.PathLike) -> Path:
     root = None if _session is None else _session.root_of(path)
     if root is None:
         return path
-    return root / STAGING / path.resolve().relative_to(root)
+    return root / (STAGING + _session.roots[root]) / path.resolve().relative_to(root)
 
 
 @contextlib.contextmanager
@@ -264,14 +267,14 @@ def output_session(prog: str) -> Iterator[_Session | None]:
 def _close(s: _Session) -> None:
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if s.commit else None
     try:
-        for root in s.roots:
-            staging = root / STAGING
+        for root, part in s.roots.items():
+            staging = root / (STAGING + part)
             if s.commit and staging.exists():
                 atomic_write_bytes(staging / COMMIT, b"", staged=False)
                 _move_staged(staging, root)
             else:
                 shutil.rmtree(staging, ignore_errors=True)
-            (root / LOCK).unlink(missing_ok=True)
+            (root / (LOCK + part)).unlink(missing_ok=True)
     finally:
         if old is not None:
             signal.pthread_sigmask(signal.SIG_SETMASK, old)

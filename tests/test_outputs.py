@@ -87,6 +87,10 @@ def test_a_folder_in_use_by_a_live_run_is_refused_and_a_dead_runs_lock_taken_ove
         hio.prepare_output_dir(tmp_path)
         assert (tmp_path / hio.LOCK).read_text() == f"{os.getpid()}\n"
     assert not (tmp_path / hio.LOCK).exists()
+    with hio.output_session("t"):   # the processes of one distributed run: one part each
+        hio.prepare_output_dir(tmp_path, part=1)
+        (tmp_path / f"{hio.LOCK}.p0").write_text(f"{os.getppid()}\n")
+        assert (tmp_path / f"{hio.LOCK}.p1").read_text() == f"{os.getpid()}\n"
 
 
 def test_an_input_is_never_overwritten_by_an_output(tmp_path):

@@ -93,3 +93,21 @@ def test_a_clean_set_keeps_its_ratios():
     cmp = _compare(_set(0), _set(0, ise=0.5), _set(0, ise=2.0))
     assert cmp["ise_reduction"] == 2.0 and cmp["ise_reduction_vs_lqr_i"] == 4.0
     assert math.isfinite(cmp["rms_voltage_ratio"])
+
+
+def test_a_horizon_shorter_than_a_window_reports_the_metric_as_undefined():
+    from tuning import problem as tp
+    from tuning.options import TuneOptions
+    opts = TuneOptions.create(rig="quanser_2dof", eval_horizon=1.5, horizon=1.0,
+                              metric_start=0.5)
+    problem = tp.Problem.from_options(opts)
+    b, n = 2, 151
+    t = np.linspace(0.0, 1.5, n)
+    err = np.full((n, 2, b), 0.01)                    # (n, 2, B), as summarize builds it
+    V = np.ones((b, n, 2))
+    traj = SimpleNamespace(metrics=SimpleNamespace(sat_time=np.zeros(b)),
+                           failed=np.zeros(b, bool), left_range=np.zeros(b, bool))
+    f = tp._rig_figures(traj, t, err, V, problem)      # 1.5 s < the 2 s windows
+    assert all(math.isnan(v) for v in f["rms_error_2s"] + f["rms_voltage_channels_2s"])
+    assert math.isnan(f["ss_error_counts"]) and f["ise_whole"] > 0
+    assert reporting.fmt(f["rms_error_2s"][0]) == "undefined"
