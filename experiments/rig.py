@@ -389,6 +389,9 @@ def _parser():
     return p
 
 
+OUTPUTS = ("results.json", "table.csv", "monte_carlo.csv", "report.md", "sampled_benchmark.json")
+
+
 def cli(argv=None) -> int:
     args = _parser().parse_args(argv)
     from heli_jax.runtime import configure_cpu
@@ -408,7 +411,8 @@ def cli(argv=None) -> int:
             hj.SimConfig(t_final=args.t_final)          # validates the horizon
         rig.config(hj.SimConfig())                      # the rate fits dt
         default_out = Path("results") / "rig" / ("" if args.benchmark else rig.name)
-        out = hj.io.prepare_output_dir(default_out if args.out is None else args.out)
+        out = hj.io.prepare_output_dir(default_out if args.out is None else args.out,
+                                       writes=OUTPUTS, reads=(args.rig_file,))
     except (ValueError, OSError) as e:
         print(f"error: {hj.io.one_line(e)}", file=sys.stderr)
         return 2

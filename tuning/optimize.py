@@ -28,6 +28,10 @@ import sys
 from .options import ArgumentParser, TuneOptions, UsageError, field_type, flag
 
 
+OUTPUTS = ("gains.json", "history.csv", "summary.json", "trajectories.png", "cost.png",
+           "table.md", "checkpoint.npz")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """One flag per :class:`TuneOptions` field, plus ``--config``; nothing defaults here."""
     p = ArgumentParser(
@@ -75,7 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     from heli_jax.io import OutputError, one_line, prepare_output_dir
     try:
         opts = resolve_options(argv)
-        prepare_output_dir(opts.out_dir)   # before any simulation (and before JAX starts)
+        # Before any simulation (and before JAX starts); the config and rig files it read
+        # must not be among the outputs.
+        prepare_output_dir(opts.out_dir, writes=OUTPUTS, reads=(opts.rig_file,))
     except (UsageError, OutputError) as e:
         print(f"tuning.optimize: error: {one_line(e)}", file=sys.stderr)
         return 2
