@@ -332,8 +332,8 @@ def to_jsonable(obj: Any) -> Any:
 def write_json(path: str | os.PathLike, obj: Any, staged: bool = True) -> None:
     """Atomically write ``obj`` as indented JSON (NaN/inf become null); ``staged``: as
     :func:`atomic_write_bytes`."""
-    atomic_write_bytes(path, (json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n").encode(),
-                       staged)
+    text = json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n"
+    atomic_write_bytes(path, text.encode(), staged)
 
 
 def write_csv(path: str | os.PathLike, rows: Iterable[dict], fields: list[str]) -> None:

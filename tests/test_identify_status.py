@@ -92,7 +92,8 @@ def test_an_incomplete_fit_exits_3_and_writes_no_rig_file(tmp_path, monkeypatch,
     write_log(tmp_path / "log.csv", t, V, y)
     monkeypatch.setattr(ri, "identify", _stub_result)
     out = tmp_path / "out"
-    code = cli.main(["--data", str(tmp_path / "log.csv"), "--out", str(out), "--window", "1", "--no-progress"])
+    code = cli.main(["--data", str(tmp_path / "log.csv"), "--out", str(out), "--window", "1",
+                     "--no-progress"])
     printed = capsys.readouterr().out
     assert code == cli.EXIT_INCOMPLETE == 3
     assert not (out / "rig.toml").exists()

@@ -23,7 +23,8 @@ PAPER = rg.RIGS["paper"]
 # non-ASCII, DEL; floats that only repr writes back exactly.
 ODD = rg.Rig(name="odd-rig.v2", source='a "quoted" \\ path\nsecond line\tand µ°\x7f',
              units="volts ✓", params=hj.PlantParams(J_p=0.1 + 0.2, l_cm=1e-300, K_yp=-0.0),
-             v_max=(1e-5, 12.5), encoder_counts=(rg.MIN_ENCODER_COUNTS, 2 ** 40), pitch_range=(-math.pi, 0.1),
+             v_max=(1e-5, 12.5), encoder_counts=(rg.MIN_ENCODER_COUNTS, 2 ** 40),
+             pitch_range=(-math.pi, 0.1),
              control_rate=333.0)
 
 

@@ -31,7 +31,7 @@ def _number(v: Any) -> float | None:
 
 
 def failures(summary: dict | None) -> int:
-    """Failed runs of one set summary: ``failures`` (rig), ``failed`` (studies), else ``diverged``."""
+    """Failed runs of one set summary: ``failures`` (rig), ``failed`` (studies) or ``diverged``."""
     if not summary:
         return 0
     for key in ("failures", "failed", "diverged"):

@@ -219,7 +219,7 @@ def loop(ctx: Context, state: State) -> None:
     """The optimiser steps from ``state.iteration`` to ``--iterations`` (updates ``state``)."""
     from tqdm.auto import tqdm
     from heli_jax import cost
-    from . import problem as tp
+    from .reporting import failures
 
     opts = ctx.opts
     bar = tqdm(total=opts.iterations, initial=state.iteration, desc="tuning",
@@ -247,8 +247,10 @@ def loop(ctx: Context, state: State) -> None:
                 s, _ = ctx.heldout(theta)
                 row["heldout_cost"] = s["cost"]
                 ise = f"{s['ise']:.4g}" if ctx.problem.on_rig else f"{s['ise']:.4f}"
+                failed = failures(s)
                 tqdm.write(f"iteration {it + 1}: held-out cost {s['cost']:.4f}, "
-                           f"ISE {ise}, RMS |V| {s['rms_voltage']:.1f} V")
+                           f"ISE {ise}, RMS |V| {s['rms_voltage']:.1f} V"
+                           + (f" ({failed}/{s['n']} runs failed)" if failed else ""))
                 if math.isfinite(s["cost"]) and s["cost"] < state.best_heldout \
                         and _finite(cost.from_log(theta)):
                     state.best_heldout, state.best_theta = s["cost"], theta
