@@ -276,12 +276,14 @@ def main(argv: list[str] | None = None) -> int:
         return _write_summary(out, summary)
     jax.config.update("jax_enable_x64", False)  # the tuner's float32
     tuned, t_tune = {}, {}
+    # This run's own rig files, read back before its outputs move into place.
+    identified_file = staged_path(out / "identified" / "rig.toml")
     models = {"published": hj.get_rig("quanser_2dof").params,
-              "identified": hj.load_rig(out / "identified" / "rig.toml").params,
+              "identified": hj.load_rig(identified_file).params,
               "true": rig.params}
     for name, source in (("published", {"rig": "quanser_2dof"}),
-                         ("identified", {"rig_file": str(out / "identified" / "rig.toml")}),
-                         ("true", {"rig_file": str(out / "true_rig.toml")})):
+                         ("identified", {"rig_file": str(identified_file)}),
+                         ("true", {"rig_file": str(staged_path(out / "true_rig.toml"))})):
         t0 = time.time()
         opts = TuneOptions.create(case="rig-tracking", out=str(out / f"tune_{name}"),
                                   iterations=args.iterations, heldout=16, test=16,

@@ -102,6 +102,7 @@ class _Session:
     def __init__(self, prog: str):
         self.prog = prog
         self.roots: dict[Path, str] = {}  # locked folders (resolved) -> their part suffix
+        self.created: set[Path] = set()   # those this run created (removed again if empty)
         self.inputs: set[Path] = set()  # files read, resolved
         self.commit = False             # set by the command when it succeeded
 
@@ -195,6 +196,7 @@ def prepare_output_dir(path: str | os.PathLike, flag: str = "--out",
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise OutputError(f"{flag} {str(p)!r} exists and is not a directory")
+    existed = p.exists()
     try:
         p.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=p, prefix=".write-check.")
@@ -210,6 +212,8 @@ def prepare_output_dir(path: str | os.PathLike, flag: str = "--out",
         root, suffix = p.resolve(), "" if part is None else f".p{int(part)}"
         _take_lock(root, flag, suffix)
         s.roots[root] = suffix
+        if not existed:
+            s.created.add(root)
         _recover(root, suffix)
     return p
 
@@ -245,7 +249,8 @@ def output_session(prog: str) -> Iterator[_Session | None]:
 
     The body sets ``session.commit = True`` when it succeeded; the staged files
     are then moved into place, and dropped otherwise (an error, an exception,
-    Ctrl-C). Ctrl-C is held back during the moves, so that they finish. Yields
+    Ctrl-C), with the folder itself if the run created it and left it empty.
+    Ctrl-C is ignored during the moves, so that they finish. Yields
     None inside another session of this process (one command run by another):
     the outer one decides.
     """
@@ -265,7 +270,9 @@ def output_session(prog: str) -> Iterator[_Session | None]:
 
 
 def _close(s: _Session) -> None:
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if s.commit else None
+    # A Ctrl-C during the moves is dropped: the command has finished, and the moves take
+    # milliseconds (a kill meanwhile is finished by the next run, see _recover).
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if s.commit else None
     try:
         for root, part in s.roots.items():
             staging = root / (STAGING + part)
@@ -275,9 +282,12 @@ def _close(s: _Session) -> None:
             else:
                 shutil.rmtree(staging, ignore_errors=True)
             (root / (LOCK + part)).unlink(missing_ok=True)
+            if not s.commit and root in s.created:
+                with contextlib.suppress(OSError):   # only if the run left it empty
+                    root.rmdir()
     finally:
         if old is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+            signal.signal(signal.SIGINT, old)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, staged: bool = True) -> None:

@@ -48,6 +48,11 @@ def test_outputs_move_into_place_only_when_the_command_succeeds(tmp_path):
     assert '"new": 1' in (out / "summary.json").read_text()
     assert (out / "figs" / "a.png").read_bytes() == b"png"
     assert sorted(p.name for p in out.iterdir()) == ["figs", "summary.json"]
+    with pytest.raises(KeyboardInterrupt):             # a new folder a failed run leaves empty
+        with hio.output_session("t"):
+            hio.write_json(hio.prepare_output_dir(tmp_path / "new") / "a.json", {})
+            raise KeyboardInterrupt
+    assert not (tmp_path / "new").exists()
 
 
 def test_resume_state_is_written_in_place_and_outlives_a_failed_run(tmp_path):
