@@ -104,8 +104,10 @@ def read_run(run_dir: str) -> tuple[dict, TuneOptions]:
     rollouts = s.get("rollouts")
     if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
         raise UsageError(f"{path}: 'rollouts' must be a positive integer, got {rollouts!r}")
-    ise = s.get("test", {}).get("ise_reduction") if isinstance(s.get("test"), dict) else None
-    if ise is not None and (isinstance(ise, bool) or not isinstance(ise, (int, float))):
+    test = s.get("test")
+    missing = not (isinstance(test, dict) and "ise_reduction" in test)
+    ise = None if missing else test["ise_reduction"]
+    if missing or ise is not None and (isinstance(ise, bool) or not isinstance(ise, (int, float))):
         raise UsageError(f"{path}: 'test.ise_reduction' must be a number or null, got {ise!r}")
     return s, TuneOptions.from_mapping(s.get("settings"), f"{path} settings")
 
