@@ -333,8 +333,8 @@ def main(argv=None) -> int:
     try:
         return _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead)
     except KeyboardInterrupt:
-        print(f"interrupted: the state after the last completed chunk is in "
-              f"{out / 'resume'}; rerun the same command with --resume", flush=True)
+        sys.stderr.write(f"interrupted: the state after the last completed chunk is in "
+                         f"{out / 'resume'}; rerun the same command with --resume\n")
         return 130
 
 

@@ -433,7 +433,8 @@ def cli(argv=None) -> int:
         print(f"error: {hj.io.one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted: rerun the same command", flush=True)
+        print("interrupted (exit 130): the output folder keeps its previous results; rerun "
+              "the same command", file=sys.stderr)
         return 130
     return 0
 

@@ -300,8 +300,8 @@ def cli(argv=None) -> int:
         print(f"error: {hj.io.one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted: nothing was written (the files are written at the end)",
-              flush=True)
+        print("interrupted (exit 130): nothing was written (the files are written at the end)",
+              file=sys.stderr)
         return 130
     lq = res["at_energy"]["lqr_i"]
     print(f"at the LQR+I's energy {lq['energy']:.1f} V^2 s: least ISE found "

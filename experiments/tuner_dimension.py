@@ -162,8 +162,8 @@ def main(argv: list[str] | None = None) -> int:
             bar.update(a.seeds)
     except KeyboardInterrupt:
         interrupted = True
-        print("interrupted: the finished processes are kept in runs/ (--resume reuses them)",
-              flush=True)
+        print("interrupted (exit 130): the finished processes are kept in runs/; --resume "
+              "continues, --report-only reports them", file=sys.stderr)
     finally:
         bar.close()
     if runs:

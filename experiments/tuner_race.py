@@ -150,8 +150,8 @@ def main(argv: list[str] | None = None) -> int:
                 bar.set_postfix(case=case, method=method)
     except KeyboardInterrupt:
         interrupted = True
-        print("interrupted: the finished runs are kept in runs/ (--resume reuses them)",
-              flush=True)
+        print("interrupted (exit 130): the finished runs are kept in runs/; --resume continues, "
+              "--report-only reports them", file=sys.stderr)
     finally:
         bar.close()
     if runs:

@@ -102,8 +102,9 @@ def run_main(main: Callable[[], int], prog: str, complete: tuple[int, ...] = (0,
     outputs with a verdict, such as tuning.identify's 3) moves the staged
     outputs into place; any other status, an exception or
     Ctrl-C leaves the output folder as it was (the tool's resume state aside).
-    Ctrl-C, raised to here or handled by ``main`` (which returns 130 and may
-    print what it kept on stdout): one line on stderr, exit 130;
+    Ctrl-C raised to here: one line on stderr, exit 130 (a ``main`` that
+    handles Ctrl-C itself returns 130 and writes its own one line on stderr,
+    saying what it kept);
     :class:`heli_jax.io.OutputError`:
     one line, exit 2; any other exception propagates as Python reports it (a bug).
     """
@@ -118,6 +119,7 @@ def run_main(main: Callable[[], int], prog: str, complete: tuple[int, ...] = (0,
             if session is not None:
                 session.commit = code in complete
     except KeyboardInterrupt:
+        _interrupted_line(prog)
         code = EXIT_INTERRUPTED
     except hio.OutputError as e:
         sys.stderr.write(f"{prog}: error: {hio.one_line(e)}\n")
@@ -128,7 +130,6 @@ def run_main(main: Callable[[], int], prog: str, complete: tuple[int, ...] = (0,
             sys.stderr.write(f"{e.code}\n")
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the exit itself is not interrupted
     if code == EXIT_INTERRUPTED:
-        _interrupted_line(prog)
         _exit(code)
     sys.stdout.flush()
     sys.exit(code)

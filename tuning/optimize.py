@@ -93,7 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, OutputError) as e:   # a checkpoint that does not fit, say
         print(f"tuning.optimize: error: {one_line(e)}", file=sys.stderr)
         return 2
-    return 130 if summary["interrupted"] else 0
+    if summary["interrupted"]:
+        print(f"tuning.optimize: interrupted (exit 130): {opts.out_dir}/checkpoint.npz holds "
+              f"the best gains so far; --resume continues", file=sys.stderr)
+        return 130
+    return 0
 
 
 if __name__ == "__main__":
