@@ -9,7 +9,10 @@ seeds x perturbed initial states, against the cost of :mod:`heli_jax.cost`.
 Gains are selected on a held-out set (never trained on) and reported on it and
 on a second, untouched test set. Outputs go to ``results/tuning/<case>/``:
 ``gains.json``, ``history.csv``, ``summary.json``, ``trajectories.png``,
-``cost.png`` and a resumable ``checkpoint.npz``. Ctrl-C saves the best gains so far.
+``cost.png`` and a resumable ``checkpoint.npz``, all or nothing (the previous
+results stay if the run fails or is interrupted). Ctrl-C, at any moment, exits
+130 with one line; ``checkpoint.npz`` then holds the best gains so far and
+``--resume`` continues.
 
 On a rig (``--rig NAME`` or ``--rig-file PATH``) the loop is the rig's
 (voltage limits, encoders, the sampled-data loop at its rate, its pitch range),

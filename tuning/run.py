@@ -9,7 +9,10 @@ optimiser steps. Whatever stops these two (the last step, Ctrl-C, an error),
 :func:`save` then writes ``checkpoint.npz``, ``gains.json`` (the best gains
 so far) and ``history.csv``. :func:`report` evaluates the best gains on the
 held-out and test sets and writes ``summary.json`` and the figures; Ctrl-C
-there leaves the saved files as they are. On a rig the lab's LQR+I runs on the
+there leaves the saved files as they are. From the command line the files but
+``checkpoint.npz`` are staged and moved into place only when the run
+finishes (:func:`heli_jax.io.output_session`): after Ctrl-C the folder keeps
+the previous results and the checkpoint the best gains so far. On a rig the lab's LQR+I runs on the
 same samples and loop beside the paper's and the tuned gains, and
 :mod:`tuning.rig_report` writes ``table.md`` and prints the side-by-side table.
 
