@@ -12,9 +12,10 @@ held-out and test sets and writes ``summary.json`` and the figures; Ctrl-C
 there leaves the saved files as they are. From the command line the files but
 ``checkpoint.npz`` are staged and moved into place only when the run
 finishes (:func:`heli_jax.io.output_session`): after Ctrl-C the folder keeps
-the previous results and the checkpoint the best gains so far. On a rig the lab's LQR+I runs on the
-same samples and loop beside the paper's and the tuned gains, and
-:mod:`tuning.rig_report` writes ``table.md`` and prints the side-by-side table.
+the previous results and the checkpoint the best gains so far. On a rig the
+lab's LQR+I runs on the same samples and loop beside the paper's and the tuned
+gains, and :mod:`tuning.rig_report` writes ``table.md`` and prints the
+side-by-side table.
 
 The checkpoint stores each array under its pytree path
 (``jax.tree_util.keystr``), so a state whose layout changed (a new optax, say)
