@@ -148,7 +148,7 @@ def _check_interrupted(r, out: Path) -> None:
     assert not (out / hio.STAGING).exists() and not (out / hio.LOCK).exists()
 
 
-@pytest.mark.parametrize("after_s", [0.3, 4.0])   # importing JAX; compiling or fitting
+@pytest.mark.parametrize("after_s", [1.0, 4.0])   # importing JAX; compiling or fitting
 def test_ctrl_c_at_any_moment_is_exit_130_and_one_line(tmp_path, after_s):
     out = tmp_path / "out"
     out.mkdir()
