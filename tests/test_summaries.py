@@ -46,7 +46,8 @@ def test_ratio_is_undefined_over_failed_runs_and_shown_as_undefined():
 
 def test_the_rig_study_reports_a_set_where_every_run_failed():
     cfg = RIG.config(hj.SimConfig(t_final=3.0, save_every=1))
-    s = study.summarise(_failed_batch(), RIG, cfg, encoders=True)["summary"]
+    with np.errstate(invalid="ignore"):   # the failed runs' NaN states
+        s = study.summarise(_failed_batch(), RIG, cfg, encoders=True)["summary"]
     assert s["failed"] == s["n"] == 3 and s["chattering"] is None
     cases = {"rig-tracking": {
         "title": "t", "bound": {"window_s": 1.5, "W": 1.0, "Omega": 1.0, "mean": 0.1,
