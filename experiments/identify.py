@@ -250,13 +250,14 @@ def main(argv: list[str] | None = None) -> int:
     t_logs = time.time() - t0
     print(f"logs: {t.size} samples in {t_logs:.1f} s")
     t0 = time.time()
-    code = cli.main(["--data", str(out / "log.csv"), "--rig", "quanser_2dof",
+    from heli_jax.io import staged_path   # the log is read back before the outputs move in place
+    code = cli.main(["--data", str(staged_path(out / "log.csv")), "--rig", "quanser_2dof",
                      "--out", str(out / "identified"), "--window", str(args.window)]
                     + ["--no-reweight"] * args.no_reweight)
     t_ident = time.time() - t0
     if code:
         return code
-    ident = json.loads((out / "identified" / "identify.json").read_text())
+    ident = json.loads(staged_path(out / "identified" / "identify.json").read_text())
     truth = idf.combinations(rig.params)
     recovery = {n: {"true": float(truth[i]), "identified": ident["combinations"][n]["value"],
                     "rel_error": ident["combinations"][n]["value"] / float(truth[i]) - 1.0,
@@ -275,12 +276,14 @@ def main(argv: list[str] | None = None) -> int:
         return _write_summary(out, summary)
     jax.config.update("jax_enable_x64", False)  # the tuner's float32
     tuned, t_tune = {}, {}
+    # This run's own rig files, read back before its outputs move into place.
+    identified_file = staged_path(out / "identified" / "rig.toml")
     models = {"published": hj.get_rig("quanser_2dof").params,
-              "identified": hj.load_rig(out / "identified" / "rig.toml").params,
+              "identified": hj.load_rig(identified_file).params,
               "true": rig.params}
     for name, source in (("published", {"rig": "quanser_2dof"}),
-                         ("identified", {"rig_file": str(out / "identified" / "rig.toml")}),
-                         ("true", {"rig_file": str(out / "true_rig.toml")})):
+                         ("identified", {"rig_file": str(identified_file)}),
+                         ("true", {"rig_file": str(staged_path(out / "true_rig.toml"))})):
         t0 = time.time()
         opts = TuneOptions.create(case="rig-tracking", out=str(out / f"tune_{name}"),
                                   iterations=args.iterations, heldout=16, test=16,
@@ -343,4 +346,5 @@ def _table(s: dict) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from heli_jax.interrupt import run_main
+    run_main(main, "experiments.identify")

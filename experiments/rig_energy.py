@@ -300,7 +300,7 @@ def cli(argv=None) -> int:
         print(f"error: {hj.io.one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted: nothing was written (the files are written at the end)",
+        print("interrupted (exit 130): nothing was written (the files are written at the end)",
               file=sys.stderr)
         return 130
     lq = res["at_energy"]["lqr_i"]
@@ -312,4 +312,5 @@ def cli(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    from heli_jax.interrupt import run_main
+    run_main(cli, "experiments.rig_energy")

@@ -9,7 +9,10 @@ seeds x perturbed initial states, against the cost of :mod:`heli_jax.cost`.
 Gains are selected on a held-out set (never trained on) and reported on it and
 on a second, untouched test set. Outputs go to ``results/tuning/<case>/``:
 ``gains.json``, ``history.csv``, ``summary.json``, ``trajectories.png``,
-``cost.png`` and a resumable ``checkpoint.npz``. Ctrl-C saves the best gains so far.
+``cost.png`` and a resumable ``checkpoint.npz``, all or nothing (the previous
+results stay if the run fails or is interrupted). Ctrl-C, at any moment, exits
+130 with one line; ``checkpoint.npz`` then holds the best gains so far and
+``--resume`` continues.
 
 On a rig (``--rig NAME`` or ``--rig-file PATH``) the loop is the rig's
 (voltage limits, encoders, the sampled-data loop at its rate, its pitch range),
@@ -26,6 +29,10 @@ import dataclasses
 import sys
 
 from .options import ArgumentParser, TuneOptions, UsageError, field_type, flag
+
+
+OUTPUTS = ("gains.json", "history.csv", "summary.json", "trajectories.png", "cost.png",
+           "table.md", "checkpoint.npz")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -75,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     from heli_jax.io import OutputError, one_line, prepare_output_dir
     try:
         opts = resolve_options(argv)
-        prepare_output_dir(opts.out_dir)   # before any simulation (and before JAX starts)
+        # Before any simulation (and before JAX starts); the config and rig files it read
+        # must not be among the outputs.
+        prepare_output_dir(opts.out_dir, writes=OUTPUTS, reads=(opts.rig_file,))
     except (UsageError, OutputError) as e:
         print(f"tuning.optimize: error: {one_line(e)}", file=sys.stderr)
         return 2
@@ -87,8 +96,13 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, OutputError) as e:   # a checkpoint that does not fit, say
         print(f"tuning.optimize: error: {one_line(e)}", file=sys.stderr)
         return 2
-    return 130 if summary["interrupted"] else 0
+    if summary["interrupted"]:
+        print(f"tuning.optimize: interrupted (exit 130): {opts.out_dir}/checkpoint.npz holds "
+              f"the best gains so far; --resume continues", file=sys.stderr)
+        return 130
+    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from heli_jax.interrupt import run_main
+    run_main(main, "tuning.optimize")

@@ -9,9 +9,13 @@ optimiser steps. Whatever stops these two (the last step, Ctrl-C, an error),
 :func:`save` then writes ``checkpoint.npz``, ``gains.json`` (the best gains
 so far) and ``history.csv``. :func:`report` evaluates the best gains on the
 held-out and test sets and writes ``summary.json`` and the figures; Ctrl-C
-there leaves the saved files as they are. On a rig the lab's LQR+I runs on the
-same samples and loop beside the paper's and the tuned gains, and
-:mod:`tuning.rig_report` writes ``table.md`` and prints the side-by-side table.
+there leaves the saved files as they are. From the command line the files but
+``checkpoint.npz`` are staged and moved into place only when the run
+finishes (:func:`heli_jax.io.output_session`): after Ctrl-C the folder keeps
+the previous results and the checkpoint the best gains so far. On a rig the
+lab's LQR+I runs on the same samples and loop beside the paper's and the tuned
+gains, and :mod:`tuning.rig_report` writes ``table.md`` and prints the
+side-by-side table.
 
 The checkpoint stores each array under its pytree path
 (``jax.tree_util.keystr``), so a state whose layout changed (a new optax, say)
@@ -134,7 +138,8 @@ def run(opts: TuneOptions) -> dict:
         loop(ctx, state)
     except KeyboardInterrupt:
         interrupted = True
-        print("interrupted: saving the best gains so far", flush=True)
+        print("interrupted: saving the best gains so far in checkpoint.npz "
+              "(--resume continues from it)", flush=True)
     finally:
         save(ctx, state)
     brief = {"case": opts.case, "interrupted": True, "iterations_done": state.iteration,
@@ -144,8 +149,8 @@ def run(opts: TuneOptions) -> dict:
     try:
         return report(ctx, state, interrupted)
     except KeyboardInterrupt:
-        print(f"interrupted during the final evaluation: {ctx.out}/gains.json holds the best "
-              f"gains; summary.json and the figures were not written", flush=True)
+        print(f"interrupted during the final evaluation: {ctx.out}/checkpoint.npz holds the "
+              f"best gains; --resume writes the results", flush=True)
         return brief
 
 
@@ -218,7 +223,7 @@ def loop(ctx: Context, state: State) -> None:
     """The optimiser steps from ``state.iteration`` to ``--iterations`` (updates ``state``)."""
     from tqdm.auto import tqdm
     from heli_jax import cost
-    from . import problem as tp
+    from .reporting import failures
 
     opts = ctx.opts
     bar = tqdm(total=opts.iterations, initial=state.iteration, desc="tuning",
@@ -246,8 +251,10 @@ def loop(ctx: Context, state: State) -> None:
                 s, _ = ctx.heldout(theta)
                 row["heldout_cost"] = s["cost"]
                 ise = f"{s['ise']:.4g}" if ctx.problem.on_rig else f"{s['ise']:.4f}"
+                failed = failures(s)
                 tqdm.write(f"iteration {it + 1}: held-out cost {s['cost']:.4f}, "
-                           f"ISE {ise}, RMS |V| {s['rms_voltage']:.1f} V")
+                           f"ISE {ise}, RMS |V| {s['rms_voltage']:.1f} V"
+                           + (f" ({failed}/{s['n']} runs failed)" if failed else ""))
                 if math.isfinite(s["cost"]) and s["cost"] < state.best_heldout \
                         and _finite(cost.from_log(theta)):
                     state.best_heldout, state.best_theta = s["cost"], theta
@@ -355,8 +362,11 @@ def _refs_of(ctx: Context, batch: Any):
 
 
 def _compare(paper: dict, tuned: dict, lab: dict | None = None) -> dict:
-    out = {"paper": paper, "tuned": tuned, "ise_reduction": paper["ise"] / tuned["ise"],
-           "rms_voltage_ratio": tuned["rms_voltage"] / paper["rms_voltage"]}
+    """Both (three) set summaries and their ratios; a ratio over failed runs is None."""
+    from .reporting import ratio
+    out = {"paper": paper, "tuned": tuned,
+           "ise_reduction": ratio(paper["ise"], tuned["ise"], paper, tuned),
+           "rms_voltage_ratio": ratio(tuned["rms_voltage"], paper["rms_voltage"], paper, tuned)}
     if lab is not None:
         from .rig_report import compare_rig
         out.update(compare_rig(paper, tuned, lab))
@@ -391,7 +401,7 @@ def save_checkpoint(path: Path, state: State, opts: TuneOptions) -> None:
     # Python's json writes NaN and Infinity, so non-finite costs round-trip.
     np.savez(buf, meta=np.array(json.dumps(meta)),
              **{jax.tree_util.keystr(p): np.asarray(x) for p, x in leaves})
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue(), staged=False)   # resume state: outlives a Ctrl-C
 
 
 def load_checkpoint(path: Path, template: State, opts: TuneOptions) -> State:
@@ -452,16 +462,23 @@ def _few(names: list[str]) -> str:
 
 
 def _print_summary(s: dict, out: Path) -> None:
+    from .reporting import failed_note, fmt
     h, t = s["heldout"], s["test"]
     print(f"\n{s['case']}: {s['iterations_done']} iterations in {s['wall_time_s']:.0f} s "
           f"(best at {s['best_iteration']})")
     print(f"{'':18s}{'paper':>12s}{'tuned':>12s}")
     for k, label in (("ise", "held-out ISE"), ("rms_voltage", "RMS |V| [V]"),
                      ("peak_voltage", "peak |V| [V]"), ("settling_time", "settling [s]"),
-                     ("ss_error", "ss error [rad]")):
-        print(f"{label:18s}{h['paper'][k]:12.4g}{h['tuned'][k]:12.4g}")
-    print(f"ISE reduction: held-out {h['ise_reduction']:.2f}x, test {t['ise_reduction']:.2f}x; "
-          f"RMS voltage ratio {h['rms_voltage_ratio']:.2f}")
+                     ("ss_error", "ss error [rad]"), ("diverged", "diverged runs")):
+        print(f"{label:18s}{fmt(h['paper'].get(k), '{:.4g}'):>12s}"
+              f"{fmt(h['tuned'].get(k), '{:.4g}'):>12s}")
+    print(f"ISE reduction: held-out {fmt(h['ise_reduction'], '{:.2f}')}x, test "
+          f"{fmt(t['ise_reduction'], '{:.2f}')}x; RMS voltage ratio "
+          f"{fmt(h['rms_voltage_ratio'], '{:.2f}')}")
+    for name, c in (("held-out", h), ("test", t)):
+        note = failed_note((("paper gains", c["paper"]), ("tuned gains", c["tuned"])))
+        if note:
+            print(f"{name}: {note}: the ratios over that set are undefined")
     fd = s["gradient"]["fd_check"].get("start")
     if fd and "cos_method_vs_fd" in fd:
         print(f"gradient vs finite differences of the held-out cost (cosine): "
