@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
-__all__ = ["scan"]
+__all__ = ["scan", "seed_tangents"]
 
 
 def scan(step: Callable[[Any], Any], carry: Any, length: int) -> Any:
@@ -120,3 +120,36 @@ def _scan_bwd(step, length, res, ct_out):
 
 
 _scan.defvjp(_scan_fwd, _scan_bwd, symbolic_zeros=True)
+
+
+def seed_tangents(carry0: Any, inputs: Any, config: Any) -> Any:
+    """The loop's ``carry0`` (a :class:`heli_jax.rollout.Carry`), tangent-seeded.
+
+    The leaves that any input's tangent reaches are marked as tangent-carrying.
+
+    The identity on values. JAX finds a scan's nonzero carry tangents by a fixed
+    point, one linearisation of the body per pass, and the saved-block scan
+    re-runs the inner one on each outer pass. A zero that depends on every input
+    (``where(False, sum(inputs), 0)``) gives these leaves a tangent from the
+    start, so the first pass is the fixed point and a gradient traces in fewer
+    passes, with the same derivatives.
+    """
+    floats = [v for v in jax.tree_util.tree_leaves(inputs)
+              if jnp.issubdtype(jnp.result_type(v), jnp.floating)]
+    dtype = jnp.result_type(carry0.x)
+    seed = jnp.where(False, sum(jnp.sum(v) for v in floats), 0.0).astype(dtype)
+
+    def add(tree):
+        return jax.tree_util.tree_map(
+            lambda v: v + seed if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v, tree)
+
+    acc = carry0.metrics
+    # The metrics that the loop's config makes identically zero stay untouched.
+    seeded = (("ise", "effort", "obs_err", "v_peak")
+              + (() if config.v_max is None else ("sat_excess",))
+              + (("slew_p", "slew_y") if config.control == "sampled" else ()))
+    acc = acc._replace(**{f: add(getattr(acc, f)) for f in seeded})
+    first = carry0.first._replace(x=add(carry0.first.x), x_hat=add(carry0.first.x_hat),
+                                  V=add(carry0.first.V), psi=add(carry0.first.psi))
+    return carry0._replace(x=add(carry0.x), x_hat=add(carry0.x_hat), metrics=acc, first=first,
+                           held=add(carry0.held), law_state=add(carry0.law_state))

@@ -20,7 +20,8 @@ function is wrapped in a ``Partial``.
 
 Time loop: an outer scan over saved points and an inner scan over
 ``save_every`` steps, so long horizons need not store every step. The
-:class:`Metrics` are accumulated online at every step (left Riemann sums).
+:class:`Metrics` are accumulated online at every step (left Riemann sums),
+the slew of the sampled loop's held voltages at its control instants.
 
 The sampled-data loop (``SimConfig(control="sampled")``), the digital
 controller of a real rig. At every control instant ``t_j = j * control_period``
@@ -166,35 +167,6 @@ def _bcast(v: Any, like: Any) -> Any:
     return jnp.broadcast_to(v, (2,) + batch)
 
 
-def _seed_tangents(carry0: Carry, inputs: Any, config: SimConfig) -> Carry:
-    """``carry0`` with the leaves that any input's tangent reaches marked as tangent-carrying.
-
-    The identity on values. JAX finds a scan's nonzero carry tangents by a fixed
-    point, one linearisation of the body per pass, and the saved-block scan
-    re-runs the inner one on each outer pass. A zero that depends on every input
-    (``where(False, sum(inputs), 0)``) gives these leaves a tangent from the
-    start, so the first pass is the fixed point and a gradient traces in fewer
-    passes, with the same derivatives.
-    """
-    floats = [v for v in jax.tree_util.tree_leaves(inputs)
-              if jnp.issubdtype(jnp.result_type(v), jnp.floating)]
-    dtype = jnp.result_type(carry0.x)
-    seed = jnp.where(False, sum(jnp.sum(v) for v in floats), 0.0).astype(dtype)
-
-    def add(tree):
-        return jax.tree_util.tree_map(
-            lambda v: v + seed if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v, tree)
-
-    acc = carry0.metrics
-    acc = acc._replace(ise=add(acc.ise), effort=add(acc.effort), obs_err=add(acc.obs_err),
-                       v_peak=add(acc.v_peak),
-                       sat_excess=acc.sat_excess if config.v_max is None else add(acc.sat_excess))
-    first = carry0.first._replace(x=add(carry0.first.x), x_hat=add(carry0.first.x_hat),
-                                  V=add(carry0.first.V), psi=add(carry0.first.psi))
-    return carry0._replace(x=add(carry0.x), x_hat=add(carry0.x_hat), metrics=acc, first=first,
-                           held=add(carry0.held), law_state=add(carry0.law_state))
-
-
 @functools.partial(jax.jit, static_argnames=("config",))
 def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Disturbance,
             params: PlantParams, config: SimConfig, controller: Any = None,
@@ -303,6 +275,9 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
         e2 = (x[0] - r_ang[0]) ** 2 + (x[2] - r_ang[1]) ** 2
         w = (t >= t_metric - 0.5 * dt).astype(dtype)
         sat_ex, sat_on = _excess(V_cmd, config)
+        # The held voltages move only at control instants (step 0 jumps from the placeholder).
+        slew = ((held[1] - carry.held[1]) ** 2 * (w * (k > 0) / config.control_period)
+                if sampled else (0.0, 0.0))
         acc = Metrics(
             ise=acc.ise + dt * w * e2,
             effort=acc.effort + dt * jnp.sum(V ** 2, axis=0),
@@ -310,7 +285,8 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
             v_peak=jnp.maximum(acc.v_peak, jnp.max(jnp.abs(V_cmd), axis=0)),
             sat_excess=acc.sat_excess + dt * sat_ex,
             sat_time=acc.sat_time + dt * sat_on,
-            t_out=acc.t_out + dt * _outside(x[0], config))
+            t_out=acc.t_out + dt * _outside(x[0], config),
+            slew_p=acc.slew_p + slew[0], slew_y=acc.slew_y + slew[1])
         finite = jnp.all(jnp.isfinite(x_new), axis=0) & jnp.all(jnp.isfinite(xh_new), axis=0)
         div_at = jnp.where((div_at < 0) & ~finite, k + 1, div_at)
         # Keep the outputs of the first step of each saved block (a select, cheap).
@@ -366,7 +342,7 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     # One policy for runs that cannot be trusted: non-finite (first bad step) or,
     # from the start, integrated outside the stability region (step 0).
     div0 = jnp.where(integration_stable(gains, config), -1, 0) + jnp.zeros(batch, jnp.int32)
-    carry0 = _seed_tangents(Carry(k0, x0, x_hat0, acc0, div0, first0, d0, held0, law_state0),
+    carry0 = adjoint.seed_tangents(Carry(k0, x0, x_hat0, acc0, div0, first0, d0, held0, law_state0),
                             (gains, reference, x0, x_hat0, knots, params, model, controller),
                             config)
     carry, saved = jax.lax.scan(block, carry0, None, length=n // every)

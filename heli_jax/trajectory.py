@@ -16,6 +16,11 @@ class Metrics(NamedTuple):
     sat_excess: Any  # int sum relu(|V_cmd| - v_max)^2 dt, 0 without saturation [V^2 s]
     sat_time: Any = 0.0  # time during which some channel's command exceeded its limit [s]
     t_out: Any = 0.0     # time with theta outside SimConfig.pitch_range, 0 without one [s]
+    # Slew of the held voltages in the sampled-data loop, per channel: the sum over the
+    # control instants t_j in [metric_start, T] (after the first) of (V_j - V_{j-1})^2 / T_c,
+    # the discrete int (dV/dt)^2 dt at the loop's period T_c; 0 in the other loops [V^2/s].
+    slew_p: Any = 0.0
+    slew_y: Any = 0.0
 
 
 class Trajectory(NamedTuple):
