@@ -31,6 +31,28 @@ Definitions (``e`` a tracking or estimation error, ``v`` a voltage):
 * chattering index -- the total variation of ``v`` per second over the window,
   ``sum_k |v_{k+1} - v_k| / duration`` [V/s]. It depends on the sampling: use
   every step (``save_every = 1``) when comparing controllers.
+
+The chattering family (:func:`chattering_family`, per channel; every table
+that shows chattering shows all three) adds to it, on the saved grid of
+intervals ``h_k = t_{k+1} - t_k``:
+
+* RMS dV/dt -- :func:`rms_slew`: ``sqrt(sum_k (v_{k+1} - v_k)^2 / h_k / duration)``
+  [V/s], the discrete ``sqrt(int (dv/dt)^2 dt / duration)``. Squared, a jump
+  counts more than the same change spread over many steps: it is the one of
+  the three that punishes steps the most.
+* high-band share -- :func:`high_band_share`: the fraction of the voltage's
+  power (its mean square, DC included) above ``f_band`` [Hz]
+  (:data:`HIGH_BAND_HZ` by default), from the FFT of the window.
+
+How the saved interval ``h`` limits them. A sampled-data loop holds its
+voltages over the control period ``T_c`` and steps them at the control
+instants. Saved at ``h <= T_c`` the total variation is exact, and saved at
+``h = T_c`` (``save_every = control_every``) the RMS dV/dt is the slew of the
+held voltages (:attr:`heli_jax.Metrics.slew_p`, accumulated online, is the
+same sum); at ``h < T_c`` every jump counts ``T_c / h`` times more, and at
+``h > T_c`` both lose what moves between samples. The spectrum reaches the
+Nyquist frequency ``1 / (2 h)``: power above it folds back below (aliasing),
+and a band at or above it cannot be measured (a ``ValueError``).
 """
 from __future__ import annotations
 
@@ -41,10 +63,17 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["settling_time", "steady_state_error", "ise", "rms", "peak_abs", "rms_abs",
-           "rms_voltage", "chattering_index", "tracking_error", "estimation_error",
+           "rms_voltage", "chattering_index", "rms_slew", "high_band_share",
+           "chattering_family", "HIGH_BAND_HZ", "tracking_error", "estimation_error",
            "trajectory_metrics"]
 
 N_CHANNELS = 2  # voltages (V_p, V_y)
+# Lower edge of the high band [Hz]. The rotors lag the voltage by about 0.17 s
+# (Quanser Aero, measured), a bandwidth of 1/(2 pi 0.17 s) ~ 1 Hz, and the tracked
+# references are below 0.2 Hz: power a decade above the rotors' bandwidth cannot
+# move the helicopter and only heats and buzzes the motors. A rig with faster
+# rotors passes its own band (about 10x its rotor bandwidth).
+HIGH_BAND_HZ = 10.0
 
 
 def _xp(*arrays: Any):
@@ -188,6 +217,73 @@ def chattering_index(t: Any, v: Any, t_start: float = 0.0):
     return back(tv / _duration(xp, t, t_start))
 
 
+def rms_slew(t: Any, v: Any, t_start: float = 0.0):
+    """RMS of ``dv/dt`` over ``[t_start, t_end]`` on the saved grid [units of v / s].
+
+    ``sqrt(sum_k (v_{k+1} - v_k)^2 / h_k / duration)`` over the intervals inside
+    the window (module docstring: what the saved interval ``h`` does to it).
+    """
+    xp, t, v = _asarrays(t, v)
+    t, (v,), back = _layout(xp, t, v)
+    w = _window(xp, t, t_start)
+    m = _tb(w[1:] & w[:-1], v)
+    s = xp.sum(xp.diff(v, axis=0) ** 2 / _tb(xp.diff(t), v) * m, axis=0)
+    return back(xp.sqrt(s / _duration(xp, t, t_start)))
+
+
+def high_band_share(t: Any, v: Any, f_band: float = HIGH_BAND_HZ, t_start: float = 0.0):
+    """Fraction of the power of ``v`` above ``f_band`` [Hz] over ``[t_start, t_end]``.
+
+    With ``X_k`` the DFT of the ``N`` samples in the window (a uniform grid of
+    interval ``h``, a rectangular window) at ``f_k = k / (N h)``, the share is
+    ``sum_{f_k > f_band} |X_k|^2 / sum_k |X_k|^2`` over all ``N`` bins, i.e. by
+    Parseval the part of the mean square of ``v`` (DC included) that lies
+    above the band; 0 for a signal that is zero throughout. A window of a
+    whole number of periods puts a sine's power in its own bin; otherwise
+    some leaks into the neighbouring ones.
+
+    ``t`` must be concrete (the window's length sets the FFT's); ``v`` may be
+    traced.
+
+    Raises:
+      ValueError: if ``f_band`` is not below the Nyquist frequency ``1 / (2 h)``
+        of the saved grid, or ``t`` is traced.
+    """
+    if isinstance(t, jax.core.Tracer):
+        raise ValueError("high_band_share needs concrete saved times t (the window's length "
+                         "sets the FFT's); compute it outside jit")
+    t = np.asarray(t)
+    xp = _xp(v)
+    v = xp.asarray(v)
+    tt, (v,), back = _layout(xp, t, v)
+    i0 = int(np.argmax(np.asarray(_window(np, tt, t_start))))
+    n = tt.shape[0] - i0
+    h = (tt[-1] - tt[i0]) / max(n - 1, 1)
+    nyquist = 0.5 / h
+    if not f_band < nyquist:
+        raise ValueError(f"f_band {f_band:g} Hz is not below the Nyquist frequency "
+                         f"{nyquist:g} Hz of the saved interval {h:g} s")
+    power = xp.abs(xp.fft.fft(v[i0:], axis=0)) ** 2
+    f = np.abs(np.fft.fftfreq(n, h))
+    high = _tb(xp.asarray(f > f_band, power.dtype), power)
+    total = xp.sum(power, axis=0)
+    share = xp.sum(power * high, axis=0) / xp.where(total > 0, total, 1.0)
+    return back(share)
+
+
+def chattering_family(t: Any, v: Any, t_start: float = 0.0,
+                      f_band: float = HIGH_BAND_HZ) -> dict:
+    """The three chattering measures of ``v`` over ``[t_start, t_end]``, per component.
+
+    Returns:
+      ``{"chattering": total variation per second, "slew_rms": RMS dv/dt,
+      "high_band_share": power share above f_band}``, each shaped
+      ``v.shape[1:]`` (module docstring; ``t`` concrete, as for :func:`high_band_share`).
+    """
+    return {"chattering": chattering_index(t, v, t_start), "slew_rms": rms_slew(t, v, t_start),
+            "high_band_share": high_band_share(t, v, f_band, t_start)}
+
+
 def tracking_error(traj: Any):
     """``(theta - theta_r, alpha - alpha_r)`` of a :class:`~heli_jax.Trajectory`.
 
@@ -205,7 +301,8 @@ def estimation_error(traj: Any):
 
 
 def trajectory_metrics(traj: Any, *, band: float = 0.02, ss_window: float = 2.0,
-                       t_chatter: float = 0.0, obs_floor: Any = 0.0) -> dict:
+                       t_chatter: float = 0.0, obs_floor: Any = 0.0,
+                       f_band: float | None = None) -> dict:
     """All of the above for one (or a trailing-batch) :class:`~heli_jax.Trajectory`.
 
     Args:
@@ -217,6 +314,8 @@ def trajectory_metrics(traj: Any, *, band: float = 0.02, ss_window: float = 2.0,
         initial transient, so that it measures switching, not the transient).
       obs_floor: absolute allowance of the observer convergence time, (4,) or
         scalar: e.g. the estimation error that a bounded disturbance sustains.
+      f_band: with a band [Hz], also ``high_band_share`` of the voltages
+        (:func:`high_band_share`, from ``t_chatter`` on; ``traj`` concrete).
 
     Returns:
       A dict of arrays; per-channel entries have an axis of 2 (pitch, yaw) or
@@ -224,16 +323,22 @@ def trajectory_metrics(traj: Any, *, band: float = 0.02, ss_window: float = 2.0,
       batch-last layout), and ``*_max`` entries the worst one:
       ``settling_time``, ``settling_time_max``, ``steady_state_error``, ``ise``,
       ``ise_total``, ``rms_error``, ``v_peak``, ``v_rms``, ``chattering``,
-      ``chattering_total``, ``observer_time``, ``observer_time_max``.
+      ``chattering_total``, ``slew_rms`` (:func:`rms_slew`, from ``t_chatter``),
+      ``observer_time``, ``observer_time_max``.
     """
     xp, t, V = _asarrays(traj.t, traj.V)
     if xp is jnp:
         # One compiled call: run op by op, the dozens of small reductions below
         # each compile on their first use (measured: tens of seconds on 2 cores).
-        return _trajectory_metrics_jit(traj, band=band, ss_window=ss_window,
-                                       t_chatter=t_chatter, obs_floor=obs_floor)
-    return _trajectory_metrics(traj, band=band, ss_window=ss_window, t_chatter=t_chatter,
-                               obs_floor=obs_floor)
+        out = _trajectory_metrics_jit(traj, band=band, ss_window=ss_window,
+                                      t_chatter=t_chatter, obs_floor=obs_floor)
+    else:
+        out = _trajectory_metrics(traj, band=band, ss_window=ss_window, t_chatter=t_chatter,
+                                  obs_floor=obs_floor)
+    if f_band is not None:
+        t, (V,), back = _layout(np, np.asarray(traj.t), np.asarray(traj.V))
+        out["high_band_share"] = back(high_band_share(t, V, f_band, t_chatter))
+    return out
 
 
 def _trajectory_metrics(traj: Any, *, band: float, ss_window: float, t_chatter: float,
@@ -250,6 +355,7 @@ def _trajectory_metrics(traj: Any, *, band: float, ss_window: float, t_chatter: 
         ise=ise_, ise_total=xp.sum(ise_, axis=0), rms_error=rms(t, e),
         v_peak=peak_abs(t, V), v_rms=rms_abs(t, V),
         chattering=ch, chattering_total=xp.sum(ch, axis=0),
+        slew_rms=rms_slew(t, V, t_chatter),
         observer_time=to, observer_time_max=xp.max(to, axis=0))
     return {k: back(v) for k, v in out.items()}
 
