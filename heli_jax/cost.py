@@ -12,6 +12,7 @@ Cost of one closed-loop sample ``i`` (all terms dimensionless)::
                                                                    the largest limit if per channel)
         + w_obs * obs_err_i / OBS_ref                             (optional)
         + W_BUDGET * relu(effort_i / t_f - 2 v_budget^2)^2 / MSV_ref^2   (optional)
+        + W_CHATTER * sum_ch relu(S_i,ch / s_budget,ch^2 - 1)^2          (optional)
 
 where ``ISE``, ``effort``, ``sat_excess`` and ``obs_err`` are the online
 :class:`~heli_jax.Metrics` and the ``*_ref`` constants are the batch means of
@@ -30,6 +31,20 @@ penalty is (0.1)^2 W_BUDGET = 1 at ``MSV_ref``). Off, it adds an exact 0, so
 every run without it is unchanged. What it buys on the Quanser rig is measured
 in docs/rigs.md ("Voltage against the lab controller").
 
+The chattering budget (off by default: ``s_budget = (inf, inf)``) is the
+same one-sided quadratic on each channel's mean squared slew of the held
+voltages, ``S_i,ch = slew_ch / (t_f - metric_start)`` (the online
+:attr:`heli_jax.Metrics.slew_p` / ``slew_y`` of the sampled-data loop: the
+squared RMS dV/dt of :func:`heli_jax.metrics.rms_slew` at the control period,
+over the ISE's window), relative to the squared budget ``s_budget`` [V/s]. A
+smooth hinge: zero with a zero gradient below the budget, continuously
+differentiable at it, and a 10 % excess of mean squared slew on one channel
+costs as much as the paper's whole ISE (``W_CHATTER = 100``). The squared slew
+is the one of the chattering measures with a gradient everywhere (the total
+variation's ``|dV|`` has none at 0) and the one that punishes jumps most,
+such as the encoder steps that a fast observer passes on. Off, ``1 / inf^2 = 0``
+makes the term an exact 0; outside the sampled loop the slew is 0 too.
+
 The gradient: per-sample gradients are heavy-tailed on long horizons (pitfall
 2: median ~1, maximum ~1e10). :func:`robust_mean` clips each sample's gradient
 to ``clip_factor`` times the batch median norm and drops non-finite samples
@@ -47,12 +62,16 @@ import numpy as np
 from .metrics import N_CHANNELS
 from .params import Gains
 
-__all__ = ["BOUNDS", "W_BUDGET", "bounds", "CostWeights", "CostRefs", "to_log", "from_log",
-           "project", "sample_cost", "budget_excess", "robust_mean"]
+__all__ = ["BOUNDS", "W_BUDGET", "W_CHATTER", "bounds", "CostWeights", "CostRefs", "to_log",
+           "from_log", "project", "sample_cost", "budget_excess", "chatter_excess",
+           "mean_square_slew", "robust_mean"]
 
 # Weight of the voltage-budget term (module docstring): a 10 % excess of mean squared
 # voltage over the budget costs as much as the paper's whole ISE.
 W_BUDGET = 100.0
+# Weight of the chattering budget: a 10 % excess of one channel's mean squared slew
+# over its budget costs as much as the paper's whole ISE.
+W_CHATTER = 100.0
 # Box bounds of the tuned gains (projected in log space); see :func:`bounds`.
 BOUNDS = Gains(T=(0.01, 1.0), kappa=(0.5, 100.0), l=(2.0, 500.0), D=(0.05, 10.0))
 # Inside its linear zone the observer's angle error obeys e' = -(kappa/eps_o) e, a
@@ -76,6 +95,9 @@ class CostWeights(NamedTuple):
     w_sat: Any = 1.0  # commanded voltage beyond v_max (only when saturation is on)
     w_obs: Any = 0.0  # observer error (off by default)
     v_budget: Any = float("inf")  # RMS delivered |V| budget over the window [V]; inf: off
+    # (2,) RMS dV/dt budget of the held voltages per channel over the ISE's window [V/s];
+    # inf: off (a channel at a time).
+    chatter_budget: Any = (float("inf"), float("inf"))
 
 
 class CostRefs(NamedTuple):
@@ -102,10 +124,11 @@ def project(theta: Gains, box: Gains = BOUNDS) -> Gains:
 
 
 def sample_cost(metrics: Any, refs: CostRefs, weights: CostWeights, t_final: float,
-                v_max: float | tuple | None = None) -> Any:
+                v_max: float | tuple | None = None, metric_start: float = 0.0) -> Any:
     """Per-sample cost ``c_i`` from a trajectory's :class:`~heli_jax.Metrics` (see module doc).
 
-    ``v_max`` is one limit or a per-channel pair (then the largest scales the term).
+    ``v_max`` is one limit or a per-channel pair (then the largest scales the term);
+    ``metric_start`` is the start of the ISE's (and the slew's) window [s].
     """
     msv = metrics.effort / t_final
     c = metrics.ise / refs.ise + weights.rho * msv / refs.msv
@@ -113,7 +136,26 @@ def sample_cost(metrics: Any, refs: CostRefs, weights: CostWeights, t_final: flo
         v = max(v_max) if isinstance(v_max, tuple) else v_max
         c = c + weights.w_sat * metrics.sat_excess / (t_final * v ** 2)
     c = c + weights.w_obs * metrics.obs_err / refs.obs_err
-    return c + W_BUDGET * jnp.square(budget_excess(metrics, refs, weights, t_final))
+    c = c + W_BUDGET * jnp.square(budget_excess(metrics, refs, weights, t_final))
+    return c + W_CHATTER * jnp.sum(jnp.square(
+        chatter_excess(metrics, weights, t_final - metric_start)), axis=0)
+
+
+def mean_square_slew(metrics: Any, duration: float) -> Any:
+    """(2, ...) mean squared dV/dt of the held voltages per channel over the window [V^2/s^2]."""
+    return jnp.stack([metrics.slew_p, metrics.slew_y]) / duration
+
+
+def chatter_excess(metrics: Any, weights: CostWeights, duration: float) -> Any:
+    """(2, ...) per-channel excess of mean squared slew over the squared budget, relative to it.
+
+    ``relu(S / s_budget^2 - 1)`` with ``S`` from :func:`mean_square_slew` over the
+    window of length ``duration``; ``sqrt(W_CHATTER) * excess`` is its residual.
+    """
+    s = mean_square_slew(metrics, duration)
+    b = jnp.asarray(weights.chatter_budget)
+    inv = 1.0 / jnp.square(b.reshape(b.shape + (1,) * (s.ndim - b.ndim)))   # inf: exactly 0
+    return jnp.maximum(s * inv - 1.0, 0.0)
 
 
 def budget_excess(metrics: Any, refs: CostRefs, weights: CostWeights, t_final: float) -> Any:

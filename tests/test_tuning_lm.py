@@ -153,8 +153,9 @@ def test_gauss_newton_matrix_holds_the_budget_residual(monkeypatch):
 
     def fake(s, v, idx, batch, refs, weights, problem):
         r = jnp.einsum("abcn,n->abc", A, s)
-        rb = np.sqrt(cost.W_BUDGET) * jnp.maximum(s @ s - weights.v_budget ** 2, 0.0)[None]
-        return jnp.sum(r ** 2, axis=(0, 1)) + rb ** 2, r, rb
+        rb = np.sqrt(cost.W_BUDGET) * jnp.maximum(s @ s - weights.v_budget ** 2, 0.0)
+        rb = rb[None, None]                                  # (residuals, samples)
+        return jnp.sum(r ** 2, axis=(0, 1)) + rb[0] ** 2, r, rb, jnp.zeros((2, 1))
 
     monkeypatch.setattr(tlm, "costs_and_residuals", fake)
     s = jnp.linspace(0.5, 1.2, 8)
@@ -165,7 +166,7 @@ def test_gauss_newton_matrix_holds_the_budget_residual(monkeypatch):
     np.testing.assert_allclose(off.H, 2 * a.T @ a, rtol=1e-6)
     jb = np.sqrt(cost.W_BUDGET) * 2 * np.asarray(s)
     np.testing.assert_allclose(on.H, 2 * (a.T @ a + np.outer(jb, jb)), rtol=1e-5)
-    np.testing.assert_allclose(on.g - off.g, 2 * float(on.rb[0]) * jb, rtol=1e-5)
+    np.testing.assert_allclose(on.g - off.g, 2 * float(on.rb[0, 0]) * jb, rtol=1e-5)
 
 
 @pytest.mark.slow
@@ -182,9 +183,9 @@ def test_voltage_budget_is_a_residual_that_the_curvature_sees(lm_run):
     refs = cost.CostRefs(f(1.0), f(100.0), f(1.0))
     off = gn(cost.CostWeights(f(0.1), f(1.0), f(0.0), f(np.inf)))
     on = gn(cost.CostWeights(f(0.1), f(1.0), f(0.0), f(1.0)))   # far below the paper's RMS
-    assert float(off.rb[0]) == 0.0 and float(on.rb[0]) > 0.1
-    np.testing.assert_allclose(on.c - off.c, on.rb ** 2, rtol=1e-4)
+    assert float(off.rb[0, 0]) == 0.0 and float(on.rb[0, 0]) > 0.1
+    np.testing.assert_allclose(on.c - off.c, on.rb[0] ** 2, rtol=1e-4)
     dg, dH = np.asarray(on.g - off.g, np.float64), np.asarray(on.H - off.H, np.float64)
-    np.testing.assert_allclose(dH, np.outer(dg, dg) / (2 * float(on.rb[0]) ** 2),
+    np.testing.assert_allclose(dH, np.outer(dg, dg) / (2 * float(on.rb[0, 0]) ** 2),
                                rtol=2e-3, atol=2e-3 * np.abs(dH).max())
     assert np.trace(dH) > 1e-3 * np.trace(np.asarray(off.H))   # not a negligible share

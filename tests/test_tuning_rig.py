@@ -138,7 +138,8 @@ def _fake_set(scale: float) -> dict:
             "ss_error_counts_worst": 2.0 * scale, "rms_voltage": 10.0,
             "rms_voltage_channels": [12.5, 6.2 * scale], "peak_voltage_channels": [24.0, 15.0],
             "rms_voltage_channels_2s": [12.4, 4.9],
-            "sat_fraction": 0.05, "failures": 0}
+            "sat_fraction": 0.05, "failures": 0, "chattering": [161.0 * scale, 278.0],
+            "slew_rms": [900.0 * scale, 1200.0], "high_band_share": [0.004, 0.02 * scale]}
 
 
 def test_rig_report_table_and_ratios(tmp_path):
@@ -161,6 +162,8 @@ def test_rig_report_table_and_ratios(tmp_path):
     assert "| RMS error from 2 s, θ [mrad] | 1.4 | 0.7 | 2.8 | 1.4 | 0.7 | 2.8 |" in text
     assert "ISE 4.00x below LQR+I's" in text and "θ 0.443 mrad, α 0.221 mrad" in text
     assert "limits ±24/±15 V" in text
+    assert "| chattering from 2 s (total variation), V_p [V/s] | 161 | 80.5 | 322 |" in text
+    assert "| V_y power above 10 Hz from 2 s [%] | 2 | 1 | 4 | 2 | 1 | 4 |" in text
 
 
 @pytest.mark.slow

@@ -9,11 +9,13 @@ of sample ``i`` are::
     r_e(t_k) = sqrt(dt_s / ISE_ref) e(t_k)                        (t_k >= metric_start)
     r_V(t_k) = sqrt(rho dt_s / (t_f MSV_ref)) V(t_k)
     r_B      = sqrt(W_BUDGET) excess_i                            (one per sample)
+    r_C,ch   = sqrt(W_CHATTER) chatter_i,ch                       (per sample and channel)
 
 where ``excess_i`` is the voltage budget's (:func:`heli_jax.cost.budget_excess`:
 0 without a budget, so its rows of ``J_r`` are then exact zeros and change
-nothing), so that ``c_i ~ sum_k r^2`` and the batch mean ``f = mean_i c_i``
-has the Gauss-Newton matrix ``H = (2 / B) J_r^T J_r``. Without ``r_B`` the
+nothing) and ``chatter_i,ch`` the chattering budget's
+(:func:`heli_jax.cost.chatter_excess`, likewise), so that ``c_i ~ sum_k r^2``
+and the batch mean ``f = mean_i c_i`` has the Gauss-Newton matrix ``H = (2 / B) J_r^T J_r``. Without ``r_B`` the
 curvature would not see the budget: a step that ends far beyond it looks as
 cheap to ``H`` as one that keeps within it, and the accept test alone has to
 reject it. The Jacobians come from forward
@@ -76,23 +78,29 @@ def residual_config(problem: Problem):
 
 def costs_and_residuals(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: cost.CostRefs,
                         weights: cost.CostWeights, problem: Problem):
-    """Per-sample costs ``(B,)``, residuals ``(n_saved, 4, B)`` and budget residuals ``(B,)``.
+    """Per-sample costs ``(B,)``, residuals ``(n_saved, 4, B)``, budget residuals ``(3, B)``
+    and the mean squared slew per channel ``(2, B)``.
 
-    The gains are ``v`` with ``v[idx] = v_sub``; the budget residual is
-    ``sqrt(W_BUDGET) * excess`` (module docstring), 0 without a budget.
+    The gains are ``v`` with ``v[idx] = v_sub``; the budget residuals are the
+    voltage budget's ``sqrt(W_BUDGET) * excess`` and the chattering budget's two
+    ``sqrt(W_CHATTER) * excess`` (module docstring), 0 without a budget.
     """
     config = residual_config(problem)
     b = batch.x0.shape[0]
     full = v.at[idx].set(v_sub)
     tr = tpop.rollout_columns(tpop.unflatten(jnp.broadcast_to(full[:, None], (10, b)), axis=0),
                               batch.x0, batch.keys, problem, config)
-    c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max)
+    c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
+                         config.metric_start)
     dts = config.dt * config.save_every
     on = (tr.t >= config.metric_start - 0.5 * config.dt).astype(c.dtype)[:, None, None]
     e = (tr.x[:, (0, 2)] - tr.ref) * on * jnp.sqrt(dts / refs.ise)
     u = tr.V * jnp.sqrt(weights.rho * dts / (config.t_final * refs.msv))
     rb = np.sqrt(cost.W_BUDGET) * cost.budget_excess(tr.metrics, refs, weights, config.t_final)
-    return c, jnp.concatenate([e, u], axis=1), rb
+    rc = np.sqrt(cost.W_CHATTER) * cost.chatter_excess(tr.metrics, weights,
+                                                       config.t_final - config.metric_start)
+    return (c, jnp.concatenate([e, u], axis=1), jnp.concatenate([rb[None], rc], axis=0),
+            cost.mean_square_slew(tr.metrics, config.t_final - config.metric_start))
 
 
 def _solve(H: Any, g: Any, lam: Any, free: Any) -> Any:
@@ -113,23 +121,24 @@ class GaussNewton(NamedTuple):
     g: Any    # (n,) the exact gradient of the mean cost
     H: Any    # (n, n) the Gauss-Newton matrix (2 / B) J_r^T J_r
     jc: Any   # (B, n) per-sample cost gradients
-    rb: Any   # (B,) budget residuals
+    rb: Any   # (3, B) budget residuals (voltage, chattering p, y)
+    slew: Any  # (2, B) mean squared slew per channel
 
 
 def gauss_newton(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: cost.CostRefs,
                  weights: cost.CostWeights, problem: Problem) -> GaussNewton:
     """Costs, gradient and Gauss-Newton matrix at ``v[idx] = v_sub`` (one forward-mode pass)."""
-    f = lambda s: (lambda out: (out, out))(
+    f = lambda s: (lambda out: (out[:3], (out[0], out[2], out[3])))(
         costs_and_residuals(s, v, idx, batch, refs, weights, problem))
-    (jc, jr, jb), (c, _, rb) = jax.jacfwd(f, has_aux=True)(v_sub)
+    (jc, jr, jb), (c, rb, slew) = jax.jacfwd(f, has_aux=True)(v_sub)
     ok = jnp.isfinite(c) & jnp.all(jnp.isfinite(jc), axis=1)
     n_ok = jnp.sum(ok)
     g = jnp.sum(jnp.where(ok[:, None], jc, 0.0), axis=0) / jnp.maximum(n_ok, 1)
     jr = jnp.where(ok[None, None, :, None], jr, 0.0).reshape(-1, idx.size)
-    jb = jnp.where(ok[:, None], jb, 0.0)
+    jb = jnp.where(ok[None, :, None], jb, 0.0).reshape(-1, idx.size)
     # Without a budget jb is exactly 0 and H the same bits as without the term.
     H = (2.0 / jnp.maximum(n_ok, 1)) * (jr.T @ jr + jb.T @ jb)
-    return GaussNewton(c, ok, g, H, jc, rb)
+    return GaussNewton(c, ok, g, H, jc, rb, slew)
 
 
 @functools.lru_cache(maxsize=None)
@@ -151,7 +160,7 @@ def make_step(problem: Problem, batch_size: int):
         batch = sample_batch(key, batch_size, problem)
         v = tpop.flatten(theta)
         v_sub = v[idx]
-        c, ok, g, H, jc = gauss_newton(v_sub, v, idx, batch, refs, weights, problem)[:5]
+        c, ok, g, H, jc, _, slew = gauss_newton(v_sub, v, idx, batch, refs, weights, problem)
         n_ok = jnp.sum(ok)
         f0 = jnp.where(jnp.all(ok), jnp.mean(c), jnp.inf)
         at_lo, at_hi = v_sub <= lo_t + 1e-6, v_sub >= hi_t - 1e-6
@@ -171,7 +180,8 @@ def make_step(problem: Problem, batch_size: int):
         mean_c = jnp.where(n_ok > 0, jnp.sum(jnp.where(ok, c, 0.0)) / jnp.maximum(n_ok, 1),
                            jnp.nan)
         return (tpop.unflatten(v_new), new,
-                StepOut(mean_c, jnp.linalg.norm(g), norms, n_ok, ~good))
+                StepOut(mean_c, jnp.linalg.norm(g), norms, n_ok, ~good,
+                        jnp.sum(jnp.where(ok, slew, 0.0), axis=1) / jnp.maximum(n_ok, 1)))
 
     return step
 

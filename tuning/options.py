@@ -119,6 +119,11 @@ class TuneOptions:
     v_budget: float | None = _opt(None, "voltage budget [V]: the cost penalises a sample's RMS "
                                   "delivered |V| over the training window above it (off by "
                                   "default; see heli_jax.cost)", resume=True)
+    chatter_budget: str | None = _opt(
+        None, "chattering budget: RMS dV/dt of the held voltages per channel over the cost's "
+        "window [V/s], one number or 'P,Y'; off or none: no budget. By default the paper "
+        "gains' level on the training batch in a sampled-data loop (a rig), off otherwise "
+        "(see heli_jax.cost)", resume=True)
     tune_D: bool = _opt(False, "also tune the robust gains D_2, D_4", resume=True)
     estimator: str = _opt("clip", "gradient aggregation: clip (median-clipped mean) or mean",
                           choices=("clip", "mean"), resume=True)
@@ -173,6 +178,11 @@ class TuneOptions:
     def rig_spec(self):
         """The validated :class:`heli_jax.Rig` of ``--rig`` / ``--rig-file``."""
         return self._rig
+
+    @property
+    def chatter_setting(self) -> tuple | str | None:
+        """``--chatter-budget`` parsed: ``None`` (the default), ``"off"`` or ``(p, y)`` [V/s]."""
+        return _chatter_setting(self.chatter_budget)
 
     @property
     def rig_name(self) -> str:
@@ -292,6 +302,23 @@ def _resolve_rig(o: TuneOptions):
         raise UsageError(str(e)) from None
 
 
+def _chatter_setting(text: str | None) -> tuple | str | None:
+    """``--chatter-budget`` parsed: ``None``, ``"off"`` or a pair of budgets > 0 [V/s]."""
+    if text is None:
+        return None
+    if text.strip().lower() in ("off", "none"):
+        return "off"
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) not in (1, 2) or not all(math.isfinite(v) and v > 0 for v in values):
+        raise UsageError(f"--chatter-budget must be a number > 0, a pair 'P,Y' of them, or "
+                         f"off/none, got {text!r}")
+    return values * 2 if len(values) == 1 else values
+
+
 def _check_rig(o: TuneOptions) -> None:
     """The case must fit the rig, and --v-max must not contradict its limits."""
     from heli_jax import scenarios
@@ -328,6 +355,12 @@ def _check_ranges(o: TuneOptions) -> None:
         raise UsageError(f"--v-max must be > 0, got {o.v_max}")
     if o.v_budget is not None and not (math.isfinite(o.v_budget) and o.v_budget > 0):
         raise UsageError(f"--v-budget must be > 0, got {o.v_budget}")
+    chatter = _chatter_setting(o.chatter_budget)
+    if isinstance(chatter, tuple) and o.rig_spec.control_rate is None \
+            and o.rig_spec.encoder_counts is None:
+        raise UsageError(f"--chatter-budget needs a sampled-data loop (a rig with a loop rate "
+                         f"or encoders); rig {o.rig_name} runs the continuous loop, whose "
+                         f"held-voltage slew is 0")
     from heli_jax.scenarios import check_seed
     try:
         check_seed(o.seed, "--seed")

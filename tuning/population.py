@@ -72,5 +72,6 @@ def population_costs(vs: Any, batch: Any, refs: cost.CostRefs, weights: cost.Cos
     keys = jnp.tile(batch.keys, (k,))
     config = problem.train_config
     tr = rollout_columns(unflatten(cols, axis=0), x0, keys, problem, config)
-    c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max).reshape(k, b)
+    c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
+                         config.metric_start).reshape(k, b)
     return jnp.where(jnp.all(jnp.isfinite(c), axis=1), jnp.mean(c, axis=1), jnp.inf)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -38,6 +39,7 @@ CASES = hj.scenarios.CASES
 SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 1 rad step)
 SS_WINDOW = 2.0     # [s] steady-state error: mean |e| over the last 2 s, worse channel
 RMS_START = 2.0     # [s] the rig's RMS tracking error is taken from here on (after the transient)
+CHATTER_START = RMS_START  # [s] the chattering family of the summaries, from here on
 
 
 reference = hj.scenarios.reference
@@ -108,8 +110,18 @@ class Problem:
     def eval_config(self) -> hj.SimConfig:
         n = int(round(self.eval_horizon / self.dt))
         every = 10 if n % 10 == 0 else 1
-        return self._config(hj.SimConfig(dt=self.dt, t_final=self.eval_horizon,
-                                         save_every=every, v_max=self.v_max))
+        cfg = self._config(hj.SimConfig(dt=self.dt, t_final=self.eval_horizon,
+                                        save_every=every, v_max=self.v_max))
+        # A sampled loop is saved at its control period: the chattering family then
+        # reads the held voltages at their own rate (heli_jax.metrics).
+        if cfg.control == "sampled" and n % cfg.control_every == 0:
+            cfg = cfg.replace(save_every=cfg.control_every)
+        return cfg
+
+    @property
+    def chatter_loop(self) -> bool:
+        """True when the training loop is sampled-data, the loop whose slew the cost can see."""
+        return self.train_config.control == "sampled"
 
     @classmethod
     def from_options(cls, opts: Any) -> "Problem":
@@ -145,16 +157,19 @@ def project(theta: hj.Gains, problem: Problem) -> hj.Gains:
     return optax.projections.projection_box(theta, *problem.log_box)
 
 
-def cost_weights(opts: Any, dtype: Any = None) -> cost.CostWeights:
+def cost_weights(opts: Any, dtype: Any = None, chatter_budget: Any = None) -> cost.CostWeights:
     """The cost weights of ``opts`` as strongly typed arrays of one dtype.
 
     One dtype and no weak types: the jitted step then sees the same abstract
-    types on every call, whatever the values.
+    types on every call, whatever the values. ``chatter_budget`` is the resolved
+    per-channel budget [V/s] (:func:`tuning.run.chatter_budget`), off if ``None``.
     """
     dtype = jnp.result_type(float) if dtype is None else dtype
-    values = {k: getattr(opts, k) for k in cost.CostWeights._fields}
+    off = cost.CostWeights()
+    values = {k: getattr(opts, k) for k in cost.CostWeights._fields if k != "chatter_budget"}
     if values["v_budget"] is None:            # no budget: the term's own "off"
-        values["v_budget"] = cost.CostWeights().v_budget
+        values["v_budget"] = off.v_budget
+    values["chatter_budget"] = off.chatter_budget if chatter_budget is None else chatter_budget
     return cost.CostWeights(*(jnp.asarray(values[k], dtype) for k in cost.CostWeights._fields))
 
 
@@ -230,10 +245,7 @@ def calibrate_with_step(step: Any, theta: hj.Gains, opt_state: Any, key: Any,
 
 def calibrate(batch: Batch, problem: Problem, config: hj.SimConfig) -> cost.CostRefs:
     """Normalisation constants: the paper's gains' batch means on ``batch``."""
-    m = batch_metrics(hj.paper_gains(), batch, problem, config)
-    return cost.CostRefs(ise=float(jnp.mean(m.ise)),
-                         msv=float(jnp.mean(m.effort)) / config.t_final,
-                         obs_err=float(jnp.mean(m.obs_err)))
+    return refs_from_metrics(batch_metrics(hj.paper_gains(), batch, problem, config), config)
 
 
 class StepOut(NamedTuple):
@@ -242,6 +254,13 @@ class StepOut(NamedTuple):
     norms: Any        # (B,) per-sample gradient norms
     n_finite: Any     # () samples with a finite gradient
     skipped: Any      # () True if the update was skipped (non-finite gradient)
+    slew: Any = None  # (2,) mean squared slew per channel before the update [V^2/s^2]
+
+
+def mean_slew(metrics: Any, config: hj.SimConfig, ok: Any) -> Any:
+    """(2,) batch mean over the samples ``ok`` of the mean squared slew per channel."""
+    s = cost.mean_square_slew(metrics, config.t_final - config.metric_start)   # (2, B)
+    return jnp.sum(jnp.where(ok, s, 0.0), axis=1) / jnp.maximum(jnp.sum(ok), 1)
 
 
 # Adam in log-gain space (b1, b2, eps are optax's defaults, fixed). Its learning
@@ -286,12 +305,13 @@ def _batch_costs(theta_b, batch, refs, weights, problem):
         hj.disturbances.bounded_random(batch.keys, problem.dist_bound))
     tr = hj.rollout(cost.from_log(theta_b), reference(problem.case), x0, x_hat0,
                     dist, problem.params, config)
-    c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max)
-    return jnp.sum(c), c
+    c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
+                         config.metric_start)
+    return jnp.sum(c), (c, mean_slew(tr.metrics, config, jnp.isfinite(c)))
 
 
 def _per_sample_grads(theta, batch, refs, weights, problem):
-    """Per-sample costs and gradients, ``(vals (B,), grads with leaves (B, n_i))``.
+    """Per-sample costs and gradients, ``((vals (B,), mean slew (2,)), grads, leaves (B, n_i))``.
 
     One batch-last rollout (the fast layout on CPU) with each sample's own copy
     of the gains: sample ``i``'s cost depends only on column ``i``, so the
@@ -301,9 +321,9 @@ def _per_sample_grads(theta, batch, refs, weights, problem):
     n = batch.x0.shape[0]
     theta_b = jax.tree_util.tree_map(lambda t: jnp.broadcast_to(t[:, None], t.shape + (n,)),
                                      theta)
-    (_, vals), grads = jax.value_and_grad(_batch_costs, has_aux=True)(
+    (_, aux), grads = jax.value_and_grad(_batch_costs, has_aux=True)(
         theta_b, batch, refs, weights, problem)
-    return vals, jax.tree_util.tree_map(lambda g, m: g.T * m, grads, problem.mask)
+    return aux, jax.tree_util.tree_map(lambda g, m: g.T * m, grads, problem.mask)
 
 
 @functools.lru_cache(maxsize=None)
@@ -319,7 +339,7 @@ def make_train_step(problem: Problem, batch_size: int):
     @jax.jit
     def step(theta, opt_state, key, refs, weights):
         batch = sample_batch(key, batch_size, problem)
-        vals, grads = _per_sample_grads(theta, batch, refs, weights, problem)
+        (vals, slew), grads = _per_sample_grads(theta, batch, refs, weights, problem)
         clip = problem.clip_factor if problem.estimator == "clip" else jnp.inf
         g, norms, n_finite = cost.robust_mean(grads, clip)
         # No finite sample: the mean is 0/0, made NaN so that apply_if_finite skips it.
@@ -331,7 +351,7 @@ def make_train_step(problem: Problem, batch_size: int):
         mean_cost = jnp.where(n_vals > 0, jnp.sum(jnp.where(finite_vals, vals, 0.0))
                               / jnp.maximum(n_vals, 1), jnp.nan)
         return theta, opt_state, StepOut(mean_cost, optax.tree.norm(g), norms, n_finite,
-                                         ~opt_state.last_finite)
+                                         ~opt_state.last_finite, slew)
 
     return step
 
@@ -365,7 +385,7 @@ def summarize(traj: hj.Trajectory, refs: cost.CostRefs, weights: cost.CostWeight
     """Held-out statistics of a batched :class:`heli_jax.Trajectory` (numpy floats)."""
     cfg = problem.eval_config
     m = traj.metrics
-    c = np.asarray(cost.sample_cost(m, refs, weights, cfg.t_final, cfg.v_max))
+    c = np.asarray(cost.sample_cost(m, refs, weights, cfg.t_final, cfg.v_max, cfg.metric_start))
     t = np.asarray(traj.t[0])
     err = np.moveaxis(np.asarray(traj.x[..., [0, 2]] - traj.ref), 0, -1)   # (n, 2, B)
     err = np.where(np.isfinite(err), err, np.inf)
@@ -384,7 +404,24 @@ def summarize(traj: hj.Trajectory, refs: cost.CostRefs, weights: cost.CostWeight
         "settled_fraction": float(np.mean(np.isfinite(ts))),
         "ss_error": float(np.mean(ss)),
         "diverged": int(np.sum(np.asarray(traj.diverged_at) >= 0)),
-    } | (_rig_figures(traj, t, err, V, problem) if problem.on_rig else {})
+    } | _chattering(t, V) | (_rig_figures(traj, t, err, V, problem) if problem.on_rig else {})
+
+
+def _chattering(t: np.ndarray, V: np.ndarray) -> dict:
+    """The chattering family per channel from :data:`CHATTER_START`: means over the samples
+    with finite voltages (RMS dV/dt: the quadratic mean); NaN where it cannot be measured."""
+    start = CHATTER_START if t[-1] > CHATTER_START else 0.0
+    h, ok = float(t[1] - t[0]), np.all(np.isfinite(V), axis=(1, 2))
+    fam = {k: np.full((1, 2), np.nan) for k in ("chattering", "slew_rms", "high_band_share")}
+    if ok.any():
+        tb, v = np.broadcast_to(t, (int(ok.sum()), t.size)), V[ok]
+        fam.update(chattering=hm.chattering_index(tb, v, start), slew_rms=hm.rms_slew(tb, v, start))
+        if hm.HIGH_BAND_HZ < 0.5 / h:            # else above the saved grid's Nyquist: NaN
+            fam["high_band_share"] = hm.high_band_share(tb, v, hm.HIGH_BAND_HZ, start)
+    return {"chattering_from": start, "chattering_interval": h, "high_band_hz": hm.HIGH_BAND_HZ,
+            "chattering": np.mean(fam["chattering"], axis=0).tolist(),
+            "slew_rms": np.sqrt(np.mean(fam["slew_rms"] ** 2, axis=0)).tolist(),
+            "high_band_share": np.mean(fam["high_band_share"], axis=0).tolist()}
 
 
 def quantisation_floor(problem: Problem) -> list | None:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from heli_jax.io import atomic_write_bytes
+from heli_jax.metrics import HIGH_BAND_HZ
 
 CONTROLLERS = (("paper", "paper gains"), ("tuned", "tuned gains"), ("lqr_i", "LQR+I (lab)"))
 SETS = (("heldout", "held-out"), ("test", "test"))
@@ -57,6 +58,7 @@ def loop_settings(problem: Any) -> dict:
 def _rows(s: dict) -> list[tuple[str, Any]]:
     """``(label, value of one controller's summary -> str)`` for every row of the table."""
     ms = lambda v: f"{1e3 * v:.3g}"                             # rad -> mrad
+    pct = lambda v: f"{100 * v:.3g}"
     ch = lambda key, j, f=lambda v: f"{v:.3g}": (lambda d: f(d[key][j]))
     counts = lambda d: ("n/a" if d["ss_error_counts"] is None else
                         f"{d['ss_error_counts']:.2f} ({d['ss_error_counts_worst']:.2f})")
@@ -73,6 +75,12 @@ def _rows(s: dict) -> list[tuple[str, Any]]:
         ("RMS delivered V_y from 2 s [V]", ch("rms_voltage_channels_2s", 1)),
         ("peak delivered V_p [V]", ch("peak_voltage_channels", 0)),
         ("peak delivered V_y [V]", ch("peak_voltage_channels", 1)),
+        ("chattering from 2 s (total variation), V_p [V/s]", ch("chattering", 0)),
+        ("chattering from 2 s (total variation), V_y [V/s]", ch("chattering", 1)),
+        ("RMS dV_p/dt from 2 s [V/s]", ch("slew_rms", 0)),
+        ("RMS dV_y/dt from 2 s [V/s]", ch("slew_rms", 1)),
+        (f"V_p power above {HIGH_BAND_HZ:g} Hz from 2 s [%]", ch("high_band_share", 0, pct)),
+        (f"V_y power above {HIGH_BAND_HZ:g} Hz from 2 s [%]", ch("high_band_share", 1, pct)),
         ("time saturated [%]", lambda d: f"{100 * d['sat_fraction']:.2f}"),
         ("failures (diverged or left the pitch range)", lambda d: str(d["failures"])),
     ]
@@ -99,6 +107,9 @@ def table_lines(s: dict) -> list[str]:
         f"{_pair(t['rms_voltage_channels_ratio'])}x their RMS voltage per channel; "
         f"cost {t['tuned']['cost']:.4g} against the paper gains' {t['paper']['cost']:.4g}.",
     ]
+    if "at_bounds" in s:                         # a run's summary (the notes need its cost)
+        from .constraints import constraint_notes
+        lines += constraint_notes(s)
     return lines
 
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from heli_jax.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
 
-from . import methods
+from . import constraints, methods
 from .options import TuneOptions, UsageError, flag
 
 HISTORY_FIELDS = ["iteration", "train_cost", "heldout_cost", "grad_norm", "grad_norm_median",
@@ -88,6 +88,7 @@ class Context:
     paper: Any = None           # (held-out summary, trajectories) of the paper's gains
     lab_law: Any = None         # the lab's LQR+I on a rig with a sampled loop, else None
     lab: Any = None             # (held-out summary, trajectories) of the LQR+I
+    chatter: Any = None         # the chattering budget: source, budget, paper's level
 
     def heldout(self, theta, batch=None, refs=None) -> tuple[dict, Any]:
         """Summary and trajectories of ``theta`` on ``batch`` (default: the held-out set)."""
@@ -202,6 +203,8 @@ def start(ctx: Context, state: State) -> None:
         ctx.held_refs = tp.calibrate(ctx.held, problem, problem.eval_config)
     ctx.weights = tp.cost_weights(opts, ctx.dtype)
     ctx.step_refs = cost.CostRefs(*(jnp.asarray(v, ctx.dtype) for v in ctx.refs))
+    ctx.chatter = constraints.chatter_budget(ctx, state)
+    ctx.weights = tp.cost_weights(opts, ctx.dtype, ctx.chatter["budget"])
     ctx.paper = ctx.heldout(ctx.theta0)
     ctx.lab_law = tp.lab_controller(problem)
     if ctx.lab_law is not None:
@@ -274,7 +277,8 @@ def save(ctx: Context, state: State) -> None:
         rig = {} if not ctx.problem.on_rig else {"rig": ctx.opts.rig_name}
         write_json(ctx.out / "gains.json",
                    dict(best.to_dict(), case=ctx.opts.case, source="tuning.optimize",
-                        iteration=state.best_iteration, heldout_cost=state.best_heldout, **rig))
+                        iteration=state.best_iteration, heldout_cost=state.best_heldout,
+                        at_bounds=constraints.box_edges(best, ctx.problem), **rig))
     write_csv(ctx.out / "history.csv", state.history, HISTORY_FIELDS)
 
 
@@ -326,8 +330,10 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
                                                  for r in rows)),
             "fd_check": state.diagnostics,
         },
+        "at_bounds": constraints.box_edges(cost.from_log(best_theta), problem),
         "cost": {"rho": opts.rho, "w_sat": opts.w_sat, "w_obs": opts.w_obs,
-                 "train_refs": ctx.refs._asdict(), "heldout_refs": ctx.held_refs._asdict()},
+                 "train_refs": ctx.refs._asdict(), "heldout_refs": ctx.held_refs._asdict(),
+                 "chatter_budget": constraints.chatter_report(ctx, state)},
         "settings": opts.to_dict(),
     }
     if problem.on_rig:
@@ -462,6 +468,8 @@ def _print_summary(s: dict, out: Path) -> None:
         print(f"{label:18s}{h['paper'][k]:12.4g}{h['tuned'][k]:12.4g}")
     print(f"ISE reduction: held-out {h['ise_reduction']:.2f}x, test {t['ise_reduction']:.2f}x; "
           f"RMS voltage ratio {h['rms_voltage_ratio']:.2f}")
+    for line in constraints.summary_notes(s):
+        print(line)
     fd = s["gradient"]["fd_check"].get("start")
     if fd and "cos_method_vs_fd" in fd:
         print(f"gradient vs finite differences of the held-out cost (cosine): "

@@ -205,7 +205,8 @@ def _column_costs(theta_cols: Theta, x0: Any, keys: Any, refs, weights, problem:
         hj.disturbances.bounded_random(keys, problem.dist_bound))
     tr = hj.rollout(gains, hj.scenarios.reference(problem.case), x0.T, x_hat0, dist,
                     problem.params, config, law)
-    return cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max)
+    return cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
+                            config.metric_start)
 
 
 def _columns(theta: Theta, n: int) -> Theta:

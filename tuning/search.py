@@ -140,7 +140,7 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
 
         def mean_cost(theta):
             m = batch_metrics(cost.from_log(theta), batch, problem, cfg)
-            c = cost.sample_cost(m, refs, weights, cfg.t_final, cfg.v_max)
+            c = cost.sample_cost(m, refs, weights, cfg.t_final, cfg.v_max, cfg.metric_start)
             return jnp.where(jnp.all(jnp.isfinite(c)), jnp.mean(c), jnp.inf)
 
         return mean_cost(theta_a), mean_cost(theta_b)
