@@ -132,7 +132,7 @@ def summarise(tr, rig, config, encoders: bool) -> dict:
         v_rms_after=hm.rms_abs(t, V, t_start), effort=np.asarray(m.effort),
         rms_voltage=hm.rms_voltage(np.asarray(m.effort), config.t_final),
         sat_fraction=np.asarray(m.sat_time) / config.t_final,
-        chattering=hm.chattering_index(t, V, t_start), failed=np.asarray(tr.failed),
+        **hm.chattering_family(t, V, t_start), failed=np.asarray(tr.failed),
         left_range=np.asarray(tr.left_range), diverged=np.asarray(tr.diverged),
         rate_max=np.stack([np.max(np.abs(tr.x[:, early, 1]), axis=1),
                            np.max(np.abs(tr.x[:, early, 3]), axis=1)], axis=-1))
@@ -175,7 +175,10 @@ def summarise(tr, rig, config, encoders: bool) -> dict:
         rms_voltage=float(np.sqrt(np.mean(per["rms_voltage"][ok] ** 2))) if ok.any() else None,
         v_peak=np.max(per["v_peak"], axis=0).tolist(),
         sat_fraction=mean(per["sat_fraction"]),
-        chattering=np.mean(per["chattering"][ok], axis=0).tolist() if ok.any() else None)
+        chattering=np.mean(per["chattering"][ok], axis=0).tolist() if ok.any() else None,
+        slew_rms=pooled(per["slew_rms"]).tolist(),
+        high_band_share=(np.mean(per["high_band_share"][ok], axis=0).tolist() if ok.any()
+                         else None))
     if per["ss_counts_max"] is not None:
         s["ss_counts_max"] = mean(per["ss_counts_max"])
         s["ss_counts_worst"] = float(np.max(per["ss_counts_max"][ok])) if ok.any() else None

@@ -20,7 +20,11 @@ rest):
   RMS voltage (:func:`heli_jax.metrics.rms_voltage`, both channels), the
   figure the targets compare;
 * ``sat`` -- fraction of the horizon with some channel's command beyond its limit;
-* ``chatter`` -- chattering index per channel from 2 s on [V/s];
+* ``chatter``, ``RMS dV/dt``, ``power > 10 Hz`` -- the chattering family per
+  channel from 2 s on (:func:`heli_jax.metrics.chattering_family`, on every
+  step: the held voltages at the loop's period): total variation per second
+  and RMS dV/dt [V/s] (pooled), and the share of the voltage's power above
+  :data:`heli_jax.metrics.HIGH_BAND_HZ`;
 * ``fail`` -- failed runs (:attr:`heli_jax.Trajectory.failed`).
 """
 from __future__ import annotations
@@ -29,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_jax.metrics import HIGH_BAND_HZ
+
 LABELS = {"paper": "paper gains (TSC + NSO)", "tuned": "tuned gains (TSC + NSO)",
           "lqr_i": "lab LQR+I"}
 ENC = {"encoders_on": "on", "encoders_off": "off"}
@@ -36,7 +42,8 @@ TABLE_FIELDS = ["case", "controller", "encoders", "n", "failed", "ise", "ise_tra
                 "bound", "bound_ratio", "rms_error_theta", "rms_error_alpha",
                 "quant_floor_theta", "quant_floor_alpha", "settling_time", "settled_fraction",
                 "ss_error_max", "ss_counts_max", "v_rms_p", "v_rms_y", "rms_voltage", "v_peak_p",
-                "v_peak_y", "sat_fraction", "chattering_p", "chattering_y"]
+                "v_peak_y", "sat_fraction", "chattering_p", "chattering_y", "slew_rms_p",
+                "slew_rms_y", "high_band_share_p", "high_band_share_y"]
 MC_FIELDS = ["case", "controller", "n", "param_uncertainty", "failed", "ise_mean", "ise_median",
              "ise_p95", "ise_worst", "ss_error_mean", "ss_error_p95", "rms_voltage", "wall_s",
              "first_chunk_s"]
@@ -60,7 +67,10 @@ def table_rows(res: dict) -> list[dict]:
                     v_rms_p=s["v_rms"][0], v_rms_y=s["v_rms"][1], rms_voltage=s["rms_voltage"],
                     v_peak_p=s["v_peak"][0], v_peak_y=s["v_peak"][1],
                     sat_fraction=s["sat_fraction"], chattering_p=s["chattering"][0],
-                    chattering_y=s["chattering"][1]))
+                    chattering_y=s["chattering"][1],
+                    **{f"{k}_{ch}": (s.get(k) or [None, None])[j]
+                       for k in ("slew_rms", "high_band_share")
+                       for j, ch in enumerate("py")}))
     return rows
 
 
@@ -115,8 +125,9 @@ def case_table(res: dict, case: str) -> str:
     head = (f"| controller | enc | ISE [rad²s] | ISE 0–{w} s / bound | RMS e θ / α from {w} s "
             "[mrad] "
             "(floor) | settle [s] | ss [mrad] / [counts] | RMS V p / y [V] | RMS \\|V\\| [V] | "
-            "peak V p / y [V] | sat | chatter p / y [V/s] | fail |")
-    lines = [head, "|" + "---|" * 13]
+            f"peak V p / y [V] | sat | chatter p / y [V/s] | RMS dV/dt p / y [V/s] | "
+            f"power > {HIGH_BAND_HZ:g} Hz p / y | fail |")
+    lines = [head, "|" + "---|" * 15]
     for name, by_enc in c["controllers"].items():
         for enc, s in by_enc.items():
             floor = (f" ({_pair(s['quantisation_floor'], '{:.2f}', 1e3)})"
@@ -131,7 +142,8 @@ def case_table(res: dict, case: str) -> str:
                 f"{_pair(s['rms_error'], '{:.2f}', 1e3)}{floor} | {settle} | {ss} | "
                 f"{_pair(s['v_rms'], '{:.2f}')} | {_f(s['rms_voltage'], '{:.2f}')} | "
                 f"{_pair(s['v_peak'], '{:.1f}')} | {_f(s['sat_fraction'], '{:.1%}')} | "
-                f"{_pair(s['chattering'], '{:.3g}')} | {s['failed']}/{s['n']} |")
+                f"{_pair(s['chattering'], '{:.3g}')} | {_pair(s.get('slew_rms'), '{:.3g}')} | "
+                f"{_pair(s.get('high_band_share'), '{:.2%}')} | {s['failed']}/{s['n']} |")
     return "\n".join(lines)
 
 

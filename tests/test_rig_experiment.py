@@ -167,10 +167,13 @@ def test_end_to_end_writes_every_output(tmp_path):
                                                rel=2e-2)
                 # over the whole 0.4 s, shorter than the budget window: the run's own RMS |V|
                 assert s["rms_voltage_budget_window"] == pytest.approx(s["rms_voltage"], rel=2e-2)
+                assert len(s["slew_rms"]) == len(s["high_band_share"]) == 2
+                assert all(0.0 <= x <= 1.0 for x in s["high_band_share"])
     tr = res["cases"]["rig-tracking"]["controllers"]
     assert tr["tuned"]["encoders_on"]["ise"] == pytest.approx(tr["paper"]["encoders_on"]["ise"])
     assert "tracking_voltage" in res["cases"]["rig-tracking"]["bound"]
     assert "Voltage: exact, disturbance-free tracking" in (out / "report.md").read_text()
+    assert "RMS dV/dt p / y [V/s] | power > 10 Hz p / y |" in (out / "report.md").read_text()
     assert re.search(r"; p \d+ / \d+, y \d+ / \d+ V²s\)", (out / "report.md").read_text())
     assert "ise_lqr_i_over_tuned" in res["targets"]["rig-tracking"]
     assert "note" in res["targets"]["rig-regulation"]
