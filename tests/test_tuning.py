@@ -218,13 +218,13 @@ def test_train_step_does_not_recompile_and_skips_failed_batches(straight):
     state = tp.init_opt_state(theta, 0.1)
     f = lambda v: jnp.asarray(v, jnp.float32)
     refs = cost.CostRefs(f(1.0), f(2.0), f(1.0))
-    w = cost.CostWeights(f(1.0), f(1.0), f(0.0), f(np.inf))
+    w = cost.CostWeights(f(1.0), f(1.0), f(0.0), f(np.inf), f([np.inf, np.inf]))
     for i in range(3):
         state = tp.set_learning_rate(state, 0.05 / (i + 1))
         theta, state, out = step(theta, state, jax.random.key(i), refs, w)
         assert tp.learning_rate(state) == pytest.approx(0.05 / (i + 1))
         assert not bool(out.skipped) and math.isfinite(float(out.cost))
-    w2 = cost.CostWeights(f(0.3), f(2.0), f(0.1), f(np.inf))
+    w2 = cost.CostWeights(f(0.3), f(2.0), f(0.1), f(np.inf), f([50.0, 80.0]))   # a budget
     theta, state, _ = step(theta, state, jax.random.key(9), refs, w2)
     # Every sample fails: the cost is NaN (not 0), and the step changes nothing.
     zero = cost.CostRefs(f(0.0), f(0.0), f(0.0))
