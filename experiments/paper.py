@@ -162,7 +162,8 @@ def simulate_all(gains, x0, keys, plants, config, n_dist, n_params, full=True, p
                                config=config)
         traj = jax.tree_util.tree_map(np.asarray, traj)
         m = metrics.trajectory_metrics(traj, band=BAND, ss_window=ss_window,
-                                       t_chatter=t_chatter, obs_floor=floor)
+                                       t_chatter=t_chatter, obs_floor=floor,
+                                       f_band=metrics.HIGH_BAND_HZ)
         trajs[name], mets[name] = {c: {} for c in CASES}, {c: {} for c in CASES}
         for b, r in enumerate(rows):
             tr = _member(traj, b)
@@ -256,6 +257,7 @@ def settings(seed: int, gains, config, plants: list, n_disturbances: int,
                                                         hold=DIST_HOLD),
         n_disturbances=n_disturbances, n_params=len(plants), param_spread=PARAM_SPREAD,
         v_max=v_max, band=BAND, ss_window=ss_window, t_chatter=t_chatter,
+        high_band_hz=metrics.HIGH_BAND_HZ,
         smc={k: np.asarray(v).tolist() for k, v in laws(CASES[0])[2].args[0]._asdict().items()},
         lqr=dict(Q_diag=np.diag(baselines.BRYSON_Q).tolist(),
                  R_diag=np.diag(baselines.BRYSON_R).tolist(), theta_lin=LQR_THETA,

@@ -54,6 +54,23 @@ def _table(res: dict, case: str) -> str:
     return hdr + "\n".join(rows) + "\n"
 
 
+def _chatter_table(res: dict, case: str) -> str:
+    """The chattering family per channel (:func:`heli_jax.metrics.chattering_family`) of the
+    sampled-data runs (realisation 0), every step saved: what a digital controller applies."""
+    c = res[case]["controllers"]
+    band = res["settings"].get("high_band_hz", 10.0)
+    hdr = ("| controller | total variation V_p / V_y [V/s] | RMS dV/dt V_p / V_y [V/s] | "
+           f"power above {band:g} Hz V_p / V_y [%] |\n|---|---|---|---|\n")
+    pair = lambda v, fmt, k=1.0: " / ".join(_f(k * x, fmt) for x in np.ravel(v))
+    rows = []
+    for name in CONTROLLERS:
+        m = c[name]["sampled"]["realisation0"]
+        rows.append(f"| {LABELS[name]} | {pair(m['chattering'], '.4g')} | "
+                    f"{pair(m.get('slew_rms', [np.nan] * 2), '.4g')} | "
+                    f"{pair(m.get('high_band_share', [np.nan] * 2), '.3g', 100.0)} |")
+    return hdr + "\n".join(rows) + "\n"
+
+
 def _sat_table(res: dict) -> str:
     v = res["settings"]["v_max"]
     hdr = (f"| case | controller | settling time [s] | steady-state error [rad] | ISE [rad² s] |"
@@ -325,6 +342,8 @@ def report(res: dict) -> str:
     ]
     for case in CASES:
         lines += [f"## {TITLES[case]}", "", _table(res, case),
+                  f"Chattering per channel, sampled-data loop (realisation 0, from t = "
+                  f"{s['t_chatter']:g} s, every step):", "", _chatter_table(res, case),
                   f"![{case}](compare_{case}.png)", ""]
     lines += ["## Claims", ""] + [f"- {c}" for c in claims(res)] + [""]
     lines += ["## Theorem 1 (eq. 14) against the simulation (TSC, d = 0)", "",

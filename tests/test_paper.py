@@ -128,8 +128,13 @@ def test_report_and_figures_from_the_short_batch(short_run, tmp_path):
         for name in CONTROLLERS:
             m = res[case]["controllers"][name]["realisation0"]
             assert f"| {paper_report._f(m['rms_voltage'], '.4g')} |" in md
-    # One comparison table per case (the other tables start with the case's name).
-    assert sum(line.startswith("| TSC + NSO (paper) |") for line in md.splitlines()) == 2
+    # Per case a comparison table and a chattering table (the other tables start with the
+    # case's name).
+    assert sum(line.startswith("| TSC + NSO (paper) |") for line in md.splitlines()) == 4
+    assert md.count("| controller | total variation V_p / V_y [V/s] | RMS dV/dt V_p / V_y "
+                    "[V/s] | power above 10 Hz V_p / V_y [%] |") == 2
+    m = res["tracking"]["controllers"]["smc"]["sampled"]["realisation0"]
+    assert np.shape(m["slew_rms"]) == np.shape(m["high_band_share"]) == (2,)
     assert "**Bounded and smooth control**" in md
     sink = paper_figures._Sink(tmp_path, 30, [])
     paper_figures.compare_figure(trajs, "tracking", sink)
