@@ -421,7 +421,7 @@ def _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead
 
     hj.io.write_csv(out / "summary.csv", rep.summary_rows(summary), rep.SUMMARY_FIELDS)
     hj.io.write_csv(out / "worst.csv", worst_rows,
-                    ["gains", "index", "seed", *mc.STAT_FIELDS, "diverged", "left_range",
+                    ["gains", "index", "seed", *rep.TABLE_FIELDS, "diverged", "left_range",
                      "success", "replay"])
     if sens_rows:
         hj.io.write_csv(out / "sensitivity.csv", sens_rows,

@@ -17,15 +17,22 @@ import numpy as np
 from heli_jax import io as hio
 from heli_jax import monte_carlo as mc
 
-__all__ = ["LABELS", "UNITS", "DEFINITIONS", "stat_row", "summarize", "worst_samples",
+__all__ = ["LABELS", "UNITS", "DEFINITIONS", "TABLE_FIELDS", "stat_row", "summarize", "worst_samples",
            "envelope_quantiles", "summary_rows", "envelope_plot", "histogram_plot",
            "comparison_plot", "replay_plot"]
 
 # What each per-sample field is called in every table and figure, and its unit.
 LABELS = {"ise": "ISE", "settling_time": "settling time", "ss_error": "steady-state error",
-          "v_peak": "peak |V|", "v_rms": "RMS |V| per channel", "obs_err": "observer error"}
+          "v_peak": "peak |V|", "v_rms": "RMS |V| per channel", "obs_err": "observer error",
+          "chattering_p": "chattering V_p", "chattering_y": "chattering V_y",
+          "slew_rms_p": "RMS dV_p/dt", "slew_rms_y": "RMS dV_y/dt",
+          "high_band_p": "V_p power above the band", "high_band_y": "V_y power above the band"}
 UNITS = {"ise": "rad^2 s", "settling_time": "s", "ss_error": "rad", "v_peak": "V",
-         "v_rms": "V", "obs_err": "int |x-x_hat|^2 dt"}
+         "v_rms": "V", "obs_err": "int |x-x_hat|^2 dt", "chattering_p": "V/s",
+         "chattering_y": "V/s", "slew_rms_p": "V/s", "slew_rms_y": "V/s",
+         "high_band_p": "fraction", "high_band_y": "fraction"}
+# Every per-sample field of the tables (the figures show STAT_FIELDS).
+TABLE_FIELDS = mc.STAT_FIELDS + mc.CHATTER_FIELDS
 DEFINITIONS = {
     "ise": "online int (theta-theta_r)^2 + (alpha-alpha_r)^2 dt over the horizon",
     "settling_time": "first saved time (every 0.01 s) after which |e_theta| and |e_alpha| <= "
@@ -36,6 +43,10 @@ DEFINITIONS = {
     "v_rms": "RMS |V| per channel: heli_jax.metrics.rms_voltage, "
              "sqrt(int V_p^2 + V_y^2 dt / (2 t_final)) [V]",
     "obs_err": "int |x - x_hat|^2 dt",
+    "chattering": "chattering_*, slew_rms_*, high_band_*: heli_jax.metrics.chattering_family "
+                  "of the delivered V_p, V_y over the final 20 % of the horizon on the saved "
+                  "grid (every 0.01 s): total variation per second, RMS dV/dt, share of the "
+                  "power above heli_jax.metrics.HIGH_BAND_HZ",
     "success": "finite and settled by success_time_s",
     "mean": "over finite values; median/p95/worst count non-finite as +inf",
     "null": "a non-finite value (inf: never settled, or diverged); see n_nonfinite",
@@ -55,7 +66,7 @@ def stat_row(v: Any) -> dict:
 
 def summarize(stats: mc.SampleStats) -> dict:
     """:func:`stat_row` per field, the success rate and the divergence count."""
-    out = {f: stat_row(getattr(stats, f)) for f in mc.STAT_FIELDS}
+    out = {f: stat_row(getattr(stats, f)) for f in TABLE_FIELDS}
     out["success_rate"] = float(np.mean(stats.success))
     out["n_success"] = int(np.sum(stats.success))
     out["n_diverged"] = int(np.sum(stats.diverged))
@@ -68,7 +79,7 @@ def worst_samples(stats: mc.SampleStats, k: int = 5, by: str = "ise") -> list:
     """The ``k`` worst samples by ``by`` (diverged ones first): index and every field."""
     v = np.where(np.isfinite(getattr(stats, by)), getattr(stats, by), np.inf)
     order = np.lexsort((-v, ~(stats.diverged | stats.left_range)))[:k] if k > 0 else []
-    return [dict(index=int(i), **{f: float(getattr(stats, f)[i]) for f in mc.STAT_FIELDS},
+    return [dict(index=int(i), **{f: float(getattr(stats, f)[i]) for f in TABLE_FIELDS},
                  diverged=bool(stats.diverged[i]), left_range=bool(stats.left_range[i]),
                  success=bool(stats.success[i]))
             for i in order]
@@ -97,7 +108,7 @@ def summary_rows(summaries: dict) -> list:
     """The rows of ``summary.csv`` (:data:`SUMMARY_FIELDS`): one per gain set and metric."""
     rows = []
     for name, s in summaries.items():
-        for f in mc.STAT_FIELDS:
+        for f in TABLE_FIELDS:
             rows.append({"gains": name, "metric": f, "label": LABELS[f], "unit": UNITS[f],
                          **{k: s[f][k] for k in SUMMARY_FIELDS[4:]}})
         rows.append({"gains": name, "metric": "success_rate", "label": "success rate",

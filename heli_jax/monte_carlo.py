@@ -17,6 +17,14 @@ memory is bounded by the chunk, host memory by N scalars per field):
 * ``v_peak``: peak commanded ``max(|V_p|, |V_y|)`` [V];
 * ``v_rms``: RMS |V| per channel, :func:`heli_jax.metrics.rms_voltage` [V];
 * ``obs_err``: ``int |x - x_hat|^2 dt`` [mixed units];
+* ``chattering_p``, ``chattering_y``, ``slew_rms_p``, ``slew_rms_y``,
+  ``high_band_p``, ``high_band_y`` (:data:`CHATTER_FIELDS`): the chattering
+  family of the delivered voltages per channel
+  (:func:`heli_jax.metrics.chattering_family`: total variation per second and
+  RMS dV/dt [V/s], the share of the power above
+  :data:`heli_jax.metrics.HIGH_BAND_HZ`) over the final ``ss_fraction`` of
+  the horizon, on the saved grid (every 0.01 s by default: a coarser view
+  than every step, see :mod:`heli_jax.metrics`);
 * ``success``: finite and ``settling_time <= success_by`` (default half the
   horizon).
 
@@ -65,10 +73,12 @@ from .rollout import Trajectory, rollout, simulate
 
 __all__ = ["MCSpec", "Sample", "SampleStats", "Study", "sample", "sample_one", "evaluate",
            "replay", "trajectories", "sensitivity", "reference_for", "model_for",
-           "STAT_FIELDS", "PERTURBED_FIELDS", "LANES", "CASES", "MODELS"]
+           "STAT_FIELDS", "CHATTER_FIELDS", "PERTURBED_FIELDS", "LANES", "CASES", "MODELS"]
 
 LANES = 32  # per-device batch granularity (>= the widest SIMD loop body XLA emits)
 STAT_FIELDS = ("ise", "settling_time", "ss_error", "v_peak", "v_rms", "obs_err")
+CHATTER_FIELDS = ("chattering_p", "chattering_y", "slew_rms_p", "slew_rms_y", "high_band_p",
+                  "high_band_y")
 
 
 def _settle_stats(traj: Trajectory, spec: MCSpec, config: SimConfig):
@@ -112,6 +122,21 @@ class SampleStats(NamedTuple):
     diverged: Any
     left_range: Any
     success: Any
+    chattering_p: Any    # the chattering family per channel (CHATTER_FIELDS)
+    chattering_y: Any
+    slew_rms_p: Any
+    slew_rms_y: Any
+    high_band_p: Any
+    high_band_y: Any
+
+
+def _chatter_stats(traj: Trajectory, spec: MCSpec, config: SimConfig) -> tuple:
+    """The :data:`CHATTER_FIELDS` of a batch-last trajectory, over the final ``ss_fraction``."""
+    # The saved times from the static config: the FFT's length must be concrete.
+    t = np.arange(config.n_steps // config.save_every + 1) * (config.dt * config.save_every)
+    fam = hm.chattering_family(t, traj.V, (1 - spec.ss_fraction) * config.t_final)
+    return tuple(fam[k][j] for k in ("chattering", "slew_rms", "high_band_share")
+                 for j in range(2))
 
 
 def _x_hat0(spec: MCSpec, x0: Any, config: SimConfig) -> Any:
@@ -142,7 +167,8 @@ def _chunk_fn(spec: MCSpec, config: SimConfig, stride: int):
             ise=m.ise, settling_time=settling, ss_error=ss, v_peak=m.v_peak,
             v_rms=hm.rms_voltage(m.effort, config.t_final), obs_err=m.obs_err,
             diverged=~finite, left_range=traj.left_range,
-            success=finite & ~traj.left_range & (settling <= t_success + 1e-9))
+            success=finite & ~traj.left_range & (settling <= t_success + 1e-9),
+            **dict(zip(CHATTER_FIELDS, _chatter_stats(traj, spec, config))))
         return stats, _env_hist(traj, spec, stride, mask)
     return body
 
@@ -213,7 +239,7 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
         the :class:`~heli_jax.mc_checkpoint.Progress` that ``resume`` returns.
 
     Returns:
-      A :class:`Study`. Host memory: the N-sample arrays (9 fields, 51 bytes a
+      A :class:`Study`. Host memory: the N-sample arrays (15 fields, 99 bytes a
       sample) and the histograms, plus one chunk's results; device memory: one
       chunk's saved trajectories.
 

@@ -138,7 +138,7 @@ def test_interrupted_study_resumes_bit_for_bit(study, tmp_path):
         run(_Interrupt(Checkpoint(tmp_path, "paper")))
     with np.load(tmp_path / "paper.state.npz") as z:
         assert int(z["next_chunk"]) == 1 and int(z["done"]) == 32
-    assert (tmp_path / "paper.samples.bin").stat().st_size == 32 * 51  # 6 f8 + 3 b1
+    assert (tmp_path / "paper.samples.bin").stat().st_size == 32 * 99  # 12 f8 + 3 b1
     done = []
     resumed = mc.evaluate(hj.paper_gains(), SPEC, CONFIG, chunk=32, mesh=ONE,
                           checkpoint=Checkpoint(tmp_path, "paper", resume=True),
@@ -212,6 +212,14 @@ def test_replay_reproduces_a_sample(study):
     # v_rms is heli_jax.metrics.rms_voltage of the sample's effort: RMS |V| per channel
     np.testing.assert_allclose(study.stats.v_rms[i], float(hj.metrics.rms_voltage(
         traj.metrics.effort, CONFIG.t_final)), rtol=1e-5)
+    # The chattering family: heli_jax.metrics' on the same saved grid and window.
+    t0 = (1 - SPEC.ss_fraction) * CONFIG.t_final
+    fam = hj.metrics.chattering_family(np.asarray(traj.t), np.asarray(traj.V), t0)
+    for k, f in (("chattering", "chattering"), ("slew_rms", "slew_rms"),
+                 ("high_band_share", "high_band")):
+        np.testing.assert_allclose([getattr(study.stats, f"{f}_{c}")[i] for c in "py"], fam[k],
+                                   rtol=1e-4, atol=1e-6, err_msg=k)
+    assert np.all((study.stats.high_band_p >= 0) & (study.stats.high_band_p <= 1))
     with pytest.raises(ValueError, match="replay index"):
         mc.replay(hj.paper_gains(), SPEC, SPEC.n, CONFIG)
 
@@ -222,7 +230,8 @@ def test_statistics_and_settling_definitions():
                            ss_error=np.zeros(4), v_peak=np.ones(4), v_rms=np.ones(4),
                            obs_err=np.ones(4), diverged=np.array([False, False, False, True]),
                            left_range=np.array([False, True, False, False]),
-                           success=np.array([True, False, True, False]))
+                           success=np.array([True, False, True, False]),
+                           **{f: np.full(4, 0.5) for f in mc.CHATTER_FIELDS})
     s = rep.summarize(stats)
     assert s["ise"]["mean"] == 2.0 and s["ise"]["worst"] == np.inf
     assert s["ise"]["worst_index"] == 3 and s["ise"]["n_nonfinite"] == 1
