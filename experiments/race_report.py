@@ -22,12 +22,25 @@ FRACTIONS = (0.25, 0.5, 1.0)     # fixed-budget columns, as fractions of the bud
 TOLERANCES = (0.02, 0.10)        # fixed-target rows: within 2 % and 10 % of the best found
 
 
+CHATTER_KEYS = tuple(f"{k}_{c}" for k in ("chattering", "slew_rms", "high_band_share")
+                     for c in "py")
+
+
+def incumbent_fields(s: dict) -> dict:
+    """What a run keeps of a held-out summary (:func:`tuning.problem.summarize`) for its
+    incumbent: cost, ISE, RMS voltage and the chattering family per channel (``*_p``, ``*_y``;
+    NaN for a summary without it)."""
+    fam = {f"{k}_{c}": float(s[k][j]) if k in s else math.nan
+           for k in ("chattering", "slew_rms", "high_band_share") for j, c in enumerate("py")}
+    return {"cost": s["cost"], "ise": s["ise"], "rms_voltage": s["rms_voltage"], **fam}
+
+
 def incumbent_at(run: dict, t: float, key: str = "cost", axis: str = "t") -> float:
-    """The run's incumbent ``key`` at wall time (or rollouts) ``t``."""
-    value = run["paper_heldout"][key]
+    """The run's incumbent ``key`` at wall time (or rollouts) ``t`` (NaN if not recorded)."""
+    value = incumbent_fields(run["paper_heldout"])[key]
     for row in run["trace"]:
         if row[axis] <= t:
-            value = row[key]
+            value = row.get(key, math.nan)
     return value
 
 
@@ -69,6 +82,7 @@ def build(runs: list[dict], meta: dict) -> dict:
                    for f in FRACTIONS},
                 "ise": _stats([incumbent_at(r, math.inf, "ise") for r in mr]),
                 "rms_voltage": _stats([incumbent_at(r, math.inf, "rms_voltage") for r in mr]),
+                **{k: _stats([incumbent_at(r, math.inf, k) for r in mr]) for k in CHATTER_KEYS},
                 "rollouts": _stats([r["rollouts"] for r in mr]),
                 "iterations": _stats([r["iterations"] for r in mr]),
                 "compile_s": _stats([r["compile_s"] for r in mr]),
@@ -92,6 +106,12 @@ def build(runs: list[dict], meta: dict) -> dict:
     return out
 
 
+def _median(s: dict | None, digits: str, scale: float = 1.0) -> str:
+    """The median over seeds of a ``_stats`` entry (``–`` where not recorded)."""
+    v = math.nan if s is None else scale * s["median"]
+    return "–" if not math.isfinite(v) else format(v, digits)
+
+
 def _fmt(s: dict, digits: str = ".3f") -> str:
     f = lambda x: "inf" if not math.isfinite(x) else format(x, digits)
     return f"{f(s['median'])} [{f(s['min'])}, {f(s['max'])}]"
@@ -110,12 +130,19 @@ def tables(report: dict) -> str:
                   + (f"{min(load):.1f} to {max(load):.1f}." if load else "not recorded."), "",
                   "| method | " + " | ".join(f"cost at {f:g} of the compute budget"
                                             for f in FRACTIONS)
-                  + " | ISE at budget | RMS V | rollouts | iterations | setup [s] | "
+                  + " | ISE at budget | RMS V | chattering p / y [V/s] | RMS dV/dt p / y [V/s] "
+                  "| power above the band p / y [%] | rollouts | iterations | setup [s] | "
                   "of which compiles [s] | held-out eval [s] |",
-                  "|---" * (len(FRACTIONS) + 8) + "|"]
+                  "|---" * (len(FRACTIONS) + 11) + "|"]
         for m, b in c["fixed_budget"].items():
             lines.append(f"| {m} | " + " | ".join(_fmt(b[f"cost_at_{f:g}"]) for f in FRACTIONS)
                          + f" | {_fmt(b['ise'], '.4g')} | {_fmt(b['rms_voltage'], '.1f')} | "
+                         + " | ".join(" / ".join(_median(b.get(f"{k}_{c}"), fmt, scale)
+                                                 for c in "py")
+                                      for k, fmt, scale in (("chattering", ".3g", 1.0),
+                                                            ("slew_rms", ".3g", 1.0),
+                                                            ("high_band_share", ".3g", 100.0)))
+                         + " | "
                          f"{_fmt(b['rollouts'], '.0f')} | {_fmt(b['iterations'], '.0f')} | "
                          f"{_fmt(b['setup_s'], '.1f')} | {_fmt(b['compile_s'], '.1f')} | "
                          f"{_fmt(b['eval_s'], '.1f')} |")

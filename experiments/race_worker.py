@@ -146,7 +146,7 @@ def budgeted_run(advance, heldout, spec: dict, setup_s: float, compile_s: float)
     """One seed's run for ``spec["budget_s"]`` of compute: ``(rows, iterations, rollouts, eval_s)``.
 
     ``advance() -> (candidate, rollouts)`` takes one step of the method;
-    ``heldout(candidate) -> summary`` (with ``cost``, ``ise``, ``rms_voltage``)
+    ``heldout(candidate) -> summary`` (:func:`tuning.problem.summarize`)
     evaluates a candidate on the held-out set. A candidate is evaluated whenever
     ``spec["eval_interval_s"]`` has passed since the last evaluation, and once at
     the end of the budget; the incumbent is the best finite held-out cost so far,
@@ -154,9 +154,10 @@ def budgeted_run(advance, heldout, spec: dict, setup_s: float, compile_s: float)
     is a trace row (times as :func:`run` describes).
     """
     import numpy as np
+    from .race_report import incumbent_fields
     t_seed, eval_s = time.time(), 0.0
     paper = spec["paper_heldout"]
-    inc = {"cost": paper["cost"], "ise": paper["ise"], "rms_voltage": paper["rms_voltage"]}
+    inc = incumbent_fields(paper)
     rows, rollouts, it, last_eval = [], 0, 0, 0.0
     while True:
         theta, n = advance()
@@ -168,11 +169,10 @@ def budgeted_run(advance, heldout, spec: dict, setup_s: float, compile_s: float)
             eval_s += time.time() - t
             last_eval = time.time() - t_seed
             if np.isfinite(s["cost"]) and s["cost"] < inc["cost"]:
-                inc = {k: s[k] for k in ("cost", "ise", "rms_voltage")}
+                inc = incumbent_fields(s)
             rows.append({"t": setup_s + last_eval, "t_compute": last_eval, "iteration": it,
                          "rollouts": rollouts, "compile_s": compile_s, "eval_s": eval_s,
-                         "candidate_cost": s["cost"], "cost": inc["cost"],
-                         "ise": inc["ise"], "rms_voltage": inc["rms_voltage"]})
+                         "candidate_cost": s["cost"], **inc})
         if done:
             return rows, it, rollouts, eval_s
 

@@ -46,6 +46,17 @@ def test_tables_fixed_budget_and_fixed_target():
     assert c["fixed_budget"]["cmaes"]["cost_at_0.25"]["median"] == pytest.approx(0.505)
     text = race_report.tables(rep)
     assert "| lm |" in text and "time to within 2 %" in text
+    # Runs without the chattering family (older traces) print a dash; with it, the medians.
+    assert "| chattering p / y [V/s] | RMS dV/dt p / y [V/s] |" in text and "| – / – |" in text
+    fam = {"chattering": [161.0, 278.0], "slew_rms": [222.0, 350.0],
+           "high_band_share": [0.0005, 0.01]}
+    for r in runs:
+        r["paper_heldout"].update(fam)
+        for row in r["trace"]:
+            row.update(race_report.incumbent_fields({**row, **fam}))
+    text = race_report.tables(race_report.build(runs, {"budget_s": 10.0, "seeds": 3,
+                                                       "command": "x"}))
+    assert "| 161 / 278 | 222 / 350 | 0.05 / 1 |" in text
 
 
 def test_every_method_and_seed_gets_the_same_heldout_set():
