@@ -101,3 +101,25 @@ def test_high_band_share_limits():
     t = np.arange(100) * 1e-2                    # Nyquist 50 Hz
     with pytest.raises(ValueError, match="Nyquist frequency 50 Hz"):
         metrics.high_band_share(t, np.sin(t), f_band=50.0)
+
+
+def test_online_slew_is_the_rms_slew_of_the_held_voltages():
+    """Metrics.slew_* of the sampled loop: the same sum as rms_slew on every step saved."""
+    import heli_jax as hj
+    rig = hj.get_rig("quanser_2dof")
+    cfg = rig.config(hj.SimConfig(t_final=0.3, save_every=1, metric_start=0.1))
+    tr = hj.simulate(hj.paper_gains(), hj.scenarios.reference("rig-tracking"),
+                     np.array([-0.6, 0.0, 0.1, 0.0]), params=rig.params, config=cfg)
+    t, V = np.asarray(tr.t, np.float64), np.asarray(tr.V, np.float64)
+    # Online: the jumps V_j - V_{j-1} at the control instants t_j in [0.1, 0.3), over 0.2 s.
+    # Saved (V[k] is the voltage held over step k): the intervals [t_{j-1}, t_j], i.e. the
+    # window [0.099, 0.299] of the grid without its last point (the loop's end), also 0.2 s.
+    online = np.sqrt(np.array([float(tr.metrics.slew_p), float(tr.metrics.slew_y)])
+                     / (cfg.t_final - cfg.metric_start))
+    saved = metrics.rms_slew(t[:-1], V[:-1], cfg.metric_start - cfg.dt)
+    np.testing.assert_allclose(online, saved, rtol=1e-4)
+    assert np.all(online > 0)
+    # The continuous loop has no held voltages: no slew.
+    tc = hj.simulate(hj.paper_gains(), hj.scenarios.reference("tracking"), hj.PAPER_X0,
+                     config=hj.SimConfig(t_final=0.05))
+    assert float(tc.metrics.slew_p) == float(tc.metrics.slew_y) == 0.0
