@@ -188,6 +188,14 @@ def test_rig_smoke_run_writes_every_output(tmp_path):
             assert d["ss_error_counts"] >= 0 and d["ise_whole"] >= d["ise"]
         assert s[k]["ise_reduction_vs_lqr_i"] > 0
     assert summary["heldout"]["tuned"]["cost"] <= summary["heldout"]["paper"]["cost"]
+    # The chattering budget: by default the paper gains' level on the training batch.
+    b = s["cost"]["chatter_budget"]
+    assert b["source"].startswith("the paper gains' level") and b["budget"] == b["paper_train"]
+    assert all(v > 0 for v in b["budget"]) and len(b["active"]) == len(b["tuned_train"]) == 2
+    assert "chattering budget (RMS dV/dt, p / y)" in (out / "table.md").read_text()
+    assert isinstance(json.loads((out / "gains.json").read_text())["at_bounds"], list)
+    assert len(s["heldout"]["paper"]["slew_rms"]) == 2 and s["heldout"]["paper"][
+        "chattering_interval"] == pytest.approx(1e-3)                 # every control period
     # The calibration through the compiled step is calibrate()'s, to rounding.
     p = tp.Problem.from_options(optimize.resolve_options(["--rig", "quanser_2dof"] + TINY))
     root = jax.random.key(0)
