@@ -31,8 +31,8 @@ from . import disturbances as dist_mod
 from . import scenarios
 from .params import PlantParams, SimConfig
 
-__all__ = ["MCSpec", "Sample", "sample", "sample_one", "model_for", "reference_for",
-           "PERTURBED_FIELDS", "CASES", "MODELS"]
+__all__ = ["MCSpec", "Sample", "sample", "sample_one", "perturbed_params", "model_for",
+           "reference_for", "PERTURBED_FIELDS", "CASES", "MODELS"]
 
 CASES = scenarios.CASES
 MODELS = ("nominal", "true")
@@ -185,15 +185,29 @@ def sample(spec: MCSpec, index: Any, seed: Any = None, dtype: Any = None,
     seed = spec.seed if seed is None else seed
     k_dist, k_ic, k_par = scenarios.sample_keys(jax.random.key(seed), index)
     x0 = scenarios.initial_states(k_ic, spec.ic_low, spec.ic_high, dtype).T      # (4, B)
-    u_par = scenarios.uniform(k_par, len(PERTURBED_FIELDS), dtype, -1.0, 1.0).T  # (10, B)
-    x = spec.param_uncertainty / 100.0
     nominal = _nominal_params(spec, dtype) if nominal is None else nominal
-    fields = {f: jnp.asarray(getattr(nominal, f), dtype) * (1.0 + x * u_par[j])
-              for j, f in enumerate(PERTURBED_FIELDS)}
-    params = PlantParams(**fields, g=jnp.asarray(nominal.g, dtype))
+    params = perturbed_params(k_par, nominal, spec.param_uncertainty / 100.0, dtype)
     base = dist_mod.bounded_random(k_dist, spec.disturbance_bound, spec.disturbance_hold)
     return Sample(index=index, disturbance=dist_mod.BatchedDisturbance(base), x0=x0,
                   params=params)
+
+
+def perturbed_params(keys: Any, nominal: PlantParams, spread: Any, dtype: Any = None):
+    """Plants ``p (1 + spread U(-1, 1))``, one per key, for every field of ``nominal`` but g.
+
+    Args:
+      keys: (B,) plant keys (the third of :func:`heli_jax.scenarios.sample_keys`).
+      nominal: the nominal :class:`PlantParams`.
+      spread: the relative half-width (0.1: +-10 %).
+
+    Returns:
+      :class:`PlantParams` with fields (B,) (``g`` nominal).
+    """
+    dtype = jnp.result_type(float) if dtype is None else dtype
+    u_par = scenarios.uniform(keys, len(PERTURBED_FIELDS), dtype, -1.0, 1.0).T   # (10, B)
+    fields = {f: jnp.asarray(getattr(nominal, f), dtype) * (1.0 + spread * u_par[j])
+              for j, f in enumerate(PERTURBED_FIELDS)}
+    return PlantParams(**fields, g=jnp.asarray(nominal.g, dtype))
 
 
 _sample_jit = jax.jit(sample, static_argnums=0)

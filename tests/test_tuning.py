@@ -423,7 +423,7 @@ def test_per_sample_grads_equal_vmapped_autodiff():
     cfg = prob.train_config.replace(adjoint="autodiff")
 
     def one(th, x0, k):
-        m = tp._rollout(cost.from_log(th), x0, k, prob, cfg).metrics
+        m = tp._rollout(cost.from_log(th), x0, k, None, prob, cfg).metrics
         return cost.sample_cost(m, refs, weights, cfg.t_final, cfg.v_max)
 
     want = jax.vmap(jax.grad(one), in_axes=(None, 0, 0))(theta, batch.x0, batch.keys)

@@ -89,7 +89,7 @@ def costs_and_residuals(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: c
     b = batch.x0.shape[0]
     full = v.at[idx].set(v_sub)
     tr = tpop.rollout_columns(tpop.unflatten(jnp.broadcast_to(full[:, None], (10, b)), axis=0),
-                              batch.x0, batch.keys, problem, config)
+                              batch.x0, batch.keys, problem, config, batch.params)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
                          config.metric_start)
     dts = config.dt * config.save_every

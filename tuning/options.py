@@ -129,6 +129,11 @@ class TuneOptions:
                           choices=("clip", "mean"), resume=True)
     clip_factor: float = _opt(3.0, "per-sample gradients are clipped to this x the median "
                               "norm", resume=True)
+    param_spread: float = _opt(0.0, "robust training: each training, held-out and test "
+                               "sample's plant is the rig's with every eq. (1) constant but g "
+                               "scaled by 1 + s U(-1, 1) (0.1: +-10 %), drawn from the sample's "
+                               "key; the law and the observer keep the nominal model",
+                               resume=True)
     ic_spread: float = _opt(0.5, "initial states: paper x(0) + U(-s, s) per component (the "
                             "paper's cases; a rig case draws from its own box)", resume=True)
     dist_bound: float = _opt(2.0, "bound of the piecewise-constant random disturbance "
@@ -348,6 +353,8 @@ def _check_ranges(o: TuneOptions) -> None:
     for k in ("lr", "horizon", "eval_horizon", "dt", "clip_factor", "fd_step"):
         if not (math.isfinite(getattr(o, k)) and getattr(o, k) > 0):
             raise UsageError(f"{flag(k)} must be > 0, got {getattr(o, k)}")
+    if not (math.isfinite(o.param_spread) and 0 <= o.param_spread < 1):
+        raise UsageError(f"--param-spread must lie in [0, 1), got {o.param_spread}")
     for k in ("rho", "w_obs", "w_sat", "ic_spread", "dist_bound", "metric_start"):
         if not (math.isfinite(getattr(o, k)) and getattr(o, k) >= 0):
             raise UsageError(f"{flag(k)} must be >= 0, got {getattr(o, k)}")

@@ -1,9 +1,9 @@
 """The tuning problem: sample batches, the optimiser, the jitted tuner step and evaluation.
 
 Everything physical comes from :mod:`heli_jax`; this module only wires the
-closed loop into a training objective. Samples are drawn from explicit keys:
-sample ``j`` of a batch uses ``fold_in(batch_key, j)`` so a batch is the same
-whatever its size around it.
+closed loop into a training objective. The samples (:mod:`tuning.samples`)
+are drawn from explicit keys: sample ``j`` of a batch uses
+``fold_in(batch_key, j)``, so a batch is the same whatever its size around it.
 
 The optimiser is optax's own: Adam whose learning rate is a hyperparameter
 held in the optimiser state (``inject_hyperparams``), wrapped in
@@ -35,6 +35,8 @@ import heli_jax as hj
 from heli_jax import cost
 from heli_jax import metrics as hm
 
+from .samples import Batch, plants, sample_batch
+
 CASES = hj.scenarios.CASES
 SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 1 rad step)
 SS_WINDOW = 2.0     # [s] steady-state error: mean |e| over the last 2 s, worse channel
@@ -43,13 +45,6 @@ CHATTER_START = RMS_START  # [s] the chattering family of the summaries, from he
 
 
 reference = hj.scenarios.reference
-
-
-class Batch(NamedTuple):
-    """A batch of closed-loop samples around the paper's setup."""
-
-    x0: Any     # (B, 4) initial plant states
-    keys: Any   # (B,) disturbance keys
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +63,7 @@ class Problem:
     estimator: str = "clip"       # "clip" (median-clipped mean) or "mean"
     remat: bool = True
     metric_start: float = 0.0     # the cost's tracking ISE starts here [s]
+    param_spread: float = 0.0     # each sample's plant: p (1 + s U(-1, 1)), the model nominal
     rig: Any = None               # a heli_jax.Rig (hashable); None: the paper rig
 
     @property
@@ -173,36 +169,28 @@ def cost_weights(opts: Any, dtype: Any = None, chatter_budget: Any = None) -> co
     return cost.CostWeights(*(jnp.asarray(values[k], dtype) for k in cost.CostWeights._fields))
 
 
-def sample_batch(key: Any, n: int, problem: Problem) -> Batch:
-    """``n`` samples: perturbed initial states and disturbance keys.
-
-    Drawn by :mod:`heli_jax.scenarios` (sample ``j`` from ``fold_in(key, j)``),
-    the same sampler the Monte Carlo engine uses; x(0) is the case's nominal
-    state ``+ U(-ic_spread, ic_spread)`` per component, or uniform in the
-    case's own box (the rig cases).
-    """
-    sc = hj.scenarios.get(problem.case)
-    k_dist, k_ic, _ = hj.scenarios.sample_keys(key, jnp.arange(n))
-    if sc.ic_box is not None:
-        return Batch(x0=hj.scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high), keys=k_dist)
-    lo = jnp.asarray(sc.x0) - problem.ic_spread
-    x0 = hj.scenarios.initial_states(k_ic, lo, lo + 2 * problem.ic_spread)
-    return Batch(x0=x0, keys=k_dist)
-
-
-def _rollout(gains, x0, key, problem: Problem, config: hj.SimConfig, controller=None):
+def _rollout(gains, x0, key, params, problem: Problem, config: hj.SimConfig, controller=None):
     dist = hj.disturbances.bounded_random(key, problem.dist_bound)
+    plant, model = plants(Batch(x0, key, params), problem)
     return hj.rollout(gains, reference(problem.case), x0,
-                      problem.scenario.observer_start(x0, config), dist, problem.params,
-                      config, controller)
+                      problem.scenario.observer_start(x0, config), dist, plant,
+                      config, controller, model)
+
+
+def _vmap_samples(f, batch: Batch):
+    """``f(x0, key, params)`` over the samples of ``batch`` (params ``None`` when nominal)."""
+    if batch.params is None:
+        return jax.vmap(lambda x0, k: f(x0, k, None))(batch.x0, batch.keys)
+    axes = hj.PlantParams(*(0 if jnp.ndim(v) else None for v in batch.params))
+    return jax.vmap(f, in_axes=(0, 0, axes))(batch.x0, batch.keys, batch.params)
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
 def batch_metrics(gains: hj.Gains, batch: Batch, problem: Problem, config: hj.SimConfig,
                   controller: Any = None):
     """Per-sample :class:`heli_jax.Metrics` of ``gains`` (or of ``controller``) on ``batch``."""
-    return jax.vmap(lambda x0, k: _rollout(gains, x0, k, problem, config, controller).metrics)(
-        batch.x0, batch.keys)
+    return _vmap_samples(lambda x0, k, p: _rollout(gains, x0, k, p, problem, config,
+                                                   controller).metrics, batch)
 
 
 def lab_controller(problem: Problem):
@@ -303,8 +291,9 @@ def _batch_costs(theta_b, batch, refs, weights, problem):
     x_hat0 = problem.scenario.observer_start(batch.x0, config).T
     dist = hj.disturbances.BatchedDisturbance(
         hj.disturbances.bounded_random(batch.keys, problem.dist_bound))
+    plant, model = plants(batch, problem)
     tr = hj.rollout(cost.from_log(theta_b), reference(problem.case), x0, x_hat0,
-                    dist, problem.params, config)
+                    dist, plant, config, model_params=model)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
                          config.metric_start)
     return jnp.sum(c), (c, mean_slew(tr.metrics, config, jnp.isfinite(c)))
@@ -374,8 +363,8 @@ def make_evaluate(problem: Problem):
 
     @jax.jit
     def evaluate(gains, batch, controller=None):
-        return jax.vmap(lambda x0, k: _rollout(gains, x0, k, problem, config, controller))(
-            batch.x0, batch.keys)
+        return _vmap_samples(lambda x0, k, p: _rollout(gains, x0, k, p, problem, config,
+                                                       controller), batch)
 
     return evaluate
 
