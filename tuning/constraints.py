@@ -4,7 +4,9 @@
   resolves ``--chatter-budget`` at the start of a run (by default, in a
   sampled-data loop, the paper gains' RMS dV/dt per channel on the first
   training batch, measured through the compiled step, so no other program
-  compiles), and :func:`chatter_report` says at the end whether it binds.
+  compiles), :func:`set_weights` gives each evaluation set its own (the paper
+  gains' level on that set), and :func:`chatter_report` says at the end
+  whether it binds.
 * The box (:func:`heli_jax.cost.bounds`): :func:`box_edges` lists the tuned
   gains that end at one of its bounds.
 
@@ -73,6 +75,28 @@ def chatter_budget(ctx: Any, state: Any) -> dict:
         return {"source": "the paper gains' level on the training batch", "budget": paper,
                 "paper_train": paper}
     return {"source": "--chatter-budget", "budget": list(setting), "paper_train": paper}
+
+
+def set_weights(ctx: Any, batch: Any, name: str) -> Any:
+    """The cost weights of an evaluation set (held-out, test).
+
+    With the default budget, the set's own: the paper gains' RMS dV/dt per channel
+    on that set over its window, as the set's normalisation is the paper gains' on
+    it (so they score ``1 + rho`` there, and the budget binds where the training
+    budget does); the run's weights otherwise. Records the value under ``name``
+    in ``ctx.chatter``.
+    """
+    import jax.numpy as jnp
+    from heli_jax import cost
+    if not ctx.chatter["source"].startswith("the paper gains'"):
+        return ctx.weights
+    cfg = ctx.problem.eval_config
+    m = ctx.evaluate(hj.paper_gains(), batch).metrics
+    ok = np.isfinite(np.asarray(m.slew_p)) & np.isfinite(np.asarray(m.slew_y))
+    level = np.sqrt(np.mean(np.asarray(cost.mean_square_slew(m, cfg.t_final - cfg.metric_start),
+                                       float)[:, ok], axis=1))
+    ctx.chatter[name] = level.tolist()
+    return ctx.weights._replace(chatter_budget=jnp.asarray(level, ctx.weights.v_budget.dtype))
 
 
 def chatter_report(ctx: Any, state: Any) -> dict:

@@ -82,6 +82,7 @@ class Context:
     t_start: float
     held: Any = None            # held-out batch and its normalisation
     held_refs: Any = None
+    held_weights: Any = None    # the held-out set's weights (its own chattering budget)
     refs: Any = None            # training normalisation (calibration batch)
     step_refs: Any = None
     weights: Any = None
@@ -90,23 +91,26 @@ class Context:
     lab: Any = None             # (held-out summary, trajectories) of the LQR+I
     chatter: Any = None         # the chattering budget: source, budget, paper's level
 
-    def heldout(self, theta, batch=None, refs=None) -> tuple[dict, Any]:
+    def heldout(self, theta, batch=None, refs=None, weights=None) -> tuple[dict, Any]:
         """Summary and trajectories of ``theta`` on ``batch`` (default: the held-out set)."""
         from heli_jax import cost
         from . import problem as tp
-        batch = self.held if batch is None else batch
-        refs = self.held_refs if refs is None else refs
+        batch, refs, weights = self._set(batch, refs, weights)
         traj = self.evaluate(cost.from_log(theta), batch)
-        return tp.summarize(traj, refs, self.weights, self.problem), traj
+        return tp.summarize(traj, refs, weights, self.problem), traj
 
-    def lab_heldout(self, batch=None, refs=None) -> tuple[dict, Any]:
+    def lab_heldout(self, batch=None, refs=None, weights=None) -> tuple[dict, Any]:
         """Summary and trajectories of the lab's LQR+I on ``batch`` (same samples, same loop)."""
         import heli_jax as hj
         from . import problem as tp
-        batch = self.held if batch is None else batch
-        refs = self.held_refs if refs is None else refs
+        batch, refs, weights = self._set(batch, refs, weights)
         traj = self.evaluate(hj.paper_gains(), batch, self.lab_law)   # the gains are unused
-        return tp.summarize(traj, refs, self.weights, self.problem), traj
+        return tp.summarize(traj, refs, weights, self.problem), traj
+
+    def _set(self, batch, refs, weights) -> tuple:
+        """``(batch, refs, weights)`` of an evaluation, the held-out set's by default."""
+        return (self.held if batch is None else batch, self.held_refs if refs is None else refs,
+                (self.held_weights or self.weights) if weights is None else weights)
 
 
 def schedule(opts: TuneOptions):
@@ -205,6 +209,7 @@ def start(ctx: Context, state: State) -> None:
     ctx.step_refs = cost.CostRefs(*(jnp.asarray(v, ctx.dtype) for v in ctx.refs))
     ctx.chatter = constraints.chatter_budget(ctx, state)
     ctx.weights = tp.cost_weights(opts, ctx.dtype, ctx.chatter["budget"])
+    ctx.held_weights = constraints.set_weights(ctx, ctx.held, "heldout")
     ctx.paper = ctx.heldout(ctx.theta0)
     ctx.lab_law = tp.lab_controller(problem)
     if ctx.lab_law is not None:
@@ -298,12 +303,13 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
     test = tp.sample_batch(ctx.keys["test"], opts.test, problem)
     test_refs = (_refs_of(ctx, test) if problem.on_rig
                  else tp.calibrate(test, problem, problem.eval_config))
-    test_paper, _ = ctx.heldout(ctx.theta0, test, test_refs)
-    test_tuned, _ = ctx.heldout(best_theta, test, test_refs)
+    test_weights = constraints.set_weights(ctx, test, "test")
+    test_paper, _ = ctx.heldout(ctx.theta0, test, test_refs, test_weights)
+    test_tuned, _ = ctx.heldout(best_theta, test, test_refs, test_weights)
     lab_held = lab_test = lab_traj = None
     if ctx.lab is not None:
         lab_held, lab_traj = ctx.lab
-        lab_test, _ = ctx.lab_heldout(test, test_refs)
+        lab_test, _ = ctx.lab_heldout(test, test_refs, test_weights)
 
     norms = np.asarray(state.norm_samples)
     norms = norms[np.isfinite(norms)]
