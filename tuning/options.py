@@ -119,11 +119,21 @@ class TuneOptions:
     v_budget: float | None = _opt(None, "voltage budget [V]: the cost penalises a sample's RMS "
                                   "delivered |V| over the training window above it (off by "
                                   "default; see heli_jax.cost)", resume=True)
+    chatter_budget: str | None = _opt(
+        None, "chattering budget: RMS dV/dt of the held voltages per channel over the cost's "
+        "window [V/s], one number or 'P,Y'; off or none: no budget. By default the paper "
+        "gains' level on the training batch in a sampled-data loop (a rig), off otherwise "
+        "(see heli_jax.cost)", resume=True)
     tune_D: bool = _opt(False, "also tune the robust gains D_2, D_4", resume=True)
     estimator: str = _opt("clip", "gradient aggregation: clip (median-clipped mean) or mean",
                           choices=("clip", "mean"), resume=True)
     clip_factor: float = _opt(3.0, "per-sample gradients are clipped to this x the median "
                               "norm", resume=True)
+    param_spread: float = _opt(0.0, "robust training: each training, held-out and test "
+                               "sample's plant is the rig's with every eq. (1) constant but g "
+                               "scaled by 1 + s U(-1, 1) (0.1: +-10 %), drawn from the sample's "
+                               "key; the law and the observer keep the nominal model",
+                               resume=True)
     ic_spread: float = _opt(0.5, "initial states: paper x(0) + U(-s, s) per component (the "
                             "paper's cases; a rig case draws from its own box)", resume=True)
     dist_bound: float = _opt(2.0, "bound of the piecewise-constant random disturbance "
@@ -173,6 +183,11 @@ class TuneOptions:
     def rig_spec(self):
         """The validated :class:`heli_jax.Rig` of ``--rig`` / ``--rig-file``."""
         return self._rig
+
+    @property
+    def chatter_setting(self) -> tuple | str | None:
+        """``--chatter-budget`` parsed: ``None`` (the default), ``"off"`` or ``(p, y)`` [V/s]."""
+        return _chatter_setting(self.chatter_budget)
 
     @property
     def rig_name(self) -> str:
@@ -292,6 +307,23 @@ def _resolve_rig(o: TuneOptions):
         raise UsageError(str(e)) from None
 
 
+def _chatter_setting(text: str | None) -> tuple | str | None:
+    """``--chatter-budget`` parsed: ``None``, ``"off"`` or a pair of budgets > 0 [V/s]."""
+    if text is None:
+        return None
+    if text.strip().lower() in ("off", "none"):
+        return "off"
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) not in (1, 2) or not all(math.isfinite(v) and v > 0 for v in values):
+        raise UsageError(f"--chatter-budget must be a number > 0, a pair 'P,Y' of them, or "
+                         f"off/none, got {text!r}")
+    return values * 2 if len(values) == 1 else values
+
+
 def _check_rig(o: TuneOptions) -> None:
     """The case must fit the rig, and --v-max must not contradict its limits."""
     from heli_jax import scenarios
@@ -321,6 +353,8 @@ def _check_ranges(o: TuneOptions) -> None:
     for k in ("lr", "horizon", "eval_horizon", "dt", "clip_factor", "fd_step"):
         if not (math.isfinite(getattr(o, k)) and getattr(o, k) > 0):
             raise UsageError(f"{flag(k)} must be > 0, got {getattr(o, k)}")
+    if not (math.isfinite(o.param_spread) and 0 <= o.param_spread < 1):
+        raise UsageError(f"--param-spread must lie in [0, 1), got {o.param_spread}")
     for k in ("rho", "w_obs", "w_sat", "ic_spread", "dist_bound", "metric_start"):
         if not (math.isfinite(getattr(o, k)) and getattr(o, k) >= 0):
             raise UsageError(f"{flag(k)} must be >= 0, got {getattr(o, k)}")
@@ -328,6 +362,12 @@ def _check_ranges(o: TuneOptions) -> None:
         raise UsageError(f"--v-max must be > 0, got {o.v_max}")
     if o.v_budget is not None and not (math.isfinite(o.v_budget) and o.v_budget > 0):
         raise UsageError(f"--v-budget must be > 0, got {o.v_budget}")
+    chatter = _chatter_setting(o.chatter_budget)
+    if isinstance(chatter, tuple) and o.rig_spec.control_rate is None \
+            and o.rig_spec.encoder_counts is None:
+        raise UsageError(f"--chatter-budget needs a sampled-data loop (a rig with a loop rate "
+                         f"or encoders); rig {o.rig_name} runs the continuous loop, whose "
+                         f"held-voltage slew is 0")
     from heli_jax.scenarios import check_seed
     try:
         check_seed(o.seed, "--seed")

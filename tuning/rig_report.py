@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from heli_jax.io import atomic_write_bytes
+from heli_jax.metrics import HIGH_BAND_HZ
 
 from .reporting import failed_note, fmt, fmt_all, ratio, ratios
 
@@ -58,6 +59,7 @@ def loop_settings(problem: Any) -> dict:
 def _rows(s: dict) -> list[tuple[str, Any]]:
     """``(label, value of one controller's summary -> str)`` for every row of the table."""
     ms = lambda v: fmt(v, "{:.3g}", 1e3)                        # rad -> mrad
+    pct = lambda v: fmt(v, "{:.3g}", 100.0)
     ch = lambda key, j, f=fmt: (lambda d: f(d[key][j]))
     counts = lambda d: ("n/a" if d["ss_error_counts"] is None else     # no encoders
                         f"{fmt(d['ss_error_counts'], '{:.2f}')} "
@@ -75,6 +77,12 @@ def _rows(s: dict) -> list[tuple[str, Any]]:
         ("RMS delivered V_y from 2 s [V]", ch("rms_voltage_channels_2s", 1)),
         ("peak delivered V_p [V]", ch("peak_voltage_channels", 0)),
         ("peak delivered V_y [V]", ch("peak_voltage_channels", 1)),
+        ("chattering from 2 s (total variation), V_p [V/s]", ch("chattering", 0)),
+        ("chattering from 2 s (total variation), V_y [V/s]", ch("chattering", 1)),
+        ("RMS dV_p/dt from 2 s [V/s]", ch("slew_rms", 0)),
+        ("RMS dV_y/dt from 2 s [V/s]", ch("slew_rms", 1)),
+        (f"V_p power above {HIGH_BAND_HZ:g} Hz from 2 s [%]", ch("high_band_share", 0, pct)),
+        (f"V_y power above {HIGH_BAND_HZ:g} Hz from 2 s [%]", ch("high_band_share", 1, pct)),
         ("time saturated [%]", lambda d: fmt(d["sat_fraction"], "{:.2f}", 100.0)),
         ("failures (diverged or left the pitch range)", lambda d: str(d["failures"])),
     ]
@@ -97,6 +105,9 @@ def table_lines(s: dict) -> list[str]:
             f"θ {1e3 * floor[0]:.3g} mrad, α {1e3 * floor[1]:.3g} mrad") + ".",
         _test_line(t),
     ]
+    if "at_bounds" in s:                         # a run's summary (the notes need its cost)
+        from .constraints import constraint_notes
+        lines += constraint_notes(s)
     return lines
 
 
