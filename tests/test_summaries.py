@@ -71,7 +71,8 @@ def _set(failures, n=4, ise=1.0):
     return dict(cost=1.0, ise=ise, ise_whole=ise, rms_voltage=2.0, n=n, failures=failures,
                 rms_voltage_channels=[1.0, 1.0], rms_error_2s=[0.1, 0.1],
                 rms_voltage_channels_2s=[1.0, 1.0], peak_voltage_channels=[5.0, 5.0],
-                ss_error_counts=None, ss_error_counts_worst=None, sat_fraction=0.0)
+                ss_error_counts=None, ss_error_counts_worst=None, sat_fraction=0.0,
+                chattering=[1.0, 1.0], slew_rms=[1.0, 1.0], high_band_share=[0.1, 0.1])
 
 
 @pytest.mark.parametrize("failed", [4, 1])   # every run, one run

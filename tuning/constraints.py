@@ -68,8 +68,9 @@ def chatter_budget(ctx: Any, state: Any) -> dict:
     "budget": [p, y] or None, "paper_train": [p, y] or None}``.
     """
     setting, problem = ctx.opts.chatter_setting, ctx.problem
-    paper = (train_slew(ctx, ctx.theta0, state.opt_state) if problem.chatter_loop else None)
-    if setting == "off" or (setting is None and not problem.chatter_loop):
+    sampled = problem.train_config.control == "sampled"   # the loop whose slew the cost sees
+    paper = train_slew(ctx, ctx.theta0, state.opt_state) if sampled else None
+    if setting == "off" or (setting is None and not sampled):
         return {"source": "off", "budget": None, "paper_train": paper}
     if setting is None:
         return {"source": "the paper gains' level on the training batch", "budget": paper,

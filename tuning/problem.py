@@ -114,11 +114,6 @@ class Problem:
             cfg = cfg.replace(save_every=cfg.control_every)
         return cfg
 
-    @property
-    def chatter_loop(self) -> bool:
-        """True when the training loop is sampled-data, the loop whose slew the cost can see."""
-        return self.train_config.control == "sampled"
-
     @classmethod
     def from_options(cls, opts: Any) -> "Problem":
         """The problem a :class:`tuning.options.TuneOptions` describes."""
@@ -385,8 +380,7 @@ def summarize(traj: hj.Trajectory, refs: cost.CostRefs, weights: cost.CostWeight
     err = np.where(np.isfinite(err), err, np.inf)
     ts = np.max(hm.settling_time(t, err, band=SETTLE_BAND, scale=1.0), axis=0)
     ss = np.max(hm.steady_state_error(t, err, SS_WINDOW), axis=0)
-    if cfg.t_final < SS_WINDOW:
-        ss = np.full_like(ss, np.nan)
+    ss = np.full_like(ss, np.nan) if cfg.t_final < SS_WINDOW else ss
     V = np.asarray(traj.V)
     return {
         "n": int(err.shape[-1]),
@@ -412,9 +406,11 @@ def _chattering(t: np.ndarray, V: np.ndarray) -> dict:
     fam = {k: np.full((1, 2), np.nan) for k in ("chattering", "slew_rms", "high_band_share")}
     if ok.any():
         tb, v = np.broadcast_to(t, (int(ok.sum()), t.size)), V[ok]
-        fam.update(chattering=hm.chattering_index(tb, v, start), slew_rms=hm.rms_slew(tb, v, start))
         if hm.HIGH_BAND_HZ < 0.5 / h:            # else above the saved grid's Nyquist: NaN
-            fam["high_band_share"] = hm.high_band_share(tb, v, hm.HIGH_BAND_HZ, start)
+            fam = hm.chattering_family(tb, v, start)
+        else:
+            fam.update(chattering=hm.chattering_index(tb, v, start),
+                       slew_rms=hm.rms_slew(tb, v, start))
     return {"chattering_from": start, "chattering_interval": h, "high_band_hz": hm.HIGH_BAND_HZ,
             "chattering": np.mean(fam["chattering"], axis=0).tolist(),
             "slew_rms": np.sqrt(np.mean(fam["slew_rms"] ** 2, axis=0)).tolist(),
@@ -439,8 +435,7 @@ def _rig_figures(traj, t, err, V, problem: Problem) -> dict:
     after = t >= RMS_START - 1e-9
     if cfg.t_final <= RMS_START:   # no window after the transient: undefined, not 0
         rms2 = np.full_like(rms2, np.nan)
-    if cfg.t_final < SS_WINDOW:
-        ss = np.full_like(ss, np.nan)
+    ss = np.full_like(ss, np.nan) if cfg.t_final < SS_WINDOW else ss
     step = problem.rig_spec.encoder_step
     counts = np.max(ss / np.asarray(step)[:, None], axis=0) if step is not None else None
     Vabs = np.abs(V)                                                   # (B, n, 2) delivered

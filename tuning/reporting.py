@@ -88,3 +88,35 @@ def failed_note(named_sets: Iterable[tuple[str, dict | None]], n: int | None = N
             total = n if n is not None else (s or {}).get("n")
             parts.append(f"{name} {k}/{total}" if total else f"{name} {k}")
     return (", ".join(parts) + " runs failed") if parts else ""
+
+
+def print_summary(s: dict, out: Any) -> None:
+    """The tuner's closing lines on stdout: the held-out table, the ratios (undefined over
+    failed runs), the constraints' notes and the gradient check."""
+    from .constraints import summary_notes
+    h, t = s["heldout"], s["test"]
+    print(f"\n{s['case']}: {s['iterations_done']} iterations in {s['wall_time_s']:.0f} s "
+          f"(best at {s['best_iteration']})")
+    print(f"{'':18s}{'paper':>12s}{'tuned':>12s}")
+    for k, label in (("ise", "held-out ISE"), ("rms_voltage", "RMS |V| [V]"),
+                     ("peak_voltage", "peak |V| [V]"), ("settling_time", "settling [s]"),
+                     ("ss_error", "ss error [rad]"), ("diverged", "diverged runs")):
+        print(f"{label:18s}{fmt(h['paper'].get(k), '{:.4g}'):>12s}"
+              f"{fmt(h['tuned'].get(k), '{:.4g}'):>12s}")
+    print(f"ISE reduction: held-out {fmt(h['ise_reduction'], '{:.2f}')}x, test "
+          f"{fmt(t['ise_reduction'], '{:.2f}')}x; RMS voltage ratio "
+          f"{fmt(h['rms_voltage_ratio'], '{:.2f}')}")
+    for name, c in (("held-out", h), ("test", t)):
+        note = failed_note((("paper gains", c["paper"]), ("tuned gains", c["tuned"])))
+        if note:
+            print(f"{name}: {note}: the ratios over that set are undefined")
+    for line in summary_notes(s):
+        print(line)
+    fd = s["gradient"]["fd_check"].get("start")
+    if fd and "cos_method_vs_fd" in fd:
+        print(f"gradient vs finite differences of the held-out cost (cosine): "
+              f"{fd['cos_method_vs_fd']:.3f}")
+    elif fd:
+        print(f"gradient vs finite differences (cosine): robust {fd['cos_robust_vs_fd']:.3f}, "
+              f"plain mean {fd['cos_mean_vs_fd']:.3f}")
+    print(f"results written to {out}/")

@@ -38,6 +38,7 @@ import numpy as np
 from heli_jax.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
 
 from . import constraints, methods
+from .reporting import print_summary
 from .options import TuneOptions, UsageError, flag
 
 HISTORY_FIELDS = ["iteration", "train_cost", "heldout_cost", "grad_norm", "grad_norm_median",
@@ -361,7 +362,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
         rig_report.write_table(ctx.out / "table.md", summary)
         rig_report.print_table(summary, ctx.out)
     else:
-        _print_summary(summary, ctx.out)
+        print_summary(summary, ctx.out)
     return summary
 
 
@@ -471,33 +472,3 @@ def load_checkpoint(path: Path, template: State, opts: TuneOptions) -> State:
 
 def _few(names: list[str]) -> str:
     return "none" if not names else ", ".join(names[:3]) + (" ..." if len(names) > 3 else "")
-
-
-def _print_summary(s: dict, out: Path) -> None:
-    from .reporting import failed_note, fmt
-    h, t = s["heldout"], s["test"]
-    print(f"\n{s['case']}: {s['iterations_done']} iterations in {s['wall_time_s']:.0f} s "
-          f"(best at {s['best_iteration']})")
-    print(f"{'':18s}{'paper':>12s}{'tuned':>12s}")
-    for k, label in (("ise", "held-out ISE"), ("rms_voltage", "RMS |V| [V]"),
-                     ("peak_voltage", "peak |V| [V]"), ("settling_time", "settling [s]"),
-                     ("ss_error", "ss error [rad]"), ("diverged", "diverged runs")):
-        print(f"{label:18s}{fmt(h['paper'].get(k), '{:.4g}'):>12s}"
-              f"{fmt(h['tuned'].get(k), '{:.4g}'):>12s}")
-    print(f"ISE reduction: held-out {fmt(h['ise_reduction'], '{:.2f}')}x, test "
-          f"{fmt(t['ise_reduction'], '{:.2f}')}x; RMS voltage ratio "
-          f"{fmt(h['rms_voltage_ratio'], '{:.2f}')}")
-    for name, c in (("held-out", h), ("test", t)):
-        note = failed_note((("paper gains", c["paper"]), ("tuned gains", c["tuned"])))
-        if note:
-            print(f"{name}: {note}: the ratios over that set are undefined")
-    for line in constraints.summary_notes(s):
-        print(line)
-    fd = s["gradient"]["fd_check"].get("start")
-    if fd and "cos_method_vs_fd" in fd:
-        print(f"gradient vs finite differences of the held-out cost (cosine): "
-              f"{fd['cos_method_vs_fd']:.3f}")
-    elif fd:
-        print(f"gradient vs finite differences (cosine): robust {fd['cos_robust_vs_fd']:.3f}, "
-              f"plain mean {fd['cos_mean_vs_fd']:.3f}")
-    print(f"results written to {out}/")
