@@ -231,8 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OutputError) as e:
         print(f"experiments.identify: error: {one_line(e)}", file=sys.stderr)
         return 2
-    from heli_jax.runtime import configure_cpu
-    configure_cpu()
+    from heli_jax.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
     import jax
     jax.config.update("jax_enable_x64", True)   # the logs are generated in float64
     import heli_jax as hj

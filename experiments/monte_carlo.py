@@ -36,19 +36,18 @@ import shlex
 import sys
 import time
 
+from tuning.options import ArgumentParser  # free of JAX: --help stays instant
 
-class _Parser(argparse.ArgumentParser):
+
+class _Parser(ArgumentParser):
+    """The tools' parser (one-line errors, exit 2, no prefix guessing, ``--no-compile-cache``)."""
+
     def __init__(self, *a, **kw):
-        kw.setdefault("allow_abbrev", False)  # --n-dist is unknown, not a guessed flag
         super().__init__(*a, **kw)
         # argparse takes "-0.5:0.5" for an option (it is not a plain negative number),
         # so an --ic box below zero could not be given; read such ranges as values
         self._negative_number_matcher = re.compile(
             r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(:[-+]?[\d.eE+-]+)?$")
-
-    def error(self, message):  # one line, exit code 2
-        sys.stderr.write(f"{self.prog}: error: {' '.join(str(message).split())}\n")
-        sys.exit(2)
 
 
 def _range(text: str) -> tuple[float, float]:
@@ -287,8 +286,8 @@ def main(argv=None) -> int:
         os.environ["XLA_FLAGS"] = (flags + " --xla_force_host_platform_device_count="
                                    f"{args.host_devices}").strip()
 
-    from heli_jax.runtime import configure_cpu
-    configure_cpu()  # before JAX starts: faster loops on CPU (see heli_jax/runtime.py)
+    from heli_jax.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
     # Importing heli_jax starts no backend: that happens at the first computation.
     import heli_jax as hj
     from heli_jax import dispatch

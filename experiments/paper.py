@@ -64,7 +64,7 @@ import numpy as np
 import heli_jax as hj
 from heli_jax import baselines, metrics
 from heli_jax.io import atomic_write_bytes, prepare_output_dir, write_json
-from heli_jax.runtime import configure_cpu
+from heli_jax.runtime import configure
 
 from .paper_report import report
 from .paper_setup import (BAND, CASES, CONTROLLERS, D_BAR, DIST_HOLD, LQR_THETA, PARAM_SPREAD,
@@ -339,7 +339,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def cli(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    configure_cpu()  # before JAX starts: faster loops on CPU (see heli_jax/runtime.py)
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
     try:
         hj.scenarios.check_seed(args.seed, "--seed")
         if args.n_disturbances < 1 or args.n_params < 1:

@@ -229,8 +229,8 @@ def main(argv: list[str] | None = None) -> int:
         print("usage: python -m experiments.race_worker SPEC.json OUT.json", file=sys.stderr)
         return 2
     t0 = time.time()
-    from heli_jax.runtime import configure_cpu
-    configure_cpu()
+    from heli_jax.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
     spec = json.loads(open(argv[0]).read())
     if spec["settings"].get("precision") == "float64":
         import jax

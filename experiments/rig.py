@@ -391,8 +391,8 @@ def _parser():
 
 def cli(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from heli_jax.runtime import configure_cpu
-    configure_cpu()  # before JAX starts: faster loops on CPU (see heli_jax/runtime.py)
+    from heli_jax.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
     import heli_jax as hj
     try:
         rig = hj.load_rig(args.rig_file) if args.rig_file else hj.get_rig(args.rig or

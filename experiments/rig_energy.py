@@ -261,8 +261,8 @@ def _parser():
 
 def cli(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from heli_jax.runtime import configure_cpu
-    configure_cpu()  # before JAX starts: faster loops on CPU (see heli_jax/runtime.py)
+    from heli_jax.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
     import heli_jax as hj
     from . import rig_energy_report as rep
     try:

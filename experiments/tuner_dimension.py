@@ -132,8 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OutputError) as e:
         print(f"tuner_dimension: error: {one_line(e)}", file=sys.stderr)
         return 2
-    from heli_jax.runtime import configure_cpu
-    configure_cpu()
+    from heli_jax.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
     from tqdm.auto import tqdm
     from . import dimension_report
     from .dimension_worker import popsize

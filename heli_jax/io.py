@@ -8,7 +8,8 @@
 * :func:`to_jsonable` is the one JSON sanitiser: arrays to lists, non-finite
   floats to ``null``.
 * :class:`ArgumentParser` -- the tools' flag parser: a bad flag is one line on
-  stderr and exit status 2, and a flag is never guessed from a prefix;
+  stderr and exit status 2, a flag is never guessed from a prefix, and every
+  tool takes ``--no-compile-cache`` (:mod:`heli_jax.compile_cache`);
   :func:`one_line` makes any error message one line.
 """
 from __future__ import annotations
@@ -35,12 +36,16 @@ class ArgumentParser(argparse.ArgumentParser):
     """``argparse.ArgumentParser`` whose errors are one line (``prog: error: ...``), exit 2.
 
     ``allow_abbrev`` defaults to False: ``--iter`` is an unknown flag, not a
-    silent ``--iterations``.
+    silent ``--iterations``. ``compile_cache_flag`` (default True) adds
+    ``--no-compile-cache``; a tool that runs without the cache leaves it out.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any):
+    def __init__(self, *args: Any, compile_cache_flag: bool = True, **kwargs: Any):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
+        if compile_cache_flag:
+            from .compile_cache import add_flag
+            add_flag(self)
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {one_line(message)}\n")

@@ -18,6 +18,10 @@ unless the user already chose it, and only where the CPU is the platform JAX
 will compute on (:func:`cpu_is_platform`): on a machine with a GPU or TPU the
 settings would only slow down the host side. Library code never calls this:
 importing :mod:`heli_jax` changes nothing.
+
+Every command line calls :func:`configure` once, after parsing its flags and
+before any computation: these settings, and the persistent compilation cache
+(:mod:`heli_jax.compile_cache`).
 """
 from __future__ import annotations
 
@@ -28,7 +32,7 @@ import sys
 from collections.abc import Mapping
 from importlib import metadata
 
-__all__ = ["configure_cpu", "cpu_env", "cpu_is_platform"]
+__all__ = ["configure", "configure_cpu", "cpu_env", "cpu_is_platform"]
 
 VECTOR_FLAG = "--xla_cpu_prefer_vector_width=512"
 
@@ -126,3 +130,15 @@ def configure_cpu() -> dict[str, str]:
     changes = cpu_env(os.environ)
     os.environ.update(changes)
     return changes
+
+
+def configure() -> str | None:
+    """What every command line sets up before it computes: :func:`configure_cpu`, then
+    the persistent compilation cache (:func:`heli_jax.compile_cache.configure`).
+
+    Returns:
+      The compilation cache's folder, or None where it is off.
+    """
+    from . import compile_cache
+    configure_cpu()
+    return compile_cache.configure()

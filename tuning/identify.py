@@ -72,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit code (0, 2 on bad input, 130 if interrupted)."""
     from heli_jax.io import OutputError, one_line, prepare_output_dir, write_json
     args = build_parser().parse_args(argv)
+    from heli_jax.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
 
     def fail(msg):
         print(f"tuning.identify: error: {one_line(msg)}", file=sys.stderr)

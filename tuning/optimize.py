@@ -79,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, OutputError) as e:
         print(f"tuning.optimize: error: {one_line(e)}", file=sys.stderr)
         return 2
-    from heli_jax.runtime import configure_cpu
-    configure_cpu()  # before JAX starts: faster loops on CPU (see heli_jax/runtime.py)
+    from heli_jax.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
     from .run import run  # imports jax: after argument parsing, so --help is instant
     try:
         summary = run(opts)

@@ -25,6 +25,7 @@ starts after the voltage-limited transient, sized for the runtime target.
 import argparse
 import dataclasses
 import math
+import os
 import types
 from typing import Any, Mapping
 
@@ -50,8 +51,26 @@ class UsageError(ValueError):
     """Bad flags, config or input file: reported as one line with exit code 2."""
 
 
+# heli_jax.compile_cache's flag, variable and help (checked by the tests)
+COMPILE_CACHE_FLAG, COMPILE_CACHE_ENV = "--no-compile-cache", "HELI_JAX_COMPILE_CACHE"
+COMPILE_CACHE_HELP = ("compile every program afresh, without the persistent compilation cache "
+                      "(also HELI_JAX_COMPILE_CACHE=0; see the README)")
+
+
+class _NoCompileCache(argparse.Action):
+    """:class:`heli_jax.compile_cache.NoCompileCache`: sets ``HELI_JAX_COMPILE_CACHE=0``."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest=argparse.SUPPRESS, nargs=0,
+                         default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        os.environ[COMPILE_CACHE_ENV] = "0"
+
+
 class ArgumentParser(argparse.ArgumentParser):
-    """The tuner's flag parser: errors as one line and exit 2, no prefix guessing.
+    """The tuner's flag parser: errors as one line and exit 2, no prefix guessing,
+    ``--no-compile-cache``.
 
     The same behaviour as :class:`heli_jax.io.ArgumentParser`, kept free of
     imports: importing :mod:`heli_jax` starts JAX, which would make ``--help``
@@ -61,6 +80,7 @@ class ArgumentParser(argparse.ArgumentParser):
     def __init__(self, *args: Any, **kwargs: Any):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
+        self.add_argument(COMPILE_CACHE_FLAG, action=_NoCompileCache, help=COMPILE_CACHE_HELP)
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())}\n")

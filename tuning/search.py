@@ -111,8 +111,8 @@ def read_run(run_dir: str) -> tuple[dict, TuneOptions]:
 def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int = 1,
            progress: bool = True) -> dict:
     """Run the (1+1)-ES with the budget of ``run_summary`` and the settings ``opts``."""
-    from heli_jax.runtime import configure_cpu
-    configure_cpu()  # before JAX starts: faster loops on CPU (see heli_jax/runtime.py)
+    from heli_jax.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
     import jax
     if opts.precision == "float64":
         jax.config.update("jax_enable_x64", True)

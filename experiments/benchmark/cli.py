@@ -13,8 +13,9 @@ from .report import markdown, write_results
 
 
 def _parser() -> argparse.ArgumentParser:
+    # Without the persistent compilation cache: the benchmark times compiles.
     parser = hio.ArgumentParser(
-        prog="python -m experiments.benchmark",
+        compile_cache_flag=False, prog="python -m experiments.benchmark",
         description="Benchmark the heli_jax closed loop against NumPy and SciPy; "
                     "gradient cost, reverse-mode memory, compile times, an op profile. "
                     "Writes JSON and prints markdown tables.")
@@ -71,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         problem = task_error(task)
         if problem:
             return _error(problem)
+        from heli_jax import compile_cache
+        compile_cache.configure(enabled=False)   # a compile it times is a compile
         hio.write_json(args.out, run_worker(task))
         return 0
     sections = tuple(v.strip() for v in args.sections.split(",") if v.strip())
