@@ -87,20 +87,18 @@ def wanted(env: Mapping[str, str]) -> bool:
     return env.get(ENV_VAR, "").strip().lower() not in OFF_VALUES
 
 
-def _platform_suffix(env: Mapping[str, str]) -> str:
-    from .runtime import cpu_is_platform
-    if cpu_is_platform(env):
-        return "-cpu"
-    requested = [p.strip() for p in env.get("JAX_PLATFORMS", "").split(",") if p.strip()]
-    return f"-{requested[0]}" if requested else ""
+def folder_name(platform: str | None = None) -> str:
+    """``jax-<jax version>-<jaxlib version>[-<platform>]``: never shared between JAX versions.
+
+    Args:
+      platform: the platform JAX computes on, where known
+        (:func:`heli_jax.runtime.default_platform`).
+    """
+    suffix = f"-{platform}" if platform else ""
+    return f"jax-{metadata.version('jax')}-{metadata.version('jaxlib')}{suffix}"
 
 
-def folder_name(env: Mapping[str, str]) -> str:
-    """``jax-<jax version>-<jaxlib version>[-<platform>]``: never shared between JAX versions."""
-    return f"jax-{metadata.version('jax')}-{metadata.version('jaxlib')}{_platform_suffix(env)}"
-
-
-def default_dir(env: Mapping[str, str]) -> Path | None:
+def default_dir(env: Mapping[str, str], platform: str | None = None) -> Path | None:
     """``$XDG_CACHE_HOME/heli-jax/<folder_name>``, ``~/.cache`` without it (or with a relative
     one, which the XDG specification says to ignore); None without a home folder."""
     base = env.get("XDG_CACHE_HOME", "")
@@ -109,7 +107,15 @@ def default_dir(env: Mapping[str, str]) -> Path | None:
         if not os.path.isabs(home):
             return None
         base = os.path.join(home, ".cache")
-    return Path(base) / "heli-jax" / folder_name(env)
+    return Path(base) / "heli-jax" / folder_name(platform)
+
+
+def _min_compile_time(env: Mapping[str, str]) -> float:
+    """The user's ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS``, else :data:`MIN_COMPILE_TIME_S`."""
+    try:
+        return float(env[_MIN_TIME_ENV])
+    except (KeyError, ValueError):   # JAX itself refuses a bad value at import
+        return MIN_COMPILE_TIME_S
 
 
 class CacheState(NamedTuple):
@@ -126,8 +132,6 @@ def _usable(path: Path) -> CacheState:
         path.mkdir(mode=0o700, parents=True, exist_ok=True)
     except OSError as e:
         return CacheState(None, False, f"off: cannot create {path}: {e.strerror or e}")
-    if not path.is_dir():
-        return CacheState(None, False, f"off: {path} is not a folder")
     try:
         fd, probe = tempfile.mkstemp(dir=path, prefix=".write-check.")
         os.close(fd)
@@ -138,23 +142,25 @@ def _usable(path: Path) -> CacheState:
     return CacheState(str(path), True, None)
 
 
-def resolve(env: Mapping[str, str], user_dir: str | None = None) -> CacheState:
+def resolve(env: Mapping[str, str], user_dir: str | None = None,
+            platform: str | None = None) -> CacheState:
     """The cache this environment asks for, with its folder created.
 
     Args:
       env: the environment (``HELI_JAX_COMPILE_CACHE``, ``XDG_CACHE_HOME``, ``HOME``).
       user_dir: a folder already chosen (``JAX_COMPILATION_CACHE_DIR``, read by JAX
         into ``jax.config``), used instead of :func:`default_dir`.
+      platform: as for :func:`folder_name`.
     """
     if not wanted(env):
         return CacheState(None, False, None)
-    path = Path(user_dir) if user_dir else default_dir(env)
+    path = Path(user_dir) if user_dir else default_dir(env, platform)
     if path is None:
         return CacheState(None, False, "off: no home folder to keep it in")
     return _usable(path)
 
 
-def configure(enabled: bool | None = None) -> str | None:
+def configure(enabled: bool | None = None, platform: str | None = None) -> str | None:
     """Turn JAX's persistent compilation cache on or off for this process.
 
     Call it once JAX's import is allowed (it imports jax, but starts no
@@ -165,6 +171,7 @@ def configure(enabled: bool | None = None) -> str | None:
     Args:
       enabled: True or False to choose; None (the command lines): on unless
         ``HELI_JAX_COMPILE_CACHE`` says off.
+      platform: as for :func:`folder_name`.
 
     Returns:
       The cache folder, or None where the cache is off.
@@ -175,16 +182,14 @@ def configure(enabled: bool | None = None) -> str | None:
     env = dict(os.environ)
     if enabled is not None:
         env[ENV_VAR] = "1" if enabled else "0"
-    state = resolve(env, jax.config.jax_compilation_cache_dir)
+    state = resolve(env, jax.config.jax_compilation_cache_dir, platform)
     if state.note:
         print(f"heli-jax: compile cache {state.note}", file=sys.stderr)
     settings: dict[str, Any] = {"jax_enable_compilation_cache": state.path is not None}
     if state.path is not None:
         settings["jax_compilation_cache_dir"] = state.path
-        if not state.writable:
-            settings["jax_persistent_cache_min_compile_time_secs"] = math.inf
-        elif _MIN_TIME_ENV not in os.environ:
-            settings["jax_persistent_cache_min_compile_time_secs"] = MIN_COMPILE_TIME_S
+        settings["jax_persistent_cache_min_compile_time_secs"] = (
+            _min_compile_time(env) if state.writable else math.inf)
     current = {name: getattr(jax.config, name) for name in settings}
     if current != settings:
         for name, value in settings.items():

@@ -47,6 +47,13 @@ class ArgumentParser(argparse.ArgumentParser):
             from .compile_cache import add_flag
             add_flag(self)
 
+    def _get_values(self, action, arg_strings):
+        # Python 3.11's argparse reads ``--n=--`` as ``[]`` (it drops the "--"), a list
+        # where one value belongs: refuse it as the missing value it is
+        if action.nargs is None and action.option_strings and arg_strings == ["--"]:
+            self.error(f"argument {'/'.join(action.option_strings)}: expected one argument")
+        return super()._get_values(action, arg_strings)
+
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
 

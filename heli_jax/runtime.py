@@ -32,7 +32,7 @@ import sys
 from collections.abc import Mapping
 from importlib import metadata
 
-__all__ = ["configure", "configure_cpu", "cpu_env", "cpu_is_platform"]
+__all__ = ["configure", "configure_cpu", "cpu_env", "cpu_is_platform", "default_platform"]
 
 VECTOR_FLAG = "--xla_cpu_prefer_vector_width=512"
 
@@ -132,13 +132,27 @@ def configure_cpu() -> dict[str, str]:
     return changes
 
 
+def default_platform(env: Mapping[str, str] | None = None) -> str | None:
+    """The platform JAX will compute on, as far as is known before it starts.
+
+    ``cpu`` where :func:`cpu_is_platform`, else the first platform requested,
+    else None (an accelerator plugin is installed: JAX picks it when it starts).
+    """
+    if cpu_is_platform(env):
+        return "cpu"
+    platforms = _requested_platforms() if env is None else env.get("JAX_PLATFORMS", "")
+    requested = [p.strip() for p in platforms.split(",") if p.strip()]
+    return requested[0] if requested else None
+
+
 def configure() -> str | None:
     """What every command line sets up before it computes: :func:`configure_cpu`, then
-    the persistent compilation cache (:func:`heli_jax.compile_cache.configure`).
+    the persistent compilation cache (:func:`heli_jax.compile_cache.configure`), in a
+    folder of the platform's (:func:`default_platform`).
 
     Returns:
       The compilation cache's folder, or None where it is off.
     """
     from . import compile_cache
     configure_cpu()
-    return compile_cache.configure()
+    return compile_cache.configure(platform=default_platform())

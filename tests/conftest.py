@@ -54,6 +54,29 @@ EXPENSIVE_FIRST = (
 )
 
 
+def pytest_configure(config):
+    """The persistent compilation cache in pytest's own cache folder.
+
+    ``.pytest_cache/d/heli-jax/<jax version>`` (``rm -rf`` it for a cold run),
+    not the user's: the suite's XLA flag (above) is part of every cache key, so
+    its programs would only fill the cache of the command lines with entries
+    they never read. Set here, before any test compiles, and through
+    ``JAX_COMPILATION_CACHE_DIR`` for the subprocesses the tests start (and the
+    command lines they run in-process, which keep a folder already chosen).
+    ``HELI_JAX_COMPILE_CACHE=0`` or a ``JAX_COMPILATION_CACHE_DIR`` of your own wins.
+    """
+    from heli_jax import compile_cache
+    from heli_jax.runtime import default_platform
+    if (getattr(config, "cache", None) is None or os.environ.get("JAX_COMPILATION_CACHE_DIR")
+            or not compile_cache.wanted(os.environ)):
+        compile_cache.configure()
+        return
+    path = str(config.cache.mkdir("heli-jax") / compile_cache.folder_name(default_platform()))
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+    jax.config.update("jax_compilation_cache_dir", path)
+    compile_cache.configure()
+
+
 def pytest_collection_modifyitems(config, items):
     """Run the files of :data:`EXPENSIVE_FIRST` first, in that order (a stable sort:
     the order within a file, and of the unlisted files, is unchanged)."""

@@ -122,8 +122,10 @@ def env(tmp_path_factory):
     import experiments.benchmark.workers as workers
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(root)
-        mp.setattr(heli_jax.runtime, "configure_cpu", lambda: {})
-        mp.setattr(paper, "configure_cpu", lambda: {})
+        mp.setattr(heli_jax.runtime, "configure", lambda: None)
+        mp.setattr(paper, "configure", lambda: None)
+        # --no-compile-cache sets this variable in-process: put it back afterwards
+        mp.setenv("HELI_JAX_COMPILE_CACHE", "1")
         mp.setattr(tuning.run, "run", _record("tuning"))
         mp.setattr(search, "search", _record("search"))
         mp.setattr(mc_cli, "_study", _record("study"))

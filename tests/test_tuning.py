@@ -1,6 +1,7 @@
 """The gain tuner: runs, resume, checkpoints, Ctrl-C, bad input, the optimiser, no recompiles."""
 from __future__ import annotations
 
+import argparse
 import csv
 import dataclasses
 import itertools
@@ -276,7 +277,8 @@ def test_options_are_one_typed_dataclass():
     fields = {f.name for f in dataclasses.fields(options.TuneOptions)}
     assert options.CASES == hj.scenarios.CASES
     assert set(options.RESUME_KEYS) <= fields and "iterations" in options.RESUME_KEYS
-    flags = {a.dest for a in optimize.build_parser()._actions} - {"help", "config"}
+    flags = ({a.dest for a in optimize.build_parser()._actions}
+             - {"help", "config", argparse.SUPPRESS})   # SUPPRESS: --no-compile-cache
     assert flags == fields
     with pytest.raises(dataclasses.FrozenInstanceError):
         options.TuneOptions().lr = 1.0
