@@ -17,12 +17,12 @@ Every command line turns the cache on through :func:`configure` (by way of
   finds there, so the folder is its user's alone. One folder per JAX version,
   so an upgrade leaves the old entries together, to be deleted. A
   ``JAX_COMPILATION_CACHE_DIR`` the user set wins.
-* **Off.** ``--no-compile-cache`` on every command line (:class:`NoCompileCache`),
-  or ``HELI_JAX_COMPILE_CACHE=0``. The flag sets that variable, so the worker
+* **Off.** ``--no-compile-cache`` on every command line
+  (:class:`heli_jax.io.ArgumentParser`), or ``HELI_JAX_COMPILE_CACHE=0``. The flag sets that variable, so the worker
   processes a tool starts (the tuner race's, say) inherit the setting.
-* **What is kept.** Programs that took at least :data:`MIN_COMPILE_TIME_S` to
-  compile, of any size; a user's ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS``
-  wins.
+* **What is kept.** Every program, of any size and compile time
+  (:data:`MIN_COMPILE_TIME_S`); a user's
+  ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` wins.
 * **When it fails.** A folder that cannot be created: no cache, and one line on
   stderr. A read-only folder: read, never written (the threshold is set to
   infinity, so JAX does not warn at every compile). A full disk, or an entry
@@ -34,7 +34,6 @@ Every command line turns the cache on through :func:`configure` (by way of
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
@@ -44,8 +43,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, NamedTuple
 
-__all__ = ["ENV_VAR", "FLAG", "MIN_COMPILE_TIME_S", "CacheState", "NoCompileCache",
-           "add_flag", "configure", "default_dir", "folder_name", "resolve", "wanted"]
+__all__ = ["ENV_VAR", "FLAG", "MIN_COMPILE_TIME_S", "CacheState", "configure", "default_dir",
+           "folder_name", "resolve", "wanted"]
 
 ENV_VAR = "HELI_JAX_COMPILE_CACHE"
 FLAG = "--no-compile-cache"
@@ -53,33 +52,13 @@ FLAG_HELP = (f"compile every program afresh, without the persistent compilation 
              f"(also {ENV_VAR}=0; see the README)")
 OFF_VALUES = ("0", "false", "no", "off")
 
-# Measured on the default tune (docs/performance.md): every program of 0.5 s or
-# more is a few XLA programs, and the tiny ones (an iota, a convert) compile in
-# milliseconds, about what reading them back costs.
-MIN_COMPILE_TIME_S = 0.5
+# Every program, however quick to compile (JAX's default keeps those of 1 s or
+# more). JAX hashes each program for its key and looks it up whatever this
+# threshold, so a program left out is compiled again on every run: the default
+# tune's 53 small eager programs (an add, a convert) took about 1 CPU-s of a
+# warm run at 0.5 s, and cost 0.2 MB of cache at 0 (docs/performance.md).
+MIN_COMPILE_TIME_S = 0.0
 _MIN_TIME_ENV = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
-
-
-class NoCompileCache(argparse.Action):
-    """``--no-compile-cache``: sets ``HELI_JAX_COMPILE_CACHE=0`` in this process's environment.
-
-    Through the environment, so that :func:`configure` in this process and in
-    the workers it starts both see it; the namespace gets no attribute.
-    """
-
-    def __init__(self, option_strings, dest, **kwargs):
-        kwargs.pop("nargs", None)
-        super().__init__(option_strings, dest=argparse.SUPPRESS, nargs=0,
-                         default=argparse.SUPPRESS, **kwargs)
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        del parser, namespace, values, option_string
-        os.environ[ENV_VAR] = "0"
-
-
-def add_flag(parser: argparse.ArgumentParser) -> None:
-    """Add ``--no-compile-cache`` (:class:`NoCompileCache`) to ``parser``."""
-    parser.add_argument(FLAG, action=NoCompileCache, help=FLAG_HELP)
 
 
 def wanted(env: Mapping[str, str]) -> bool:

@@ -9,7 +9,7 @@
   floats to ``null``.
 * :class:`ArgumentParser` -- the tools' flag parser: a bad flag is one line on
   stderr and exit status 2, a flag is never guessed from a prefix, and every
-  tool takes ``--no-compile-cache`` (:mod:`heli_jax.compile_cache`);
+  tool takes ``--no-compile-cache`` and ``--profile-compiles``;
   :func:`one_line` makes any error message one line.
 """
 from __future__ import annotations
@@ -32,20 +32,41 @@ class OutputError(ValueError):
     """An output path that cannot be written (reported as one line, exit code 2)."""
 
 
+class SetEnv(argparse.Action):
+    """A flag without a value that sets an environment variable (``const``: its name and
+    value) for this process and the workers it starts; the namespace gets no attribute."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest=argparse.SUPPRESS, nargs=0,
+                         default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        name, value = self.const
+        os.environ[name] = value
+
+
+def compile_flag_specs() -> tuple[tuple[str, str, str, str], ...]:
+    """``(flag, variable, value, help)`` of ``--no-compile-cache`` and ``--profile-compiles``."""
+    from . import compile_cache as cc, compile_profile as cp
+    return ((cc.FLAG, cc.ENV_VAR, "0", cc.FLAG_HELP), (cp.FLAG, cp.ENV_VAR, "1", cp.FLAG_HELP))
+
+
 class ArgumentParser(argparse.ArgumentParser):
     """``argparse.ArgumentParser`` whose errors are one line (``prog: error: ...``), exit 2.
 
     ``allow_abbrev`` defaults to False: ``--iter`` is an unknown flag, not a
-    silent ``--iterations``. ``compile_cache_flag`` (default True) adds
-    ``--no-compile-cache``; a tool that runs without the cache leaves it out.
+    silent ``--iterations``. ``compile_flags`` (default True) adds
+    ``--no-compile-cache`` (:mod:`heli_jax.compile_cache`) and
+    ``--profile-compiles`` (:mod:`heli_jax.compile_profile`); a tool that
+    measures compiles itself leaves them out.
     """
 
-    def __init__(self, *args: Any, compile_cache_flag: bool = True, **kwargs: Any):
+    def __init__(self, *args: Any, compile_flags: bool = True, **kwargs: Any):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
-        if compile_cache_flag:
-            from .compile_cache import add_flag
-            add_flag(self)
+        if compile_flags:
+            for flag, env, value, help_ in compile_flag_specs():
+                self.add_argument(flag, action=SetEnv, const=(env, value), help=help_)
 
     def _get_values(self, action, arg_strings):
         # Python 3.11's argparse reads ``--n=--`` as ``[]`` (it drops the "--"), a list

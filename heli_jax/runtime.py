@@ -150,9 +150,13 @@ def configure() -> str | None:
     the persistent compilation cache (:func:`heli_jax.compile_cache.configure`), in a
     folder of the platform's (:func:`default_platform`).
 
+    Starts the compile profile where ``--profile-compiles`` asked for it
+    (:func:`heli_jax.compile_profile.start`).
+
     Returns:
       The compilation cache's folder, or None where it is off.
     """
-    from . import compile_cache
+    from . import compile_cache, compile_profile
     configure_cpu()
+    compile_profile.start()
     return compile_cache.configure(platform=default_platform())

@@ -124,8 +124,9 @@ def env(tmp_path_factory):
         mp.chdir(root)
         mp.setattr(heli_jax.runtime, "configure", lambda: None)
         mp.setattr(paper, "configure", lambda: None)
-        # --no-compile-cache sets this variable in-process: put it back afterwards
+        # --no-compile-cache and --profile-compiles set these in-process: put them back
         mp.setenv("HELI_JAX_COMPILE_CACHE", "1")
+        mp.setenv("HELI_JAX_PROFILE_COMPILES", "0")
         mp.setattr(tuning.run, "run", _record("tuning"))
         mp.setattr(search, "search", _record("search"))
         mp.setattr(mc_cli, "_study", _record("study"))

@@ -8,7 +8,6 @@ every read from disk.
 """
 from __future__ import annotations
 
-import argparse
 import importlib
 import json
 import os
@@ -21,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from heli_jax import compile_cache as cc
+from heli_jax import compile_profile as cp
 from heli_jax import io as hio
 from heli_jax import runtime
 from tuning import options
@@ -77,30 +77,32 @@ def test_every_command_line_has_the_flag(name, capsys):
     main = getattr(module, "cli", None) or module.main   # paper, rig...: main() is the study
     with pytest.raises(SystemExit):
         main(["--help"])
-    assert cc.FLAG in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert cc.FLAG in text and cp.FLAG in text
 
 
 @pytest.mark.parametrize("parser_class", [hio.ArgumentParser, options.ArgumentParser])
-def test_the_flag_sets_the_variable_for_this_process_and_its_workers(parser_class, monkeypatch):
-    monkeypatch.setenv(cc.ENV_VAR, "1")      # restored after the test
+def test_the_flags_set_the_variables_for_this_process_and_its_workers(parser_class,
+                                                                       monkeypatch):
+    monkeypatch.setenv(cc.ENV_VAR, "1")          # both restored after the test
+    monkeypatch.setenv(cp.ENV_VAR, "0")
     parser = parser_class(prog="tool")
     parser.add_argument("--n", type=int, default=1)
     assert vars(parser.parse_args(["--n", "2"])) == {"n": 2}
-    assert os.environ[cc.ENV_VAR] == "1"
-    assert vars(parser.parse_args([cc.FLAG])) == {"n": 1}     # nothing in the namespace
-    assert os.environ[cc.ENV_VAR] == "0"
+    assert (os.environ[cc.ENV_VAR], os.environ[cp.ENV_VAR]) == ("1", "0")
+    assert cc.wanted(os.environ) and not cp.wanted(os.environ)
+    assert vars(parser.parse_args([cc.FLAG, cp.FLAG])) == {"n": 1}   # nothing in the namespace
+    assert not cc.wanted(os.environ) and cp.wanted(os.environ)
     # the JAX-free copy in tuning.options says the same
-    assert (options.COMPILE_CACHE_FLAG, options.COMPILE_CACHE_ENV,
-            options.COMPILE_CACHE_HELP) == (cc.FLAG, cc.ENV_VAR, cc.FLAG_HELP)
+    assert options.COMPILE_FLAGS == hio.compile_flag_specs()
 
 
 def test_the_benchmark_has_no_flag(capsys):
     from experiments.benchmark import cli
     with pytest.raises(SystemExit):
         cli.main(["--help"])
-    assert cc.FLAG not in capsys.readouterr().out
-    assert not any(isinstance(a, argparse.Action) and cc.FLAG in a.option_strings
-                   for a in cli._parser()._actions)
+    text = capsys.readouterr().out
+    assert cc.FLAG not in text and cp.FLAG not in text
 
 
 # One process: a jitted function compiled, then compiled again after
@@ -110,6 +112,7 @@ _SCRIPT = r"""
 import json, os, pathlib, sys, tempfile
 import jax, jax.numpy as jnp, numpy as np
 from heli_jax import compile_cache as cc
+from heli_jax import compile_profile as cp
 
 events = []
 jax.monitoring.register_event_listener(lambda e, **k: events.append(e.rsplit("/", 1)[-1]))
@@ -195,3 +198,21 @@ def test_cache_written_read_and_harmless_when_broken(tmp_path):
         assert out[case]["hits"] == 0 and out[case]["asked"] == cold["asked"], case
     # off: JAX is not even asked
     assert out["off_path"] is None and out["off"]["asked"] == 0
+
+
+def test_the_profile_counts_compiles_and_reads():
+    """Events as JAX sends them: a cache hit comes just before its backend event."""
+    prof = cp.CompileProfile()
+    prof.on_duration("/jax/core/compile/jaxpr_trace_duration", 0.25, fun_name="step")
+    prof.on_duration("/jax/core/compile/backend_compile_duration", 2.0, fun_name="jit_step")
+    prof.on_event("/jax/compilation_cache/cache_hits")
+    prof.on_duration("/jax/core/compile/backend_compile_duration", 0.01, fun_name="jit_step")
+    prof.on_duration("/jax/core/compile/backend_compile_duration", 0.5, fun_name="jit_eval")
+    prof.on_duration("/jax/compilation_cache/cache_retrieval_time_sec", 9.0)   # not a stage
+    assert dict(prof.programs) == {"jit_step": [1, 1, 2.01], "jit_eval": [1, 0, 0.5]}
+    assert prof.seconds == {"trace": 0.25, "compile": 2.51}
+    lines = prof.table(top=1).splitlines()
+    assert lines[0] == ("compiles: 2 compiled, 1 read from the compile cache; "
+                        "trace 0.25 s, lower 0.00 s, backend 2.51 s")
+    assert lines[1].split() == ["2.01", "s", "1", "compiled", "1", "read", "jit_step"]
+    assert "(1 others)" in lines[2]

@@ -51,26 +51,33 @@ class UsageError(ValueError):
     """Bad flags, config or input file: reported as one line with exit code 2."""
 
 
-# heli_jax.compile_cache's flag, variable and help (checked by the tests)
-COMPILE_CACHE_FLAG, COMPILE_CACHE_ENV = "--no-compile-cache", "HELI_JAX_COMPILE_CACHE"
-COMPILE_CACHE_HELP = ("compile every program afresh, without the persistent compilation cache "
-                      "(also HELI_JAX_COMPILE_CACHE=0; see the README)")
+# heli_jax.io.compile_flag_specs(): the flags of heli_jax.compile_cache and
+# heli_jax.compile_profile, as (flag, variable, value, help) (checked by the tests)
+COMPILE_FLAGS = (
+    ("--no-compile-cache", "HELI_JAX_COMPILE_CACHE", "0",
+     "compile every program afresh, without the persistent compilation cache "
+     "(also HELI_JAX_COMPILE_CACHE=0; see the README)"),
+    ("--profile-compiles", "HELI_JAX_PROFILE_COMPILES", "1",
+     "print on stderr, at exit, each program compiled or read from the compile cache, "
+     "and the seconds spent tracing, lowering and compiling"),
+)
 
 
-class _NoCompileCache(argparse.Action):
-    """:class:`heli_jax.compile_cache.NoCompileCache`: sets ``HELI_JAX_COMPILE_CACHE=0``."""
+class _SetEnv(argparse.Action):
+    """:class:`heli_jax.io.SetEnv`: a flag that sets an environment variable (``const``)."""
 
     def __init__(self, option_strings, dest, **kwargs):
         super().__init__(option_strings, dest=argparse.SUPPRESS, nargs=0,
                          default=argparse.SUPPRESS, **kwargs)
 
     def __call__(self, parser, namespace, values, option_string=None):
-        os.environ[COMPILE_CACHE_ENV] = "0"
+        name, value = self.const
+        os.environ[name] = value
 
 
 class ArgumentParser(argparse.ArgumentParser):
     """The tuner's flag parser: errors as one line and exit 2, no prefix guessing,
-    ``--no-compile-cache``.
+    ``--no-compile-cache`` and ``--profile-compiles``.
 
     The same behaviour as :class:`heli_jax.io.ArgumentParser`, kept free of
     imports: importing :mod:`heli_jax` starts JAX, which would make ``--help``
@@ -80,7 +87,8 @@ class ArgumentParser(argparse.ArgumentParser):
     def __init__(self, *args: Any, **kwargs: Any):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
-        self.add_argument(COMPILE_CACHE_FLAG, action=_NoCompileCache, help=COMPILE_CACHE_HELP)
+        for flag_, env, value, help_ in COMPILE_FLAGS:
+            self.add_argument(flag_, action=_SetEnv, const=(env, value), help=help_)
 
     def _get_values(self, action, arg_strings):
         # Python 3.11's argparse reads ``--n=--`` as ``[]`` (it drops the "--"), a list

@@ -15,7 +15,7 @@ from .report import markdown, write_results
 def _parser() -> argparse.ArgumentParser:
     # Without the persistent compilation cache: the benchmark times compiles.
     parser = hio.ArgumentParser(
-        compile_cache_flag=False, prog="python -m experiments.benchmark",
+        compile_flags=False, prog="python -m experiments.benchmark",
         description="Benchmark the heli_jax closed loop against NumPy and SciPy; "
                     "gradient cost, reverse-mode memory, compile times, an op profile. "
                     "Writes JSON and prints markdown tables.")
