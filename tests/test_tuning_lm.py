@@ -80,6 +80,14 @@ def test_lm_ctrl_c_then_resume_reproduces(lm_run, tmp_path, monkeypatch):
         np.testing.assert_array_equal(a[k], b[k])   # deterministic: the same bits
 
 
+def test_a_second_run_in_one_process_compiles_nothing(lm_run, tmp_path, count_compiles):
+    """The step, the evaluations and every eager op come from JAX's in-memory caches
+    (a program read from the persistent cache would count here too)."""
+    with count_compiles() as compiled:
+        s = run(_opts(tmp_path, "--iterations", "4"))
+    assert compiled == [] and s["iterations_done"] == 4
+
+
 def test_lm_resume_refuses_another_method(lm_run, tmp_path, capsys):
     import shutil
     shutil.copy(lm_run[0] / "checkpoint.npz", tmp_path / "checkpoint.npz")
