@@ -25,6 +25,7 @@ starts after the voltage-limited transient, sized for the runtime target.
 import argparse
 import dataclasses
 import math
+import os
 import types
 from typing import Any, Mapping
 
@@ -50,8 +51,33 @@ class UsageError(ValueError):
     """Bad flags, config or input file: reported as one line with exit code 2."""
 
 
+# heli_jax.io.compile_flag_specs(): the flags of heli_jax.compile_cache and
+# heli_jax.compile_profile, as (flag, variable, value, help) (checked by the tests)
+COMPILE_FLAGS = (
+    ("--no-compile-cache", "HELI_JAX_COMPILE_CACHE", "0",
+     "compile every program afresh, without the persistent compilation cache "
+     "(also HELI_JAX_COMPILE_CACHE=0; see the README)"),
+    ("--profile-compiles", "HELI_JAX_PROFILE_COMPILES", "1",
+     "print on stderr, at exit, each program compiled or read from the compile cache, "
+     "and the seconds spent tracing, lowering and compiling"),
+)
+
+
+class _SetEnv(argparse.Action):
+    """:class:`heli_jax.io.SetEnv`: a flag that sets an environment variable (``const``)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest=argparse.SUPPRESS, nargs=0,
+                         default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        name, value = self.const
+        os.environ[name] = value
+
+
 class ArgumentParser(argparse.ArgumentParser):
-    """The tuner's flag parser: errors as one line and exit 2, no prefix guessing.
+    """The tuner's flag parser: errors as one line and exit 2, no prefix guessing,
+    ``--no-compile-cache`` and ``--profile-compiles``.
 
     The same behaviour as :class:`heli_jax.io.ArgumentParser`, kept free of
     imports: importing :mod:`heli_jax` starts JAX, which would make ``--help``
@@ -61,6 +87,15 @@ class ArgumentParser(argparse.ArgumentParser):
     def __init__(self, *args: Any, **kwargs: Any):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
+        for flag_, env, value, help_ in COMPILE_FLAGS:
+            self.add_argument(flag_, action=_SetEnv, const=(env, value), help=help_)
+
+    def _get_values(self, action, arg_strings):
+        # Python 3.11's argparse reads ``--n=--`` as ``[]`` (it drops the "--"), a list
+        # where one value belongs: refuse it as the missing value it is
+        if action.nargs is None and action.option_strings and arg_strings == ["--"]:
+            self.error(f"argument {'/'.join(action.option_strings)}: expected one argument")
+        return super()._get_values(action, arg_strings)
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())}\n")
