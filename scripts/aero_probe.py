@@ -205,8 +205,10 @@ def main(argv=None) -> int:
                         max_nfev=args.max_nfev)
     wall = time.perf_counter() - t0
     p = {k: float(v) for k, v in physical(res.x, dropped).items()}
-    print(f"fit: {wall:.0f} s, {res.nfev} evaluations, converged: {res.status > 0}, "
-          f"cost {res.cost:.4g}; dropped: {drop or 'nothing'}")
+    # SciPy's status says only that a step or cost tolerance was met, which a fit stuck
+    # far from the data also meets: the cost and the fits below are the verdict.
+    print(f"fit: {wall:.0f} s, {res.nfev} evaluations, stopped: {res.message} "
+          f"(status {res.status}), cost {res.cost:.4g}; dropped: {drop or 'nothing'}")
     print("parameters:", ", ".join(f"{k} {v:.4g}" for k, v in p.items()))
     print("| log | role | " + " | ".join(f"fit θ / ψ at {h:g} s [%]" for h in HORIZONS) + " |")
     print("|---|---|" + "---|" * len(HORIZONS))
