@@ -18,7 +18,7 @@ where ``ISE``, ``effort``, ``sat_excess`` and ``obs_err`` are the online
 :class:`~heli_jax.Metrics` and the ``*_ref`` constants are the batch means of
 the paper's gains on a calibration batch, so the paper's gains score
 ``1 + rho (+ w_obs)`` there. Without the effort term the optimum is ``T -> 0``
-and unbounded voltage (pitfall 3 of the design note).
+and unbounded voltage.
 
 The voltage budget (off by default: ``v_budget = inf``) is a one-sided
 quadratic penalty on a sample's RMS delivered |V| over the training window
@@ -45,8 +45,8 @@ variation's ``|dV|`` has none at 0) and the one that punishes jumps most,
 such as the encoder steps that a fast observer passes on. Off, ``1 / inf^2 = 0``
 makes the term an exact 0; outside the sampled loop the slew is 0 too.
 
-The gradient: per-sample gradients are heavy-tailed on long horizons (pitfall
-2: median ~1, maximum ~1e10). :func:`robust_mean` clips each sample's gradient
+The gradient: per-sample gradients are heavy-tailed on long horizons
+(median ~1, maximum ~1e10). :func:`robust_mean` clips each sample's gradient
 to ``clip_factor`` times the batch median norm and drops non-finite samples
 before averaging, a trimmed-mean style estimator whose bias is small when the
 tail is rare and whose variance no longer depends on the largest sample.

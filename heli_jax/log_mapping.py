@@ -105,11 +105,6 @@ class Mapping:
         sig = self.signals.get("experiment")
         return None if sig is None else sig.column
 
-    @property
-    def has_rates(self) -> bool:
-        """Whether the logged rates are mapped."""
-        return "theta_dot" in self.signals
-
     def without_rates(self) -> "Mapping":
         """The same mapping with the rates left out (logged rates ignored)."""
         kept = {k: v for k, v in self.signals.items() if k not in ("theta_dot", "alpha_dot")}
