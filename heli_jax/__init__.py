@@ -7,16 +7,20 @@ State Observer for 2-DOF Helicopter System" (equation numbers refer to it).
     import jax, heli_jax as hj
     traj = hj.simulate(hj.paper_gains(), hj.references.sinusoid(), x0=[2., 2., 3., 3.])
 """
-from . import (baselines, cost, disturbances, integrators, io, lqr_i, metrics, monte_carlo,
-               references, scenarios, sensors, trig)
-from .controller import (control, linear_law, sat, settling_time_bound, synergetic_control,
-                         terminal_law)
-from .observer import observer_rhs
-from .params import Gains, PlantParams, SimConfig, make_gains, paper_gains
-from .plant import plant_vf
-from .rig import RIGS, Rig, get_rig, load_rig, save_rig
-from .rollout import Metrics, Trajectory, rollout, simulate, simulate_batch
-from .scenarios import PAPER_X0
+from .cli import io
+from .evaluation import cost, metrics, scenarios
+from .evaluation.scenarios import PAPER_X0
+from .laws import baselines, lqr_i
+from .laws.controller import (control, linear_law, sat, settling_time_bound,
+                              synergetic_control, terminal_law)
+from .laws.observer import observer_rhs
+from .model import trig
+from .model.params import Gains, PlantParams, SimConfig, make_gains, paper_gains
+from .model.plant import plant_vf
+from .model.rig import RIGS, Rig, get_rig, load_rig, save_rig
+from .sim import disturbances, integrators, references, sensors
+from .sim.rollout import Metrics, Trajectory, rollout, simulate, simulate_batch
+from .studies import monte_carlo
 
 __all__ = [
     "Gains", "PlantParams", "SimConfig", "make_gains", "paper_gains", "PAPER_X0",

@@ -4,7 +4,7 @@ This is a measurement, not the project's identifier (``python -m tuning.identify
 fits eq. (1)'s model). It answers, before the plant family is built into the
 library, which of the effects the Aero logs show a model needs in order to
 predict logs it was not fitted on. It reads the logs from
-``../shared/data/quanser_aero`` (``heli_jax.aero_data`` says where they come
+``../shared/data/quanser_aero`` (``heli_jax.identify.aero_data`` says where they come
 from) through the library's log reader and the shipped mappings, and commits
 none of them.
 
@@ -56,9 +56,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 jax.config.update("jax_enable_x64", True)
 
-from heli_jax import aero_data  # noqa: E402
-from heli_jax.log_mapping import load_mapping  # noqa: E402
-from heli_jax.log_sources import read_run  # noqa: E402
+from heli_jax.identify import aero_data
+from heli_jax.identify.log_mapping import load_mapping  # noqa: E402
+from heli_jax.identify.log_sources import read_run  # noqa: E402
 
 NAMES = ("k_s", "k_c", "d_p", "c_p", "g_pm", "g_pt", "r_pm", "r_pt", "o_p",
          "d_y", "c_y", "s_y", "g_ym", "g_yt", "r_ym", "r_yt", "o_y",

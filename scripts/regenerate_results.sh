@@ -35,19 +35,19 @@ run python -m tuning.optimize --rig quanser_2dof --case rig-regulation --no-prog
 # The rig study reads the rig tuner's gains (results/rig/quanser_2dof/<case>/gains.json): after it.
 run python -m experiments.rig --no-progress
 run python -m experiments.rig --benchmark
-run python -m experiments.rig_energy --out results/rig/quanser_2dof --no-progress
+run python -m experiments.rig.energy --out results/rig/quanser_2dof --no-progress
 # Identify a rig from closed-loop logs, tune on it, validate on the true rig.
 if [ -z "${SKIP_IDENTIFY:-}" ]; then
   run python -m experiments.identify
 fi
 # The tuners against each other at equal compute: LM, Adam, CMA-ES, random search.
 if [ -z "${SKIP_RACE:-}" ]; then
-  run python -m experiments.tuner_race --budget 30 --eval-interval 6
+  run python -m experiments.race --budget 30 --eval-interval 6
   # The same race as the tuned dimension grows: T scheduled over pitch on K knots (~25 min).
-  run nice -n 5 python -m experiments.tuner_dimension --knots 1,4,16 --seeds 3 --budget 60 \
+  run nice -n 5 python -m experiments.race.dimension --knots 1,4,16 --seeds 3 --budget 60 \
     --out results/race/dimension --no-progress
   # n = 68 again with 2.5x the budget (~20 min).
-  run nice -n 5 python -m experiments.tuner_dimension --knots 16 --seeds 3 --budget 150 \
+  run nice -n 5 python -m experiments.race.dimension --knots 16 --seeds 3 --budget 150 \
     --out results/race/dimension_long --no-progress
 fi
 if [ -z "${SKIP_BENCHMARK:-}" ]; then

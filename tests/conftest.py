@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import heli_jax as hj  # noqa: E402
-from experiments.paper_setup import reference as paper_reference  # noqa: E402
+from experiments.paper.setup import reference as paper_reference  # noqa: E402
 
 # The most expensive files, costliest first (measured wall seconds per file,
 # default suite, one worker: compiles, mostly). With --dist loadfile and
@@ -65,8 +65,8 @@ def pytest_configure(config):
     command lines they run in-process, which keep a folder already chosen).
     ``HELI_JAX_COMPILE_CACHE=0`` or a ``JAX_COMPILATION_CACHE_DIR`` of your own wins.
     """
-    from heli_jax import compile_cache
-    from heli_jax.runtime import default_platform
+    from heli_jax.cli import compile_cache
+    from heli_jax.cli.runtime import default_platform
     if (getattr(config, "cache", None) is None or os.environ.get("JAX_COMPILATION_CACHE_DIR")
             or not compile_cache.wanted(os.environ)):
         compile_cache.configure()

@@ -1,4 +1,4 @@
-"""heli_jax.adjoint: the recompute reverse pass on an analytic loop, and equal to JAX's on the closed loop.
+"""heli_jax.sim.adjoint: the recompute reverse pass on an analytic loop, and equal to JAX's on the closed loop.
 
 The full closed-loop equality (gains, x0 and plant parameters, saturation, checkpointed
 blocks, a batch) takes about a minute on two cores and runs with ``-m slow``; the default
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import adjoint
+from heli_jax.sim import adjoint
 
 X0 = hj.PAPER_X0
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import aero_data
-from heli_jax.log_checks import Allow, check_log
-from heli_jax.log_mapping import load_mapping, mapping_from_dict
-from heli_jax.log_sources import read_logs, read_run
-from heli_jax.logs import join_logs, read_log
+from heli_jax.identify import aero_data
+from heli_jax.identify.log_checks import Allow, check_log
+from heli_jax.identify.log_mapping import load_mapping, mapping_from_dict
+from heli_jax.identify.log_sources import read_logs, read_run
+from heli_jax.identify.logs import join_logs, read_log
 
 DATA = aero_data.find()
 pytestmark = pytest.mark.skipif(DATA is None, reason=aero_data.where_to_get())

@@ -1,4 +1,4 @@
-"""heli_jax.baselines: the Riccati solver against SciPy, the trim, validation, and the law switch."""
+"""heli_jax.laws.baselines: the Riccati solver against SciPy, the trim, validation, and the law switch."""
 from __future__ import annotations
 
 import jax
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import baselines
+from heli_jax.laws import baselines
 
 
 def test_care_matches_scipy_and_stabilises():

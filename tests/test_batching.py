@@ -1,7 +1,7 @@
 """Batching and compile reuse.
 
 * vmap over seeds, initial states, gains and params equals a Python loop;
-* heli_jax.rollout's trailing-batch-axis layout equals vmap;
+* heli_jax.sim.rollout's trailing-batch-axis layout equals vmap;
 * new values of gains (and keys, x0, params) reuse the compiled rollout.
 
 Float32, a 0.5 s horizon (ten 0.05 s disturbance holds) saved every 50 steps.

@@ -13,7 +13,7 @@ import pytest
 
 from experiments import benchmark as bm
 from experiments.benchmark import workers
-from heli_jax.runtime import cpu_env
+from heli_jax.cli.runtime import cpu_env
 
 TINY = dict(batches=(2,), t_final=0.01, repeats=1, numpy_steps=3, scipy_traj=1,
             scipy_t_final=0.01, profile_batch=2, dtypes=("float32",), grad_batch=2,

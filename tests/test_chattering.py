@@ -1,4 +1,4 @@
-"""The chattering family of heli_jax.metrics against hand computations: a sine, a square wave,
+"""The chattering family of heli_jax.evaluation.metrics against hand computations: a sine, a square wave,
 quantised steps; the online slew of the sampled loop against the same sum on the saved grid."""
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from heli_jax import metrics
+from heli_jax.evaluation import metrics
 
 
 def _sine(a, f, h, periods, endpoint=True):

@@ -15,7 +15,7 @@ either
 
 No exception may escape. Flags are read from each tool's own parser, so a new
 flag is fuzzed without touching this file. The seed policy
-(:func:`heli_jax.scenarios.check_seed`) is checked across the tools, and the
+(:func:`heli_jax.evaluation.scenarios.check_seed`) is checked across the tools, and the
 (1+1)-ES's rollout report is checked against its budget.
 """
 from __future__ import annotations
@@ -31,8 +31,8 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from experiments import monte_carlo as mc_cli
-from experiments import paper
+from experiments.monte_carlo import study as mc_cli
+from experiments.paper import study as paper
 from experiments.benchmark import cli as bench_cli
 from experiments.benchmark.workers import TASK_KEYS
 from tuning import optimize, search
@@ -116,13 +116,13 @@ def env(tmp_path_factory):
         "rollouts": 12, "test": {"ise_reduction": 2.0},
         "settings": {**TuneOptions().to_dict(), "out": str(run_dir)}}))
     (root / "blocker").write_text("a regular file: nothing can be created under it")
-    import heli_jax.dispatch
-    import heli_jax.runtime
+    import heli_jax.studies.dispatch
+    import heli_jax.cli.runtime
     import tuning.run
     import experiments.benchmark.workers as workers
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(root)
-        mp.setattr(heli_jax.runtime, "configure", lambda: None)
+        mp.setattr(heli_jax.cli.runtime, "configure", lambda: None)
         mp.setattr(paper, "configure", lambda: None)
         # --no-compile-cache and --profile-compiles set these in-process: put them back
         mp.setenv("HELI_JAX_COMPILE_CACHE", "1")
@@ -131,7 +131,7 @@ def env(tmp_path_factory):
         mp.setattr(search, "search", _record("search"))
         mp.setattr(mc_cli, "_study", _record("study"))
         mp.setattr(mc_cli, "_replay", _record("replay"))
-        mp.setattr(heli_jax.dispatch, "initialize", _record("initialize"))
+        mp.setattr(heli_jax.studies.dispatch, "initialize", _record("initialize"))
         mp.setattr(paper, "main", _record("paper"))
         mp.setattr(bench_cli, "run_benchmark", _record("bench"))
         mp.setattr(bench_cli, "write_results", lambda res, out: None)
@@ -380,7 +380,7 @@ def test_monte_carlo_sample_count_fits_the_uint32_sample_index(env):
 
 
 def test_monte_carlo_spec_takes_the_same_seed_policy():
-    from heli_jax import monte_carlo as mc
+    from heli_jax.studies import monte_carlo as mc
     assert mc.MCSpec(n=2, seed=2 ** 32 - 1).seed == 2 ** 32 - 1
     for bad in (-1, 2 ** 32, True, 1.5):
         with pytest.raises(ValueError, match=r"MCSpec.seed must be an integer in \[0, 2\^32\)"):

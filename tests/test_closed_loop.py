@@ -3,7 +3,7 @@
 Setup throughout: paper gains, x0 = (2, 2, 3, 3), x_hat0 = 0, dt = 1e-3 RK4,
 10 s horizon, every 10th step saved. "Settled" means t >= 3 s.
 
-The cases are :mod:`heli_jax.scenarios`' ``"regulation"`` (the paper's Case
+The cases are :mod:`heli_jax.evaluation.scenarios`' ``"regulation"`` (the paper's Case
 1, set-point (1, 2)) and ``"tracking"`` (Case 2, (sin t, cos t)). The runs come
 from conftest's session fixtures (``paper_runs``: both cases, zero disturbance
 and four seeds of bounded random disturbance, in one vmapped compile). The thresholds were measured over 16 seeds,

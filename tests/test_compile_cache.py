@@ -1,4 +1,4 @@
-"""``heli_jax.compile_cache``: where the cache goes, the switches, and that no failure of it
+"""``heli_jax.cli.compile_cache``: where the cache goes, the switches, and that no failure of it
 changes a result or raises.
 
 The folder logic is plain Python, checked here in-process. What JAX does with
@@ -19,10 +19,10 @@ from pathlib import Path
 
 import pytest
 
-from heli_jax import compile_cache as cc
-from heli_jax import compile_profile as cp
-from heli_jax import io as hio
-from heli_jax import runtime
+from heli_jax.cli import compile_cache as cc
+from heli_jax.cli import compile_profile as cp
+from heli_jax.cli import io as hio
+from heli_jax.cli import runtime
 from tuning import options
 
 
@@ -66,9 +66,9 @@ def test_a_folder_that_cannot_be_made_or_written(tmp_path, monkeypatch):
     assert state.note.startswith("read-only: cannot write in")
 
 
-CLIS = ["tuning.optimize", "tuning.search", "tuning.identify", "experiments.identify",
-        "experiments.monte_carlo", "experiments.paper", "experiments.rig",
-        "experiments.rig_energy", "experiments.tuner_race", "experiments.tuner_dimension"]
+CLIS = ["tuning.optimize", "tuning.search", "tuning.identify", "experiments.identify.study",
+        "experiments.monte_carlo.study", "experiments.paper.study", "experiments.rig.study",
+        "experiments.rig.energy", "experiments.race.study", "experiments.race.dimension"]
 
 
 @pytest.mark.parametrize("name", CLIS)
@@ -111,8 +111,8 @@ def test_the_benchmark_has_no_flag(capsys):
 _SCRIPT = r"""
 import json, os, pathlib, sys, tempfile
 import jax, jax.numpy as jnp, numpy as np
-from heli_jax import compile_cache as cc
-from heli_jax import compile_profile as cp
+from heli_jax.cli import compile_cache as cc
+from heli_jax.cli import compile_profile as cp
 
 events = []
 jax.monitoring.register_event_listener(lambda e, **k: events.append(e.rsplit("/", 1)[-1]))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import cost
+from heli_jax.evaluation import cost
 from tuning import constraints, optimize, options, problem as tp
 
 T_F, START = 3.0, 1.0

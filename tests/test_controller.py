@@ -1,4 +1,4 @@
-"""heli_jax.controller: the terminal law at psi = 0, the designed macro-variable dynamics, eq. (14).
+"""heli_jax.laws.controller: the terminal law at psi = 0, the designed macro-variable dynamics, eq. (14).
 
 The closed-loop property checked here is the one the law is built for: with
 exact states (x_hat = x), the exact model and no disturbance, the macro

@@ -1,4 +1,4 @@
-"""heli_jax.cost: the log parameterisation and its box, the per-sample cost by hand, the robust mean."""
+"""heli_jax.evaluation.cost: the log parameterisation and its box, the per-sample cost by hand, the robust mean."""
 from __future__ import annotations
 
 import jax
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import cost
+from heli_jax.evaluation import cost
 
 
 def test_log_parameters_round_trip_and_project_into_the_box():
@@ -78,7 +78,7 @@ def test_voltage_budget_by_hand_and_off_by_default():
     # budget_excess is that 0.2 (the residual a least-squares tuner squares), 0 when off.
     ex = lambda v: float(cost.budget_excess(m, refs, cost.CostWeights(v_budget=v), t_f)[0])
     assert ex(2.0) == pytest.approx(0.2, rel=1e-6) and ex(float("inf")) == 0.0
-    # The budget is the RMS |V| of heli_jax.metrics: at the sample's own RMS the penalty is 0.
+    # The budget is the RMS |V| of heli_jax.evaluation.metrics: at the sample's own RMS the penalty is 0.
     rms = float(hj.metrics.rms_voltage(100.0, t_f))
     assert rms == pytest.approx(np.sqrt(5.0))
     assert at(rms * (1 + 1e-6)) == pytest.approx(base, rel=1e-6)

@@ -1,4 +1,4 @@
-"""heli_jax.dispatch: device order, per-device slices, distributed settings (no closed loop)."""
+"""heli_jax.studies.dispatch: device order, per-device slices, distributed settings (no closed loop)."""
 from __future__ import annotations
 
 import jax
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from heli_jax import dispatch
+from heli_jax.studies import dispatch
 
 
 def test_mesh_and_device_order_cover_every_device_once():

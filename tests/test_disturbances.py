@@ -1,4 +1,4 @@
-"""heli_jax.disturbances: bounds, hold and interpolation of the realisations, one realisation per key."""
+"""heli_jax.sim.disturbances: bounds, hold and interpolation of the realisations, one realisation per key."""
 from __future__ import annotations
 
 import re

@@ -57,7 +57,7 @@ def test_long_run_gradients_finite_float32_with_psi_exactly_zero(count_compiles)
     assert psi.dtype == np.float32 and np.isfinite(float(loss))
     # Measured: 157, 3, 150 and 1 of the 1001 saved points have psi_1..psi_4 == 0.0
     # exactly. With the naive -sign(psi) (|psi/T| + 1e-30)^r law patched into
-    # heli_jax.controller.terminal_law, every gradient below is NaN (checked).
+    # heli_jax.laws.controller.terminal_law, every gradient below is NaN (checked).
     assert np.any(psi == 0.0), f"min |psi| = {np.abs(psi).min(axis=0)}: the case is not exercised"
     _assert_finite_nonzero(grads)
 

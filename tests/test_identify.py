@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import identification as idf
-from heli_jax.integrators import rk4
-from heli_jax.logs import read_log, write_log
+from heli_jax.identify import identification as idf
+from heli_jax.sim.integrators import rk4
+from heli_jax.identify.logs import read_log, write_log
 from tuning import identify as cli
 
 DT = 1e-3
@@ -112,7 +112,7 @@ def test_rig_file_round_trips_into_the_tuner(run):
 
 @pytest.mark.slow
 def test_unexcited_combination_is_flagged_not_reported(tmp_path):
-    from heli_jax.rig_identify import identify
+    from heli_jax.identify.rig_identify import identify
     log = read_log(_log(tmp_path / "log.csv", yaw=False))
     res = identify(log, QUANSER, idf.IdentifyOptions(window=0.25))
     rep = res.report
@@ -185,7 +185,7 @@ def test_cli_too_short_log(tmp_path, capsys):
 
 
 def test_reweighting_follows_the_channels_residual_levels():
-    from heli_jax.rig_identify import reweighted_sigma
+    from heli_jax.identify.rig_identify import reweighted_sigma
     W, L = 3, 40
     fit_mask = np.array([True, True, False])
     w = np.ones((W, L))
@@ -214,7 +214,7 @@ def test_reweighting_follows_the_channels_residual_levels():
 
 
 def test_demonstration_spins_the_yaw_under_a_pitch_swing():
-    from experiments import identify as demo
+    from experiments.identify import study as demo
     t = np.linspace(0.0, demo.SEGMENT, 4001)
     rig = hj.get_rig("quanser_2dof")
     kinds = [e[0] for e in demo.EXPERIMENTS]

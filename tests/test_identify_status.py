@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import identification as idf
-from heli_jax import rig_identify as ri
-from heli_jax.logs import write_log
+from heli_jax.identify import identification as idf
+from heli_jax.identify import rig_identify as ri
+from heli_jax.identify.logs import write_log
 from tuning import identify as cli
 
 QUANSER = hj.get_rig("quanser_2dof")

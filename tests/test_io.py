@@ -1,4 +1,4 @@
-"""heli_jax.io: checked output folders, atomic writes with the umask's mode, strict JSON, config and gains files."""
+"""heli_jax.cli.io: checked output folders, atomic writes with the umask's mode, strict JSON, config and gains files."""
 from __future__ import annotations
 
 import contextlib
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import io
+from heli_jax.cli import io
 
 
 @contextlib.contextmanager

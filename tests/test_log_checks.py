@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax.log_checks import FLAGS, Allow, check_log
-from heli_jax.logs import Log, LogError
+from heli_jax.identify.log_checks import FLAGS, Allow, check_log
+from heli_jax.identify.logs import Log, LogError
 
 QUANSER = hj.get_rig("quanser_2dof")            # +-24/15 V, 1 kHz, pitch +-0.7 rad
 N = 3000

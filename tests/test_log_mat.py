@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import scipy.io
 
-from heli_jax.log_mapping import load_mapping, mapping_from_dict
-from heli_jax.log_mat import read_mat_run
-from heli_jax.log_sources import read_logs, read_run
-from heli_jax.logs import LogError
+from heli_jax.identify.log_mapping import load_mapping, mapping_from_dict
+from heli_jax.identify.log_mat import read_mat_run
+from heli_jax.identify.log_sources import read_logs, read_run
+from heli_jax.identify.logs import LogError
 
 N, DT = 400, 0.002
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heli_jax.log_mapping import mapping_from_dict
-from heli_jax.logs import LogError, join_logs, read_log, write_log
+from heli_jax.identify.log_mapping import mapping_from_dict
+from heli_jax.identify.logs import LogError, join_logs, read_log, write_log
 
 
 def _good(n=50, dt=1e-3):

@@ -1,4 +1,4 @@
-"""``heli_jax.loop_inputs``: simulate checks its inputs at the API boundary, a ValueError naming the field, before tracing.
+"""``heli_jax.sim.loop_inputs``: simulate checks its inputs at the API boundary, a ValueError naming the field, before tracing.
 
 The factories' own checks are tested with their modules (test_params.py,
 test_disturbances.py, test_references.py); here the same bad values reach

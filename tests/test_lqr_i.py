@@ -1,4 +1,4 @@
-"""heli_jax.lqr_i: the lab's LQR+I against SciPy, its rate filter, anti-windup and closed loop."""
+"""heli_jax.laws.lqr_i: the lab's LQR+I against SciPy, its rate filter, anti-windup and closed loop."""
 from __future__ import annotations
 
 import math
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import baselines, lqr_i, sensors
+from heli_jax.laws import baselines, lqr_i
+from heli_jax.sim import sensors
 
 scipy_linalg = pytest.importorskip("scipy.linalg")
 

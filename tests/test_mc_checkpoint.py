@@ -1,10 +1,10 @@
-"""heli_jax.mc_checkpoint: the Monte Carlo's resumable state, round trip and refusals (no closed loop)."""
+"""heli_jax.studies.mc_checkpoint: the Monte Carlo's resumable state, round trip and refusals (no closed loop)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from heli_jax.mc_checkpoint import Checkpoint, Progress, ResumeMismatch
+from heli_jax.studies.mc_checkpoint import Checkpoint, Progress, ResumeMismatch
 
 SETTINGS = {"n": 10, "spec": {"seed": 3, "band": 0.05}, "chunk": 4}
 

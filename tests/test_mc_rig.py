@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import monte_carlo as mc
-from heli_jax.dispatch import make_mesh
+from heli_jax.studies import monte_carlo as mc
+from heli_jax.studies.dispatch import make_mesh
 
 RIG = hj.get_rig("quanser_2dof")
 # a lower stop inside the start box, so that some samples start out of range

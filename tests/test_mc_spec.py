@@ -1,4 +1,4 @@
-"""heli_jax.mc_spec: what a Monte Carlo study samples, drawn per index, validated per field."""
+"""heli_jax.studies.mc_spec: what a Monte Carlo study samples, drawn per index, validated per field."""
 from __future__ import annotations
 
 import jax
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import monte_carlo as mc
+from heli_jax.studies import monte_carlo as mc
 
 SPEC = mc.MCSpec(n=40, seed=3, param_uncertainty=20.0, success_by=1.1)
 CONFIG = hj.SimConfig(t_final=1.2, integrator="euler")

@@ -1,4 +1,4 @@
-"""heli_jax.metrics: hand-computed values, analytic integrals, NumPy and JAX paths, batch layouts."""
+"""heli_jax.evaluation.metrics: hand-computed values, analytic integrals, NumPy and JAX paths, batch layouts."""
 from __future__ import annotations
 
 import jax
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import metrics
+from heli_jax.evaluation import metrics
 
 T11 = np.linspace(0.0, 1.0, 11)
 

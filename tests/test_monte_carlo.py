@@ -1,4 +1,4 @@
-"""heli_jax.monte_carlo: the same numbers across chunks, devices and resumes; sensitivity, replay, the CLI."""
+"""heli_jax.studies.monte_carlo: the same numbers across chunks, devices and resumes; sensitivity, replay, the CLI."""
 from __future__ import annotations
 
 import json
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from experiments import monte_carlo_report as rep
-from heli_jax import dispatch
-from heli_jax import monte_carlo as mc
-from heli_jax.mc_checkpoint import Checkpoint, ResumeMismatch
+from experiments.monte_carlo import report as rep
+from heli_jax.studies import dispatch
+from heli_jax.studies import monte_carlo as mc
+from heli_jax.studies.mc_checkpoint import Checkpoint, ResumeMismatch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # 1.2 s is past the first settling times (~0.9 s) so the success rate is mixed.
@@ -166,7 +166,7 @@ def test_interrupted_study_resumes_bit_for_bit(study, tmp_path):
 
 
 def test_cli_resumes_after_ctrl_c_with_identical_files(tmp_path, capsys, monkeypatch):
-    from experiments import monte_carlo as cli
+    from experiments.monte_carlo import study as cli
     flags = CLI_SPEC + ["--chunk", "32", "--gains", "paper", "--sens-n", "0", "--no-plots",
                         "--no-progress", "--worst-k", "3"]
     full, part = tmp_path / "full", tmp_path / "part"
@@ -209,10 +209,10 @@ def test_replay_reproduces_a_sample(study):
     traj = mc.replay(hj.paper_gains(), SPEC, i, CONFIG)
     np.testing.assert_allclose(float(traj.metrics.ise), study.stats.ise[i], rtol=1e-5)
     np.testing.assert_allclose(float(traj.metrics.v_peak), study.stats.v_peak[i], rtol=1e-5)
-    # v_rms is heli_jax.metrics.rms_voltage of the sample's effort: RMS |V| per channel
+    # v_rms is heli_jax.evaluation.metrics.rms_voltage of the sample's effort: RMS |V| per channel
     np.testing.assert_allclose(study.stats.v_rms[i], float(hj.metrics.rms_voltage(
         traj.metrics.effort, CONFIG.t_final)), rtol=1e-5)
-    # The chattering family: heli_jax.metrics' on the same saved grid and window.
+    # The chattering family: heli_jax.evaluation.metrics' on the same saved grid and window.
     t0 = (1 - SPEC.ss_fraction) * CONFIG.t_final
     fam = hj.metrics.chattering_family(np.asarray(traj.t), np.asarray(traj.V), t0)
     for k, f in (("chattering", "chattering"), ("slew_rms", "slew_rms"),
@@ -323,7 +323,7 @@ def test_sensitivity_refuses_samples_the_study_does_not_have():
 
 @pytest.mark.slow
 def test_cli_end_to_end_writes_its_files(study, tmp_path, capsys):
-    from experiments import monte_carlo as cli
+    from experiments.monte_carlo import study as cli
     gains = tmp_path / "mine.json"
     hj.io.write_json(gains, hj.make_gains(T=0.1, kappa=2.0, l=40.0).to_dict())
     out = tmp_path / "mc"
@@ -363,7 +363,7 @@ def test_cli_end_to_end_writes_its_files(study, tmp_path, capsys):
 def test_replay_command_names_every_setting_of_the_sample():
     # The fast half of the check below: the hint parses back to the same spec and
     # config (the replay of the sample itself is the slow test).
-    from experiments import monte_carlo as cli
+    from experiments.monte_carlo import study as cli
     spec = mc.MCSpec(n=32, seed=11, case="regulation", param_uncertainty=0.15 + 1e-9,
                      model="true", ic_low=(-0.5, 1.5, 2.5, 2.5),
                      ic_high=(0.5, 2.5, 3.5, 1 / 3 + 3), disturbance_bound=1.5)
@@ -379,7 +379,7 @@ def test_replay_command_names_every_setting_of_the_sample():
 def test_worst_csv_replay_command_reproduces_the_sample(tmp_path):
     # A study whose every sample-changing flag is off its default, with a box
     # reaching below zero; the hint in worst.csv must replay its samples alone.
-    from experiments import monte_carlo as cli
+    from experiments.monte_carlo import study as cli
     import csv
     out = tmp_path / "mc"
     flags = ["--n", "32", "--seed", "11", "--case", "regulation", "--param-uncertainty", "15",
@@ -446,7 +446,7 @@ def test_distributed_run_whose_peer_never_comes_fails_clearly(tmp_path):
     (["--distributed", "--init-timeout", "0"], "init.timeout must be"),
 ])
 def test_bad_input_is_a_one_line_error_with_exit_code_2(argv, match, capsys, tmp_path):
-    from experiments import monte_carlo as cli
+    from experiments.monte_carlo import study as cli
     with pytest.raises(SystemExit) as exc:
         cli.main(argv + ["--no-progress", "--out", str(tmp_path)])
     assert exc.value.code == 2
@@ -456,7 +456,7 @@ def test_bad_input_is_a_one_line_error_with_exit_code_2(argv, match, capsys, tmp
 
 
 def test_bad_output_folder_is_refused_before_anything_runs(tmp_path, capsys):
-    from experiments import monte_carlo as cli
+    from experiments.monte_carlo import study as cli
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(SystemExit) as exc:

@@ -3,7 +3,7 @@
 ``experiments.benchmark.numpy_reference`` writes the paper's equations again in
 NumPy (plant, TSC, NSO, RK4 with the law at every stage), sharing only Table 1
 and the gains. On a short horizon of the tracking scenario, with its bounded
-random disturbance, :func:`heli_jax.rollout` (batch-last) and
+random disturbance, :func:`heli_jax.sim.rollout` (batch-last) and
 :func:`heli_jax.simulate` (one trajectory) must follow the float64 NumPy
 solution: to rounding in float64, to float32's accumulated rounding in float32.
 """

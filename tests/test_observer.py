@@ -1,4 +1,4 @@
-"""heli_jax.observer: eq. (25) as a copy of the plant plus its correction, and its linear error dynamics.
+"""heli_jax.laws.observer: eq. (25) as a copy of the plant plus its correction, and its linear error dynamics.
 
 The observer's model part is ``plant_vf`` at the estimate with d = 0 (tested
 against an independent transcription of eq. (1) in test_plant.py), so the

@@ -1,4 +1,4 @@
-"""The output rules every command shares (heli_jax.io sessions, heli_jax.interrupt).
+"""The output rules every command shares (heli_jax.cli.io sessions, heli_jax.cli.interrupt).
 
 All or nothing, one run per folder, inputs never overwritten, an empty --out
 refused in one line, and Ctrl-C at any moment: exit 130, one line on stderr, no
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from heli_jax import io as hio
+from heli_jax.cli import io as hio
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -111,9 +111,9 @@ def test_an_input_is_never_overwritten_by_an_output(tmp_path):
     assert rig.read_text() == "# the user's commented rig file\n"
 
 
-@pytest.mark.parametrize("tool", ["experiments.rig", "experiments.rig_energy",
-                                  "experiments.identify", "experiments.tuner_race",
-                                  "experiments.tuner_dimension"])
+@pytest.mark.parametrize("tool", ["experiments.rig.study", "experiments.rig.energy",
+                                  "experiments.identify.study", "experiments.race.study",
+                                  "experiments.race.dimension"])
 def test_every_command_refuses_an_empty_out_in_one_line(tool, capsys):
     """The tools test_cli_fuzz does not cover (it checks tuning.optimize, tuning.search,
     experiments.monte_carlo, experiments.paper and experiments.benchmark)."""

@@ -23,9 +23,10 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import metrics
-from experiments import paper, paper_figures, paper_report, paper_setup
-from experiments.paper_setup import CASES, CONTROLLERS, X0
+from heli_jax.evaluation import metrics
+from experiments.paper import (
+    study as paper, figures as paper_figures, report as paper_report, setup as paper_setup)
+from experiments.paper.setup import CASES, CONTROLLERS, X0
 
 
 # --------------------------------------------------------------------------- setup

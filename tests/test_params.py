@@ -1,4 +1,4 @@
-"""heli_jax.params: validated factories, SimConfig's checks, and the Gains dict round trip."""
+"""heli_jax.model.params: validated factories, SimConfig's checks, and the Gains dict round trip."""
 from __future__ import annotations
 
 import json

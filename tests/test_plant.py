@@ -2,7 +2,7 @@
 
 The reference right-hand side below is written from eq. (1) of the paper
 (Newton-Euler form, solved for the accelerations) with Table 1's values typed
-in, sharing no code with :mod:`heli_jax.plant`.
+in, sharing no code with :mod:`heli_jax.model.plant`.
 """
 from __future__ import annotations
 
@@ -109,7 +109,7 @@ def test_open_loop_matches_solve_ivp(x0):
 def test_solve_voltages_inverts_the_input_map():
     """eq. (23): the voltages that produce accelerations (u2, u4) do produce them, and
     drift + input_accel is plant_vf's acceleration rows."""
-    from heli_jax.plant import drift, input_accel, solve_voltages
+    from heli_jax.model.plant import drift, input_accel, solve_voltages
     rng = np.random.default_rng(2)
     with jax.enable_x64(True):
         params = hj.PlantParams()

@@ -1,4 +1,4 @@
-"""``heli_jax.power.rpow`` against NumPy in extended precision, and its derivatives.
+"""``heli_jax.model.power.rpow`` against NumPy in extended precision, and its derivatives.
 
 The reference is ``np.power`` in ``np.longdouble`` (wider than float64 on x86).
 """
@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from heli_jax.power import rpow
+from heli_jax.model.power import rpow
 
 TINY64 = np.finfo(np.float64).tiny
 
@@ -113,7 +113,7 @@ def test_float64_polynomials_on_cpu_only(platform):
 def test_jnp_kernel_under_transformations(monkeypatch):
     """The float64 kernel other platforms get, run here in place of the polynomials:
     the hand-written JVP and vmap/grad/jacfwd give exp(r log a)'s values and derivatives."""
-    import heli_jax.power as power
+    import heli_jax.model.power as power
     monkeypatch.setattr(power, "_rpow64_poly", power._rpow_jnp)
     r = 15 / 17
     with jax.enable_x64(True):

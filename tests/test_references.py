@@ -1,4 +1,4 @@
-"""heli_jax.references: values and analytic derivatives, autodiff derivatives of user functions."""
+"""heli_jax.sim.references: values and analytic derivatives, autodiff derivatives of user functions."""
 from __future__ import annotations
 
 import re

@@ -1,4 +1,4 @@
-"""Tests of heli_jax.rig: the presets, rig files (TOML and JSON) and the SimConfig a rig gives."""
+"""Tests of heli_jax.model.rig: the presets, rig files (TOML and JSON) and the SimConfig a rig gives."""
 from __future__ import annotations
 
 import dataclasses
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import rig as rg
+from heli_jax.model import rig as rg
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 QUANSER = rg.RIGS["quanser_2dof"]

@@ -1,4 +1,4 @@
-"""The open-loop optimum under an energy budget (experiments.rig_energy, rig_shooting): rollout, squash, front, CLI."""
+"""The open-loop optimum under an energy budget (experiments.rig.energy, rig_shooting): rollout, squash, front, CLI."""
 import json
 
 import jax
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from experiments import rig_energy as re_
-from experiments import rig_shooting as rs
+from experiments.rig import energy as re_
+from experiments.rig import shooting as rs
 
 T_FINAL, KNOT = 0.5, 0.05     # a short horizon and coarse knots: 10 knots of 50 steps
 CASE = "rig-tracking"
@@ -184,7 +184,7 @@ def test_cli_tiny_run_writes_every_output(tmp_path):
 
 def test_writer_writes_every_output(tmp_path):
     """Fast: the report's files from a small result of the study's shape (the slow test runs it)."""
-    from experiments import rig_energy_report as rep
+    from experiments.rig import energy_report as rep
     point = lambda ise, e: dict(ise=ise, energy=e, rms_voltage=(e / 2 / T_FINAL) ** 0.5,
                                 left_range=False, failed=False)
     closed = {"lqr_i": dict(label="lab LQR+I", **point(0.6, 100.0)),
@@ -203,7 +203,7 @@ def test_writer_writes_every_output(tmp_path):
                wall_s=dict(closed_loop=0, coarse=0, fine=0, replay=0, total=0),
                histories=dict(knot_voltages=np.zeros((10, 2)).tolist(),
                               closed_loop={"lqr_i": np.zeros((51, 2)).tolist()}))
-    paths = rep.write(res, tmp_path, "python -m experiments.rig_energy --out X")
+    paths = rep.write(res, tmp_path, "python -m experiments.rig.energy --out X")
     assert [p.name for p in paths] == ["energy_front.json", "energy_front.csv",
                                        "energy_front.md", "energy_front.png"]
     assert all(p.stat().st_size > 0 for p in paths)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import integrate, optimize
 
-from experiments import rig, rig_bound as rb
+from experiments.rig import study as rig, bound as rb
 
 
 def test_bound_closed_form_undamped():
@@ -111,8 +111,8 @@ def test_tracking_voltage_drives_the_plant_along_the_reference():
     """The forward model (plant_vf) fed that voltage on the reference's state gives r''."""
     import jax.numpy as jnp
     import heli_jax as hj
-    from experiments.paper_setup import reference
-    from heli_jax.plant import drift, plant_vf, solve_voltages
+    from experiments.paper.setup import reference
+    from heli_jax.model.plant import drift, plant_vf, solve_voltages
     p = hj.get_rig("quanser_2dof").params
     ref = reference("rig-tracking")
     t = np.linspace(2.0, 10.0, 33)

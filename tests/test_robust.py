@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import cost, mc_spec
+from heli_jax.evaluation import cost
+from heli_jax.studies import mc_spec
 from tuning import options, problem as tp
 
 

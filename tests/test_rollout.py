@@ -1,8 +1,8 @@
-"""The public batch convention of heli_jax.rollout: a leading batch axis everywhere.
+"""The public batch convention of heli_jax.sim.rollout: a leading batch axis everywhere.
 
 * ``simulate_batch`` (one batch-last rollout inside) equals ``vmap(simulate)``,
   leaf for leaf, with shared or per-sample gains, parameters and disturbance keys;
-* ``vmap(simulate)`` output goes straight into every function of heli_jax.metrics,
+* ``vmap(simulate)`` output goes straight into every function of heli_jax.evaluation.metrics,
   and a batch gives what each trajectory gives alone;
 * a control law is any callable: a plain function, a ``Partial``, a pytree
   class; arrays it holds are traced (new values, no recompile).
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import metrics as hm
+from heli_jax.evaluation import metrics as hm
 
 from conftest import TOL, _count_compiles
 
@@ -171,7 +171,7 @@ def test_a_controller_is_any_callable():
 
 def test_observer_error_modes_match_the_linearised_matrix():
     g = hj.make_gains(T=0.08, kappa=(2.0, 7.0), l=(40.0, 3.0))
-    lam = np.asarray(hj.observer.error_modes(g, CONFIG))          # (2 roots, 2 channels)
+    lam = np.asarray(hj.laws.observer.error_modes(g, CONFIG))          # (2 roots, 2 channels)
     for ch in range(2):
         a = float(g.kappa[ch]) / CONFIG.eps_o
         A = np.array([[-a, 1.0], [-float(g.l[ch]) * a, 0.0]])   # (e1, e2)' in the linear zone
@@ -195,11 +195,11 @@ def test_unstable_gains_are_refused_when_concrete_and_flagged_when_traced():
     # Euler's region is smaller: |1 + z| <= 1 needs dt kappa/eps_o <= 2 on the real axis.
     euler = CONFIG.replace(integrator="euler")
     g = hj.paper_gains()._replace(kappa=jnp.array([23.0, 2.0]), l=jnp.array([2.0, 40.0]))
-    assert bool(hj.observer.integration_stable(g, CONFIG))
-    assert not bool(hj.observer.integration_stable(g, euler))
+    assert bool(hj.laws.observer.integration_stable(g, CONFIG))
+    assert not bool(hj.laws.observer.integration_stable(g, euler))
 
 
 def test_the_tuners_box_is_inside_the_stability_region():
     box = hj.cost.bounds(CONFIG)
     corners = [hj.make_gains(T=0.08, kappa=k, l=l) for k in box.kappa for l in box.l]
-    assert all(bool(hj.observer.integration_stable(g, CONFIG)) for g in corners)
+    assert all(bool(hj.laws.observer.integration_stable(g, CONFIG)) for g in corners)

@@ -1,4 +1,4 @@
-"""``heli_jax.runtime``: what ``configure_cpu`` sets, on which platform, and when it leaves things alone.
+"""``heli_jax.cli.runtime``: what ``configure_cpu`` sets, on which platform, and when it leaves things alone.
 
 The subprocess cases run in a fresh interpreter, since the settings only matter
 before JAX starts its backends.
@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from heli_jax import runtime
+from heli_jax.cli import runtime
 
 
 @pytest.mark.parametrize("avx512", [True, False])
@@ -70,7 +70,7 @@ def test_no_private_jax_module():
 
 SNIPPET = """
 import os, jax
-from heli_jax.runtime import configure_cpu
+from heli_jax.cli.runtime import configure_cpu
 {before}
 changes = configure_cpu()
 # the environment holds what configure_cpu says it set
@@ -111,9 +111,9 @@ EMITTER_SNIPPET = """
 import jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)
 import heli_jax as hj
-from heli_jax.controller import control
-from heli_jax.observer import observer_rhs
-from heli_jax.plant import plant_vf
+from heli_jax.laws.controller import control
+from heli_jax.laws.observer import observer_rhs
+from heli_jax.model.plant import plant_vf
 g, p, c = hj.paper_gains(), hj.PlantParams(), hj.SimConfig()
 @jax.jit
 def loop(key):

@@ -1,4 +1,4 @@
-"""The sampled-data loop (``SimConfig(control="sampled")``) of heli_jax.rollout.
+"""The sampled-data loop (``SimConfig(control="sampled")``) of heli_jax.sim.rollout.
 
 * against an independent NumPy loop written from the module's description:
   read through the encoders every ``control_every`` steps, TSC on the reading,

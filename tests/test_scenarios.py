@@ -1,4 +1,4 @@
-"""heli_jax.scenarios: the paper's and the rig's cases under one naming, and the sampler as a pure function of (key, index)."""
+"""heli_jax.evaluation.scenarios: the paper's and the rig's cases under one naming, and the sampler as a pure function of (key, index)."""
 from __future__ import annotations
 
 import jax
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import scenarios
+from heli_jax.evaluation import scenarios
 
 
 def test_the_papers_cases():

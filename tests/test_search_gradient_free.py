@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import cost
+from heli_jax.evaluation import cost
 from tuning import gradient_free as gf, population as tpop, problem as tp
 
 pytest.importorskip("cma")

@@ -1,4 +1,4 @@
-"""heli_jax.sensors: the encoder quantiser, its straight-through gradient, the noise draws."""
+"""heli_jax.sim.sensors: the encoder quantiser, its straight-through gradient, the noise draws."""
 from __future__ import annotations
 
 import jax
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import sensors
+from heli_jax.sim import sensors
 
 STEP = (2 * np.pi / 4096, 2 * np.pi / 8192)
 CFG = hj.SimConfig(t_final=0.1, control="sampled", encoder_step=STEP)

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from experiments import rig as study
-from experiments import rig_report as srep
+from experiments.rig import study
+from experiments.rig import report as srep
 from tuning import reporting, rig_report
 from tuning.run import _compare
 

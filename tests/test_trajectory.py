@@ -1,10 +1,10 @@
-"""``heli_jax.trajectory``: which runs a Trajectory calls diverged, unstable, out of range or failed."""
+"""``heli_jax.sim.trajectory``: which runs a Trajectory calls diverged, unstable, out of range or failed."""
 from __future__ import annotations
 
 import jax
 import numpy as np
 
-from heli_jax.trajectory import Metrics, Trajectory
+from heli_jax.sim.trajectory import Metrics, Trajectory
 
 
 def _batch(diverged_at, t_out):

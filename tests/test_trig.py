@@ -1,4 +1,4 @@
-"""``heli_jax.trig.sincos`` against NumPy's libm, in ulps, and its derivatives.
+"""``heli_jax.model.trig.sincos`` against NumPy's libm, in ulps, and its derivatives.
 
 The reference is ``np.sin``/``np.cos`` evaluated in float64 (float32 inputs) or
 in extended precision (float64 inputs, via ``np.longdouble`` where it is wider).
@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from heli_jax.trig import sincos
+from heli_jax.model.trig import sincos
 
-# The accurate range documented in heli_jax.trig, per dtype.
+# The accurate range documented in heli_jax.model.trig, per dtype.
 RANGE = {np.dtype("float32"): 1e4, np.dtype("float64"): 1e6}
 
 
@@ -119,7 +119,7 @@ def test_polynomials_on_cpu_only(x64, transform):
 def test_jnp_kernel_under_transformations(x64, monkeypatch):
     """The kernel other platforms get, run here in place of the polynomials: the custom
     JVP, vmap, grad and jacfwd give jnp's values and derivatives."""
-    import heli_jax.trig as trig
+    import heli_jax.model.trig as trig
     monkeypatch.setattr(trig, "_sincos_poly", trig._sincos_jnp)
     x = jnp.linspace(-20.0, 20.0, 101, dtype=x64)
     s, c = jax.jit(sincos)(x)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from experiments import dimension_report, race_worker, tuner_dimension
+from experiments.race import dimension_report, worker as race_worker, dimension as tuner_dimension
 from tuning import scheduled as ts
 
 X0 = [2.0, 2.0, 3.0, 3.0]

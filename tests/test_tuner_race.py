@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from experiments import race_report, race_worker, tuner_race
+from experiments.race import report as race_report, worker as race_worker, study as tuner_race
 
 TINY = ["--heldout", "2", "--horizon", "0.1", "--eval-horizon", "0.2", "--seeds", "2",
         "--budget", "0.5", "--no-progress"]

@@ -17,8 +17,8 @@ import optax
 import pytest
 
 import heli_jax as hj
-from heli_jax import cost
-from heli_jax import io as hio
+from heli_jax.evaluation import cost
+from heli_jax.cli import io as hio
 from tuning import optimize, options, problem as tp, search
 from tuning import run as tr
 from tuning.run import run

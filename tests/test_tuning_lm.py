@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import cost
+from heli_jax.evaluation import cost
 from tuning import lm as tlm, methods, optimize, options, population as tpop, problem as tp
 from tuning.run import run
 

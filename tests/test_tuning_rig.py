@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
-from heli_jax import scenarios
+from heli_jax.evaluation import scenarios
 from tuning import optimize, options, problem as tp, rig_report
 from tuning.run import run
 

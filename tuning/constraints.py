@@ -1,17 +1,17 @@
 """What a tuning run's summary says about its constraints.
 
-* The chattering budget (:mod:`heli_jax.cost`): :func:`chatter_budget`
+* The chattering budget (:mod:`heli_jax.evaluation.cost`): :func:`chatter_budget`
   resolves ``--chatter-budget`` at the start of a run (by default, in a
   sampled-data loop, the paper gains' RMS dV/dt per channel on the first
   training batch, measured through the compiled step, so no other program
   compiles), :func:`set_weights` gives each evaluation set its own (the paper
   gains' level on that set), and :func:`chatter_report` says at the end
   whether it binds.
-* The box (:func:`heli_jax.cost.bounds`): :func:`box_edges` lists the tuned
+* The box (:func:`heli_jax.evaluation.cost.bounds`): :func:`box_edges` lists the tuned
   gains that end at one of its bounds.
 
 :func:`constraint_notes` says both, and :func:`summary_notes` adds the chattering family
-(:func:`heli_jax.metrics.chattering_family`) per channel.
+(:func:`heli_jax.evaluation.metrics.chattering_family`) per channel.
 """
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def train_slew(ctx: Any, theta: Any, opt_state: Any, weights: Any = None) -> lis
 
 
 def chatter_budget(ctx: Any, state: Any) -> dict:
-    """The run's chattering budget (:mod:`heli_jax.cost`), from ``--chatter-budget``.
+    """The run's chattering budget (:mod:`heli_jax.evaluation.cost`), from ``--chatter-budget``.
 
     Default: in a sampled-data loop (a rig), the paper gains' RMS dV/dt per
     channel on the first training batch (the batch LM trains on); off in the
@@ -88,7 +88,7 @@ def set_weights(ctx: Any, batch: Any, name: str) -> Any:
     in ``ctx.chatter``.
     """
     import jax.numpy as jnp
-    from heli_jax import cost
+    from heli_jax.evaluation import cost
     if not ctx.chatter["source"].startswith("the paper gains'"):
         return ctx.weights
     cfg = ctx.problem.eval_config

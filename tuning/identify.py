@@ -14,7 +14,7 @@ before the fit (``--allow-*`` override the checks). The rig (``--rig`` or
 uncertainties, conditioning, residuals, warnings, settings) and
 ``heldout.png`` (measured against simulated angles on the held-out windows).
 A bad log is one line on stderr (exit 2) and nothing is written. The method
-is :mod:`heli_jax.identification`.
+is :mod:`heli_jax.identify.identification`.
 
 Exit status: 0 -- every combination identified by a converged fit of full
 rank; 3 -- the fit finished but cannot stand as a rig (it did not converge, its
@@ -29,8 +29,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from heli_jax.io import ArgumentParser
-from heli_jax.log_sources import add_log_arguments
+from heli_jax.cli.io import ArgumentParser
+from heli_jax.identify.log_sources import add_log_arguments
 
 
 OUTPUTS = ("rig.toml", "identify.json", "heldout.png")
@@ -65,7 +65,7 @@ def plot_heldout(path: Path, heldout: list, n_max: int = 4) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from heli_jax.io import save_figure
+    from heli_jax.cli.io import save_figure
 
     shown = heldout[:n_max]
     fig, axes = plt.subplots(2, len(shown), figsize=(3.6 * len(shown), 5), squeeze=False)
@@ -86,19 +86,19 @@ def plot_heldout(path: Path, heldout: list, n_max: int = 4) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit code (0, 2 on bad input, 130 if interrupted)."""
-    from heli_jax.io import OutputError, one_line, prepare_output_dir, write_json
+    from heli_jax.cli.io import OutputError, one_line, prepare_output_dir, write_json
     args = build_parser().parse_args(argv)
-    from heli_jax.runtime import configure
-    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
+    from heli_jax.cli.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/cli/runtime.py)
 
     def fail(msg):
         print(f"tuning.identify: error: {one_line(msg)}", file=sys.stderr)
         return 2
 
-    from heli_jax import identification as idf
-    from heli_jax import rig as hr
-    from heli_jax.log_sources import allow_from_args, check_logs, read_logs
-    from heli_jax.logs import join_logs
+    from heli_jax.identify import identification as idf
+    from heli_jax.model import rig as hr
+    from heli_jax.identify.log_sources import allow_from_args, check_logs, read_logs
+    from heli_jax.identify.logs import join_logs
     try:
         rig = hr.load_rig(args.rig_file) if args.rig_file else hr.get_rig(args.rig or
                                                                           "quanser_2dof")
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     for note in log.notes:
         print(f"note: {one_line(note)}", file=sys.stderr)
     from tqdm.auto import tqdm
-    from heli_jax.rig_identify import identify
+    from heli_jax.identify.rig_identify import identify
     bar = tqdm(desc="identify", unit="it", disable=args.no_progress)
 
     def progress(it, cost):
@@ -165,5 +165,5 @@ def _print(report: dict, out: Path) -> None:
 
 
 if __name__ == "__main__":
-    from heli_jax.interrupt import run_main
+    from heli_jax.cli.interrupt import run_main
     run_main(main, "tuning.identify", complete=(0, EXIT_INCOMPLETE))

@@ -1,6 +1,6 @@
 """Levenberg-Marquardt on the tracking residuals, on one fixed training batch: the default tuner.
 
-The cost of :mod:`heli_jax.cost` is (up to the saturation and observer terms)
+The cost of :mod:`heli_jax.evaluation.cost` is (up to the saturation and observer terms)
 a sum of squares: ``ISE / ISE_ref`` is the integral of the squared tracking
 error and the effort term the integral of the squared voltages. On the saved
 grid (every :data:`SAVE_EVERY` steps, ``dt_s = SAVE_EVERY dt``) the residuals
@@ -11,10 +11,10 @@ of sample ``i`` are::
     r_B      = sqrt(W_BUDGET) excess_i                            (one per sample)
     r_C,ch   = sqrt(W_CHATTER) chatter_i,ch                       (per sample and channel)
 
-where ``excess_i`` is the voltage budget's (:func:`heli_jax.cost.budget_excess`:
+where ``excess_i`` is the voltage budget's (:func:`heli_jax.evaluation.cost.budget_excess`:
 0 without a budget, so its rows of ``J_r`` are then exact zeros and change
 nothing) and ``chatter_i,ch`` the chattering budget's
-(:func:`heli_jax.cost.chatter_excess`, likewise), so that ``c_i ~ sum_k r^2``
+(:func:`heli_jax.evaluation.cost.chatter_excess`, likewise), so that ``c_i ~ sum_k r^2``
 and the batch mean ``f = mean_i c_i`` has the Gauss-Newton matrix ``H = (2 / B) J_r^T J_r``. Without ``r_B`` the
 curvature would not see the budget: a step that ends far beyond it looks as
 cheap to ``H`` as one that keeps within it, and the accept test alone has to
@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from heli_jax import cost
+from heli_jax.evaluation import cost
 
 from . import population as tpop
 from .problem import Problem, StepOut, sample_batch

@@ -53,7 +53,7 @@ class Adam:
         return batch
 
     def gradient(self, theta, key, refs, weights, problem, batch) -> np.ndarray:
-        from heli_jax import cost
+        from heli_jax.evaluation import cost
         g, _, _ = cost.robust_mean(tp.per_sample_grads(theta, key, refs, weights, problem,
                                                        batch), problem.clip_factor)
         mask = np.concatenate([np.ravel(m) for m in problem.mask]) > 0

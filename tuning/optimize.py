@@ -5,7 +5,7 @@
 
 Tunes ``T_1..T_4``, ``kappa_1, kappa_2``, ``l_1, l_2`` (and ``D_2, D_4`` with
 ``--tune-D``) in log space with optax Adam, on fresh batches of disturbance
-seeds x perturbed initial states, against the cost of :mod:`heli_jax.cost`.
+seeds x perturbed initial states, against the cost of :mod:`heli_jax.evaluation.cost`.
 Gains are selected on a held-out set (never trained on) and reported on it and
 on a second, untouched test set. Outputs go to ``results/tuning/<case>/``:
 ``gains.json``, ``history.csv``, ``summary.json``, ``trajectories.png``,
@@ -64,7 +64,7 @@ def resolve_options(argv: list[str] | None) -> TuneOptions:
       UsageError: for a bad config file or value (argparse itself exits 2 on
         an unknown flag or a value it cannot parse).
     """
-    from heli_jax.io import load_config_file
+    from heli_jax.cli.io import load_config_file
 
     flags = vars(build_parser().parse_args(argv))
     if "config" in flags:
@@ -79,7 +79,7 @@ def resolve_options(argv: list[str] | None) -> TuneOptions:
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit code (0, 2 on bad input, 130 if interrupted)."""
-    from heli_jax.io import OutputError, one_line, prepare_output_dir
+    from heli_jax.cli.io import OutputError, one_line, prepare_output_dir
     try:
         opts = resolve_options(argv)
         # Before any simulation (and before JAX starts); the config and rig files it read
@@ -88,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, OutputError) as e:
         print(f"tuning.optimize: error: {one_line(e)}", file=sys.stderr)
         return 2
-    from heli_jax.runtime import configure
-    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
+    from heli_jax.cli.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/cli/runtime.py)
     from .run import run  # imports jax: after argument parsing, so --help is instant
     try:
         summary = run(opts)
@@ -104,5 +104,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from heli_jax.interrupt import run_main
+    from heli_jax.cli.interrupt import run_main
     run_main(main, "tuning.optimize")

@@ -13,7 +13,7 @@ and ``resume``: whether a resumed run must have the checkpoint's value
 learning-rate schedule spans the run's iterations: a resumed run continues
 the schedule it started, never a stretched one.
 
-Rigs. ``--rig NAME`` (a preset of :data:`heli_jax.rig.RIGS`, ``paper`` when
+Rigs. ``--rig NAME`` (a preset of :data:`heli_jax.model.rig.RIGS`, ``paper`` when
 neither is given) or ``--rig-file PATH`` (a TOML or JSON rig file) picks the
 helicopter; :attr:`TuneOptions.rig_spec` is the validated
 :class:`heli_jax.Rig`. A rig with hardware (limits, encoders, a loop rate)
@@ -29,9 +29,9 @@ import os
 import types
 from typing import Any, Mapping
 
-CASES = ("tracking", "regulation", "rig-tracking", "rig-regulation")  # heli_jax.scenarios.CASES
+CASES = ("tracking", "regulation", "rig-tracking", "rig-regulation")  # heli_jax.evaluation.scenarios.CASES
 RIG_CASES = ("rig-tracking", "rig-regulation")                        # (checked by the tests)
-RIGS = ("paper", "quanser_2dof")     # heli_jax.rig.RIGS (checked by the tests)
+RIGS = ("paper", "quanser_2dof")     # heli_jax.model.rig.RIGS (checked by the tests)
 # The settings of a run of a rig case that a user does not give (docs/tuning.md,
 # "Tuning on a rig"): the cost's tracking term starts at 1 s, after the
 # voltage-limited climb from the stop (the issue's targets are on the error
@@ -51,8 +51,8 @@ class UsageError(ValueError):
     """Bad flags, config or input file: reported as one line with exit code 2."""
 
 
-# heli_jax.io.compile_flag_specs(): the flags of heli_jax.compile_cache and
-# heli_jax.compile_profile, as (flag, variable, value, help) (checked by the tests)
+# heli_jax.cli.io.compile_flag_specs(): the flags of heli_jax.cli.compile_cache and
+# heli_jax.cli.compile_profile, as (flag, variable, value, help) (checked by the tests)
 COMPILE_FLAGS = (
     ("--no-compile-cache", "HELI_JAX_COMPILE_CACHE", "0",
      "compile every program afresh, without the persistent compilation cache "
@@ -64,7 +64,7 @@ COMPILE_FLAGS = (
 
 
 class _SetEnv(argparse.Action):
-    """:class:`heli_jax.io.SetEnv`: a flag that sets an environment variable (``const``)."""
+    """:class:`heli_jax.cli.io.SetEnv`: a flag that sets an environment variable (``const``)."""
 
     def __init__(self, option_strings, dest, **kwargs):
         super().__init__(option_strings, dest=argparse.SUPPRESS, nargs=0,
@@ -79,7 +79,7 @@ class ArgumentParser(argparse.ArgumentParser):
     """The tuner's flag parser: errors as one line and exit 2, no prefix guessing,
     ``--no-compile-cache`` and ``--profile-compiles``.
 
-    The same behaviour as :class:`heli_jax.io.ArgumentParser`, kept free of
+    The same behaviour as :class:`heli_jax.cli.io.ArgumentParser`, kept free of
     imports: importing :mod:`heli_jax` starts JAX, which would make ``--help``
     take seconds.
     """
@@ -119,7 +119,7 @@ class TuneOptions:
                      "lower stop) or rig-regulation (set-point (0.3, 1) from the stop); "
                      "rig-tracking by default with a rig that has hardware",
                      choices=CASES, resume=True)
-    rig: str | None = _opt(None, "rig preset (heli_jax.rig.RIGS): paper (Table 1, no hardware; "
+    rig: str | None = _opt(None, "rig preset (heli_jax.model.rig.RIGS): paper (Table 1, no hardware; "
                            "the default) or quanser_2dof; its limits, encoders, pitch range "
                            "and loop rate set the loop", choices=RIGS, resume=True)
     rig_file: str | None = _opt(None, "rig file (TOML or JSON, see docs/rigs.md) instead of "
@@ -153,12 +153,12 @@ class TuneOptions:
                         resume=True)
     v_budget: float | None = _opt(None, "voltage budget [V]: the cost penalises a sample's RMS "
                                   "delivered |V| over the training window above it (off by "
-                                  "default; see heli_jax.cost)", resume=True)
+                                  "default; see heli_jax.evaluation.cost)", resume=True)
     chatter_budget: str | None = _opt(
         None, "chattering budget: RMS dV/dt of the held voltages per channel over the cost's "
         "window [V/s], one number or 'P,Y'; off or none: no budget. By default the paper "
         "gains' level on the training batch in a sampled-data loop (a rig), off otherwise "
-        "(see heli_jax.cost)", resume=True)
+        "(see heli_jax.evaluation.cost)", resume=True)
     tune_D: bool = _opt(False, "also tune the robust gains D_2, D_4", resume=True)
     estimator: str = _opt("clip", "gradient aggregation: clip (median-clipped mean) or mean",
                           choices=("clip", "mean"), resume=True)
@@ -316,10 +316,11 @@ def _checked(f: dataclasses.Field, value: Any, name: str) -> Any:
 def dt_limit() -> tuple[float, str]:
     """The largest ``dt`` whose gain box is not empty, and why (one phrase).
 
-    :func:`heli_jax.cost.bounds` caps kappa at ``KAPPA_STIFF eps_o / dt``; above
+    :func:`heli_jax.evaluation.cost.bounds` caps kappa at ``KAPPA_STIFF eps_o / dt``; above
     this ``dt`` (0.05 s at eps_o = 0.01) the cap falls below kappa's floor.
     """
-    from heli_jax import SimConfig, cost
+    from heli_jax import SimConfig
+    from heli_jax.evaluation import cost
     eps_o, stiff, floor = SimConfig.eps_o, cost.KAPPA_STIFF, cost.BOUNDS.kappa[0]
     return stiff * eps_o / floor, (f"the kappa cap {stiff:g} eps_o/dt falls below kappa's "
                                    f"floor {floor:g} (eps_o = {eps_o:g})")
@@ -327,7 +328,7 @@ def dt_limit() -> tuple[float, str]:
 
 def _resolve_rig(o: TuneOptions):
     """The :class:`heli_jax.Rig` of ``o`` (loaded and validated); UsageError otherwise."""
-    from heli_jax import rig as hr
+    from heli_jax.model import rig as hr
     if o.rig is not None and o.rig_file is not None:
         raise UsageError(f"--rig and --rig-file are exclusive, got --rig {o.rig} and "
                          f"--rig-file {o.rig_file}")
@@ -361,7 +362,7 @@ def _chatter_setting(text: str | None) -> tuple | str | None:
 
 def _check_rig(o: TuneOptions) -> None:
     """The case must fit the rig, and --v-max must not contradict its limits."""
-    from heli_jax import scenarios
+    from heli_jax.evaluation import scenarios
     rig, sc = o.rig_spec, scenarios.get(o.case)
     if o.v_max is not None and rig.v_max is not None:
         raise UsageError(f"--v-max {o.v_max:g} conflicts with rig {rig.name}'s own limits "
@@ -403,7 +404,7 @@ def _check_ranges(o: TuneOptions) -> None:
         raise UsageError(f"--chatter-budget needs a sampled-data loop (a rig with a loop rate "
                          f"or encoders); rig {o.rig_name} runs the continuous loop, whose "
                          f"held-voltage slew is 0")
-    from heli_jax.scenarios import check_seed
+    from heli_jax.evaluation.scenarios import check_seed
     try:
         check_seed(o.seed, "--seed")
     except ValueError as e:

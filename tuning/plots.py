@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from heli_jax.io import save_figure  # noqa: E402
+from heli_jax.cli.io import save_figure  # noqa: E402
 
 
 def trajectories(path: Path, paper: Any, tuned: Any, case: str, sample: int = 0,

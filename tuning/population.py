@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import heli_jax as hj
-from heli_jax import cost
+from heli_jax.evaluation import cost
 
 SIZES = (4, 2, 2, 2)   # T, kappa, l, D
 

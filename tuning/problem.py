@@ -14,7 +14,7 @@ the log-gain box.
 On a rig (:attr:`Problem.rig`, a :class:`heli_jax.Rig`) the plant is the
 rig's, every config is ``rig.config(base)`` (its voltage limits, encoders,
 sampled-data loop and pitch range), the observer starts where the case says
-(:meth:`heli_jax.scenarios.Scenario.observer_start`: the first encoder reading
+(:meth:`heli_jax.evaluation.scenarios.Scenario.observer_start`: the first encoder reading
 on the rig cases) and :func:`summarize` adds the rig's figures (RMS error from
 2 s on, steady-state error in counts, per-channel delivered voltages, time
 saturated, failures). The paper rig changes nothing.
@@ -32,8 +32,8 @@ import numpy as np
 import optax
 
 import heli_jax as hj
-from heli_jax import cost
-from heli_jax import metrics as hm
+from heli_jax.evaluation import cost
+from heli_jax.evaluation import metrics as hm
 
 from .samples import Batch, plants, sample_batch
 
@@ -109,7 +109,7 @@ class Problem:
         cfg = self._config(hj.SimConfig(dt=self.dt, t_final=self.eval_horizon,
                                         save_every=every, v_max=self.v_max))
         # A sampled loop is saved at its control period: the chattering family then
-        # reads the held voltages at their own rate (heli_jax.metrics).
+        # reads the held voltages at their own rate (heli_jax.evaluation.metrics).
         if cfg.control == "sampled" and n % cfg.control_every == 0:
             cfg = cfg.replace(save_every=cfg.control_every)
         return cfg
@@ -127,7 +127,7 @@ class Problem:
 
     @property
     def box(self) -> hj.Gains:
-        """Bounds of the gains, ``(lo, hi)`` per field (:func:`heli_jax.cost.bounds`)."""
+        """Bounds of the gains, ``(lo, hi)`` per field (:func:`heli_jax.evaluation.cost.bounds`)."""
         return cost.bounds(self.train_config)
 
     @property
@@ -189,7 +189,7 @@ def batch_metrics(gains: hj.Gains, batch: Batch, problem: Problem, config: hj.Si
 
 
 def lab_controller(problem: Problem):
-    """The lab's LQR+I for the problem's rig (:func:`heli_jax.lqr_i.lqr_i`), or ``None``.
+    """The lab's LQR+I for the problem's rig (:func:`heli_jax.laws.lqr_i.lqr_i`), or ``None``.
 
     It runs only in the sampled loop, so only on a rig with a loop rate or encoders.
     """

@@ -1,7 +1,7 @@
 """How every report shows a number that may not exist: failed runs and undefined metrics.
 
 One definition for the tuner's summary and table (:mod:`tuning.run`,
-:mod:`tuning.rig_report`) and the studies' reports (:mod:`experiments.rig_report`):
+:mod:`tuning.rig_report`) and the studies' reports (:mod:`experiments.rig.report`):
 
 * :func:`ratio` -- an improvement ratio between two sets of runs is defined
   only where no run of either set failed (diverged, left the pitch range):

@@ -3,7 +3,7 @@
 :func:`compare_rig` adds the ratios the rig targets are stated in to a
 ``summary.json`` comparison; :func:`write_table` writes them as ``table.md``
 and :func:`print_table` prints the same table. Every figure comes from
-:func:`tuning.problem.summarize` (the metrics of :mod:`heli_jax.metrics`), so
+:func:`tuning.problem.summarize` (the metrics of :mod:`heli_jax.evaluation.metrics`), so
 the three controllers are measured on the same samples, in the same loop,
 by the same code.
 """
@@ -12,8 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from heli_jax.io import atomic_write_bytes
-from heli_jax.metrics import HIGH_BAND_HZ
+from heli_jax.cli.io import atomic_write_bytes
+from heli_jax.evaluation.metrics import HIGH_BAND_HZ
 
 from .reporting import failed_note, fmt, fmt_all, ratio, ratios
 

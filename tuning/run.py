@@ -11,7 +11,7 @@ so far) and ``history.csv``. :func:`report` evaluates the best gains on the
 held-out and test sets and writes ``summary.json`` and the figures; Ctrl-C
 there leaves the saved files as they are. From the command line the files but
 ``checkpoint.npz`` are staged and moved into place only when the run
-finishes (:func:`heli_jax.io.output_session`): after Ctrl-C the folder keeps
+finishes (:func:`heli_jax.cli.io.output_session`): after Ctrl-C the folder keeps
 the previous results and the checkpoint the best gains so far. On a rig the
 lab's LQR+I runs on the same samples and loop beside the paper's and the tuned
 gains, and :mod:`tuning.rig_report` writes ``table.md`` and prints the
@@ -35,7 +35,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from heli_jax.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
+from heli_jax.cli.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
 
 from . import constraints, methods
 from .reporting import print_summary
@@ -98,7 +98,7 @@ class Context:
 
     def heldout(self, theta, batch=None, refs=None, weights=None) -> tuple[dict, Any]:
         """Summary and trajectories of ``theta`` on ``batch`` (default: the held-out set)."""
-        from heli_jax import cost
+        from heli_jax.evaluation import cost
         from . import problem as tp
         batch, refs, weights = self._set(batch, refs, weights)
         traj = self.evaluate(cost.from_log(theta), batch)
@@ -132,7 +132,7 @@ def run(opts: TuneOptions) -> dict:
     """Run (or resume) a tuning job; returns the summary dict (see :mod:`tuning.optimize`).
 
     Raises:
-      heli_jax.io.OutputError: if the output directory cannot be written
+      heli_jax.cli.io.OutputError: if the output directory cannot be written
         (before any simulation).
       UsageError: for a checkpoint that is missing, unreadable or made with
         other settings (with ``--resume``).
@@ -167,7 +167,7 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     import heli_jax as hj
-    from heli_jax import cost
+    from heli_jax.evaluation import cost
     from . import problem as tp
 
     problem = tp.Problem.from_options(opts)
@@ -195,7 +195,7 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
 def start(ctx: Context, state: State) -> None:
     """Calibration, the paper's held-out cost and (on a fresh start) the gradient check."""
     import jax.numpy as jnp
-    from heli_jax import cost
+    from heli_jax.evaluation import cost
     from . import problem as tp
 
     opts, problem = ctx.opts, ctx.problem
@@ -231,7 +231,7 @@ def start(ctx: Context, state: State) -> None:
 def loop(ctx: Context, state: State) -> None:
     """The optimiser steps from ``state.iteration`` to ``--iterations`` (updates ``state``)."""
     from tqdm.auto import tqdm
-    from heli_jax import cost
+    from heli_jax.evaluation import cost
     from .reporting import failures
 
     opts = ctx.opts
@@ -283,7 +283,7 @@ def loop(ctx: Context, state: State) -> None:
 
 def save(ctx: Context, state: State) -> None:
     """``checkpoint.npz``, ``gains.json`` (best gains so far, if finite) and ``history.csv``."""
-    from heli_jax import cost
+    from heli_jax.evaluation import cost
     save_checkpoint(ctx.out / "checkpoint.npz", state, ctx.opts)
     best = cost.from_log(state.best_theta)
     if _finite(best):
@@ -298,7 +298,7 @@ def save(ctx: Context, state: State) -> None:
 def report(ctx: Context, state: State, interrupted: bool) -> dict:
     """Best gains vs the paper's on the held-out and test sets; ``summary.json`` and figures."""
     import heli_jax as hj
-    from heli_jax import cost
+    from heli_jax.evaluation import cost
     from . import plots, rig_report
     from . import problem as tp
 

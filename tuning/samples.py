@@ -1,11 +1,11 @@
 """The tuner's samples: a :class:`Batch` of initial states, disturbance keys and plants.
 
 Samples are drawn from explicit keys: sample ``j`` of a batch uses
-``fold_in(batch_key, j)`` (:func:`heli_jax.scenarios.sample_keys`, the Monte
+``fold_in(batch_key, j)`` (:func:`heli_jax.evaluation.scenarios.sample_keys`, the Monte
 Carlo engine's sampler), so a batch is the same whatever its size around it.
 With a parameter spread (:attr:`tuning.problem.Problem.param_spread`, robust
 training) each sample also draws its own plant from its third subkey, the
-Monte Carlo study's ``p (1 + s U(-1, 1))`` (:func:`heli_jax.mc_spec.perturbed_params`),
+Monte Carlo study's ``p (1 + s U(-1, 1))`` (:func:`heli_jax.studies.mc_spec.perturbed_params`),
 while the law and the observer keep the nominal model: the training, held-out
 and test sets, drawn from separate keys, hold separately drawn plants.
 """
@@ -16,7 +16,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 
 import heli_jax as hj
-from heli_jax.mc_spec import perturbed_params
+from heli_jax.studies.mc_spec import perturbed_params
 
 
 class Batch(NamedTuple):
@@ -38,7 +38,7 @@ def plants(batch: Batch, problem: Any) -> tuple:
 def sample_batch(key: Any, n: int, problem: Any) -> Batch:
     """``n`` samples: perturbed initial states, disturbance keys and (with a spread) plants.
 
-    Drawn by :mod:`heli_jax.scenarios` (sample ``j`` from ``fold_in(key, j)``),
+    Drawn by :mod:`heli_jax.evaluation.scenarios` (sample ``j`` from ``fold_in(key, j)``),
     the same sampler the Monte Carlo engine uses; x(0) is the case's nominal
     state ``+ U(-ic_spread, ic_spread)`` per component, or uniform in the
     case's own box (the rig cases); the plants as the module docstring says.

@@ -22,7 +22,7 @@ knots and the observer's ``log kappa`` and ``log l`` (4), so ``n = 4 K + 4``
 (``K = 1``: the race's 8 tuned gains). Every knot has the same log box as the
 problem's ``T``; ``kappa`` and ``l`` keep theirs. ``D`` stays the paper's.
 
-The two tuners' programs on the problem's cost (:func:`heli_jax.cost.sample_cost`,
+The two tuners' programs on the problem's cost (:func:`heli_jax.evaluation.cost.sample_cost`,
 the training sampler :func:`tuning.problem.sample_batch`):
 
 * :func:`make_population_cost` -- ``P`` flat vectors on one batch of ``B``
@@ -44,7 +44,7 @@ import numpy as np
 import optax
 
 import heli_jax as hj
-from heli_jax import cost
+from heli_jax.evaluation import cost
 
 from . import problem as tp
 
@@ -108,7 +108,7 @@ def scheduled(log_T: Any, lo: float, hi: float) -> ScheduledTSC:
     shape = np.shape(log_T)
     if len(shape) < 2 or shape[0] < 1 or shape[1] != 4:
         raise ValueError(f"scheduled log_T must have shape (K, 4) with K >= 1, got {shape}")
-    c = hj.params.concrete(jnp.asarray(log_T))
+    c = hj.model.params.concrete(jnp.asarray(log_T))
     if c is not None and not np.all(np.isfinite(c)):
         raise ValueError("scheduled log_T must be finite")
     if not (np.isfinite(lo) and np.isfinite(hi)) or (shape[0] > 1 and not lo < hi):

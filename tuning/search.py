@@ -60,8 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit code (0, or 2 on bad input)."""
     a = build_parser().parse_args(argv)
-    from heli_jax.io import OutputError, one_line, prepare_output_dir, write_json
-    from heli_jax.scenarios import check_seed
+    from heli_jax.cli.io import OutputError, one_line, prepare_output_dir, write_json
+    from heli_jax.evaluation.scenarios import check_seed
     try:
         try:
             check_seed(a.seed, "--seed")
@@ -115,8 +115,8 @@ def read_run(run_dir: str) -> tuple[dict, TuneOptions]:
 def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int = 1,
            progress: bool = True) -> dict:
     """Run the (1+1)-ES with the budget of ``run_summary`` and the settings ``opts``."""
-    from heli_jax.runtime import configure
-    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/runtime.py)
+    from heli_jax.cli.runtime import configure
+    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/cli/runtime.py)
     import jax
     if opts.precision == "float64":
         jax.config.update("jax_enable_x64", True)
@@ -125,7 +125,7 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
     from tqdm.auto import tqdm
 
     import heli_jax as hj
-    from heli_jax import cost
+    from heli_jax.evaluation import cost
     from .problem import (Problem, batch_metrics, calibrate, cost_weights, make_evaluate,
                           project, sample_batch, summarize)
 
@@ -190,5 +190,5 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
 
 
 if __name__ == "__main__":
-    from heli_jax.interrupt import run_main
+    from heli_jax.cli.interrupt import run_main
     run_main(main, "tuning.search")

@@ -4,7 +4,7 @@
 package first; its ``__init__`` calls :func:`quiet_interrupts` then (and only
 then: ``sys.argv[0]`` is ``"-m"`` while ``python -m`` locates the module), so
 that a Ctrl-C during the seconds JAX takes to import ends the process with
-the one line of :mod:`heli_jax.interrupt`, which takes over in the tool's
+the one line of :mod:`heli_jax.cli.interrupt`, which takes over in the tool's
 ``__main__`` block. This module imports only the standard library: it runs
 before JAX is imported, and importing it changes nothing.
 """
@@ -18,7 +18,7 @@ EXIT_INTERRUPTED = 130
 
 
 def quiet_interrupts() -> None:
-    """Until :func:`heli_jax.interrupt.run_main` takes over, Ctrl-C ends the process at once.
+    """Until :func:`heli_jax.cli.interrupt.run_main` takes over, Ctrl-C ends the process at once.
 
     Nothing is written before a tool's ``main`` starts, so there is nothing to
     save or clean up.

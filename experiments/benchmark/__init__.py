@@ -7,11 +7,11 @@ Measured, all in one run (every timing warmed up, ``block_until_ready``, compile
 timed apart), on the workload of :mod:`.workload`:
 
 * forward throughput [trajectory-steps/s] at several batch sizes, float32 and
-  float64, as ``jit(vmap(simulate))``, as the batch-last :func:`heli_jax.rollout`,
+  float64, as ``jit(vmap(simulate))``, as the batch-last :func:`heli_jax.sim.rollout`,
   and batch-last sharded over host devices (CPU only); on CPU also batch-last
   with one worker process per core (barrier-aligned, aggregate throughput),
   with XLA's default thread pool, and with XLA's default 256-bit vectors
-  (every other worker is set up as :mod:`heli_jax.runtime` does);
+  (every other worker is set up as :mod:`heli_jax.cli.runtime` does);
 * the same equations in NumPy (:mod:`.numpy_reference`, vectorised RK4) and
   SciPy ``solve_ivp`` (RK45, rtol 1e-6) one trajectory at a time (:mod:`.baselines`);
 * gradient cost: ``value_and_grad`` of the tuner's cost over the forward time,

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from heli_jax import io as hio
+from heli_jax.cli import io as hio
 
 from .driver import SECTIONS, check_sections, run_benchmark
 from .report import markdown, write_results
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         problem = task_error(task)
         if problem:
             return _error(problem)
-        from heli_jax import compile_cache
+        from heli_jax.cli import compile_cache
         compile_cache.configure(enabled=False)   # a compile it times is a compile
         hio.write_json(args.out, run_worker(task))
         return 0

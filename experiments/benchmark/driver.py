@@ -10,7 +10,7 @@ import sys
 import time
 from typing import Any, Callable
 
-from heli_jax.runtime import cpu_env
+from heli_jax.cli.runtime import cpu_env
 
 from . import report
 from .baselines import bench_numpy, bench_scipy
@@ -66,7 +66,7 @@ def _forward(P: dict, sections: tuple[str, ...], host_devices: int, spawn_fn: Ca
             res["forward"] += spawn_fn(sharded, host_devices=host_devices)["forward"]
         if (os.cpu_count() or 1) > 1:
             # XLA's default intra-op pool (one thread per core) against the one
-            # thread of every other row (heli_jax/runtime.py)
+            # thread of every other row (heli_jax/cli/runtime.py)
             pool = dict(task, layouts=["batch_last"], numpy_steps=0, batches=big,
                         nproc=os.cpu_count())
             for r in spawn_fn(pool)["forward"]:
@@ -78,7 +78,7 @@ def _forward(P: dict, sections: tuple[str, ...], host_devices: int, spawn_fn: Ca
                                                 spawn_fn)
         if "XLA_FLAGS" in cpu_env({}):
             # XLA's default 256-bit vectors against the 512 bits of every other
-            # row (heli_jax/runtime.py), on CPUs with AVX-512
+            # row (heli_jax/cli/runtime.py), on CPUs with AVX-512
             v256 = dict(task, layouts=["batch_last"], numpy_steps=0, batches=big,
                         vector_width=256)
             for r in spawn_fn(v256)["forward"]:

@@ -17,13 +17,13 @@ from .workload import default_dt, tracking_cost, workload
 # Reverse-mode variants of the time loop, (SimConfig.remat, SimConfig.adjoint),
 # and their labels. remat=True wraps each saved block in jax.checkpoint: JAX's
 # own remat of the scan, the one-line alternative that the hand-written adjoint
-# (heli_jax/adjoint.py) must keep beating; both rows run on every benchmark so
+# (heli_jax/sim/adjoint.py) must keep beating; both rows run on every benchmark so
 # that each JAX upgrade re-checks the margin.
 GRADIENT_LABELS = {
     (False, "autodiff"): "JAX autodiff of the scan",
     (True, "autodiff"): "jax.checkpoint per block (JAX's remat)",
-    (True, "recompute"): "heli_jax.adjoint recompute, in jax.checkpoint blocks",
-    (False, "recompute"): "heli_jax.adjoint recompute",
+    (True, "recompute"): "heli_jax.sim.adjoint recompute, in jax.checkpoint blocks",
+    (False, "recompute"): "heli_jax.sim.adjoint recompute",
 }
 
 
@@ -34,7 +34,7 @@ def jax_forward(batch: int, dtype: str, layout: str, t_final: float = 10.0,
 
     Args:
       layout: ``"vmap"`` (``jit(vmap(simulate))``, batch first, as users write
-        it), ``"batch_last"`` (:func:`heli_jax.rollout` with trailing batch
+        it), ``"batch_last"`` (:func:`heli_jax.sim.rollout` with trailing batch
         axes) or ``"sharded"`` (batch_last with the batch split over all local
         devices; ``{}`` if there are fewer than 2 or they do not divide it).
 

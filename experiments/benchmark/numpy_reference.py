@@ -7,7 +7,7 @@ over each step, RK4 with the control law evaluated at every stage. It is
 vectorised over a trailing batch axis, with the savings a careful NumPy author
 would make (sin/cos once per stage, one log per power law), so the speed
 comparison is fair to NumPy; ``tests/test_numpy_reference.py`` checks
-:func:`heli_jax.simulate` and :func:`heli_jax.rollout` against it.
+:func:`heli_jax.simulate` and :func:`heli_jax.sim.rollout` against it.
 """
 from __future__ import annotations
 

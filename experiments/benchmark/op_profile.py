@@ -186,15 +186,15 @@ def elementwise_rates(dtype: str, n: int = 4096, loops: int = 256, repeats: int 
     import jax
     import jax.numpy as jnp
 
-    from heli_jax import power, trig
+    from heli_jax.model import power, trig
 
     x = jnp.linspace(0.1, 1.0, n, dtype=jnp.dtype(dtype))
     ops = {"flop": lambda v: v, "exponential": jnp.exp, "log": jnp.log, "sine": jnp.sin,
            "cosine": jnp.cos, "divide": lambda v: 1.0 / v,
-           # pairs (sin x, cos x) per evaluation: XLA's two calls against heli_jax.trig
+           # pairs (sin x, cos x) per evaluation: XLA's two calls against heli_jax.model.trig
            "jnp_sin_cos_pair": lambda v: jnp.sin(v) + jnp.cos(v),
            "trig_sincos_pair": lambda v: sum(trig.sincos(v)),
-           # the terminal law's |psi/T|^r: XLA's log and exp against heli_jax.power
+           # the terminal law's |psi/T|^r: XLA's log and exp against heli_jax.model.power
            "jnp_pow": lambda v: jnp.exp(R_TERMINAL * jnp.log(v)),
            "power_rpow": lambda v: power.rpow(v, R_TERMINAL)}
     per_eval = {}
@@ -244,9 +244,9 @@ def profile_step(dtype: str, batch: int, t_final: float = 1.0) -> dict:
 
     # What the equations themselves need per step (4 RK4 stages), counted from
     # the code: per stage one log and one exp per power law (4 laws; W' reuses
-    # W's power), the rest as compiled. On CPU, sin and cos (heli_jax.trig, one
+    # W's power), the rest as compiled. On CPU, sin and cos (heli_jax.model.trig, one
     # pair per stage for theta, one for theta_hat) and the float64 power
-    # (heli_jax.power) are polynomials, part of the arithmetic.
+    # (heli_jax.model.power) are polynomials, part of the arithmetic.
     polynomial_power = dtype == "float64" and jax.devices()[0].platform == "cpu"
     needed = dict(static) if polynomial_power else dict(static, log=16, exponential=16)
     transc = ("exponential", "log", "sine", "cosine")

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from heli_jax import io as hio
-from heli_jax.runtime import cpu_env
+from heli_jax.cli import io as hio
+from heli_jax.cli.runtime import cpu_env
 
 FORWARD_IMPLS = {
     "jax-vmap": "JAX jit(vmap(simulate))",
@@ -251,5 +251,5 @@ def markdown(res: dict) -> str:
 
 
 def write_results(res: dict, path: str) -> None:
-    """Write ``res`` as strict JSON to ``path``, atomically (:func:`heli_jax.io.write_json`)."""
+    """Write ``res`` as strict JSON to ``path``, atomically (:func:`heli_jax.cli.io.write_json`)."""
     hio.write_json(path, res)

@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from heli_jax.runtime import cpu_env, cpu_is_platform
+from heli_jax.cli.runtime import cpu_env, cpu_is_platform
 
 # The keys each kind of task must carry (others are optional).
 TASK_KEYS = {
@@ -175,7 +175,7 @@ def worker_env(task: dict, host_devices: int = 1, env: dict | None = None) -> di
     """The environment of a worker for ``task``.
 
     Where the CPU is the platform, one intra-op thread and, with AVX-512,
-    512-bit vectors, as the command-line tools set them (:mod:`heli_jax.runtime`),
+    512-bit vectors, as the command-line tools set them (:mod:`heli_jax.cli.runtime`),
     unless the caller chose them; then the task's own ``vector_width`` and
     ``nproc`` (rows that vary one of the two) and the host device count of a
     sharded run.

@@ -4,7 +4,7 @@ The workload is the full closed loop of the library (plant eq. 4, TSC eqs.
 5-13/32, NSO eq. 25), RK4 at the default :class:`heli_jax.SimConfig` step, the
 paper's gains, the ``"tracking"`` scenario (paper Case 2: reference
 (sin t, cos t), bounded random disturbance, one table shared by the batch) and
-initial states drawn by :mod:`heli_jax.scenarios` in its box around
+initial states drawn by :mod:`heli_jax.evaluation.scenarios` in its box around
 Section 4's x(0).
 """
 from __future__ import annotations
@@ -40,7 +40,7 @@ def workload(batch: int, dtype: str, t_final: float, seed: int = 0, **config: An
     import jax.numpy as jnp
 
     import heli_jax as hj
-    from heli_jax import scenarios
+    from heli_jax.evaluation import scenarios
 
     dt = jnp.dtype(dtype)
     sc = scenarios.get(SCENARIO)
@@ -63,7 +63,7 @@ def disturbance_table(w: dict) -> tuple[np.ndarray, int]:
 def tracking_cost(batch: int, dtype: str, t_final: float, seed: int = 0, **config: Any):
     """``(cost_fn(gains), gains, name)``: the tuner's cost over a batch of the workload.
 
-    The mean over the batch of :func:`heli_jax.cost.sample_cost` (ISE and mean
+    The mean over the batch of :func:`heli_jax.evaluation.cost.sample_cost` (ISE and mean
     squared voltage, each normalised by the paper gains' batch means on this
     batch, default ``CostWeights``).
     """
@@ -71,7 +71,7 @@ def tracking_cost(batch: int, dtype: str, t_final: float, seed: int = 0, **confi
     import jax.numpy as jnp
 
     import heli_jax as hj
-    from heli_jax import cost as hj_cost
+    from heli_jax.evaluation import cost as hj_cost
 
     w = workload(batch, dtype, t_final, seed, **config)
 
@@ -86,5 +86,5 @@ def tracking_cost(batch: int, dtype: str, t_final: float, seed: int = 0, **confi
 
     def cost(gains):
         return jnp.mean(hj_cost.sample_cost(metrics(gains), refs, weights, t_final))
-    return cost, w["gains"], (f"mean of heli_jax.cost.sample_cost (rho={weights.rho}, "
+    return cost, w["gains"], (f"mean of heli_jax.evaluation.cost.sample_cost (rho={weights.rho}, "
                               "refs = paper gains' batch means)")

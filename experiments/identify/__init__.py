@@ -1,0 +1,1 @@
+"""Identify a rig from its logs, tune on it, validate on the true rig: ``python -m experiments.identify``."""

@@ -1,0 +1,6 @@
+"""``python -m experiments.identify``: :func:`experiments.identify.study.main`."""
+from heli_jax.cli.interrupt import run_main
+
+from .study import main
+
+run_main(main, "experiments.identify")

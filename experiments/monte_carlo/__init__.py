@@ -1,0 +1,1 @@
+"""Monte Carlo robustness studies: ``python -m experiments.monte_carlo``."""

@@ -1,0 +1,1 @@
+"""The tuners against each other: ``python -m experiments.race`` and ``python -m experiments.race.dimension``."""

@@ -1,0 +1,1 @@
+"""The real-rig studies: ``python -m experiments.rig`` and ``python -m experiments.rig.energy``."""

@@ -1,0 +1,1 @@
+"""Evaluation: metrics of trajectories, the tuning cost and the scenarios every tool runs."""

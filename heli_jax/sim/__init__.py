@@ -1,0 +1,1 @@
+"""The simulation loop: the rollout in one ``lax.scan``, integrators, sensors, disturbances, references."""
