@@ -15,7 +15,8 @@ from .laws.controller import (control, linear_law, sat, settling_time_bound,
                               synergetic_control, terminal_law)
 from .laws.observer import observer_rhs
 from .model import trig
-from .model.params import Gains, PlantParams, SimConfig, make_gains, paper_gains
+from .model.params import Gains, PlantParams, make_gains, paper_gains
+from .sim.config import SimConfig
 from .model.plant import plant_vf
 from .model.rig import RIGS, Rig, get_rig, load_rig, save_rig
 from .sim import disturbances, integrators, references, sensors

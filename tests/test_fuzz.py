@@ -222,8 +222,8 @@ def test_gains_from_dict(d):
 # ---------------------------------------------------------------------------- SimConfig
 
 FIELDS = {f.name: f.default for f in hj.SimConfig.__dataclass_fields__.values()}
-CHOICES = {"integrator": hj.model.params.INTEGRATORS, "angles": hj.model.params.ANGLES,
-           "control": hj.model.params.CONTROL_MODES, "adjoint": hj.model.params.ADJOINTS}
+CHOICES = {"integrator": hj.sim.config.INTEGRATORS, "angles": hj.sim.config.ANGLES,
+           "control": hj.sim.config.CONTROL_MODES, "adjoint": hj.sim.config.ADJOINTS}
 STRINGS = ["rk4", "euler", "measured", "estimated", "continuous", "zoh", "autodiff",
            "recompute", "RK4", "rk45", "", None, 4, ["rk4"]]
 bad_numbers = st.sampled_from([0, -1, 0.0, -1e-3, math.nan, math.inf, -math.inf, True, False,

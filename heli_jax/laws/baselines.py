@@ -10,7 +10,8 @@ Like the TSC, every law uses the measured angles (or the observer's, with
 ``SimConfig(angles="estimated")``) and the observer's rates ``x_hat[1]``,
 ``x_hat[3]``: the same Nonlinear State Observer (eq. 25, gains ``kappa``, ``l``
 from :class:`~heli_jax.Gains`) runs in every closed loop. All the physics comes
-from :mod:`heli_jax.model.plant` (``drift``, ``solve_voltages``, ``plant_vf``).
+from the plant model (:class:`heli_jax.model.protocol.Model`: ``drift``,
+``solve_voltages``; ``vector_field`` for the linearisation).
 
 With ``e = theta - theta_r``, ``e_dot = theta_hat_dot - theta_r_dot`` (and the
 same for yaw):
@@ -71,10 +72,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..model import trig
 from .controller import control
-from ..model.params import Gains, PlantParams, SimConfig, concrete
-from ..model.plant import drift, plant_vf, solve_voltages
+from ..model.params import Gains, PlantParams, concrete
+from ..sim.config import SimConfig
+from ..model.protocol import mechanical_state
 
 __all__ = ["SMCGains", "LQRGains", "sliding_mode", "sliding_mode_control", "lqr",
            "lqr_control", "lqr_gain", "linearize", "care", "switch", "BRYSON_Q",
@@ -126,10 +127,10 @@ def sliding_mode_control(smc: SMCGains, y: Any, x_hat: Any, ref: Any, gains: Gai
     de1, de3 = dth - ref_vel[0], dal - ref_vel[1]
     s1 = de1 + lam[0] * e1
     s3 = de3 + lam[1] * e3
-    f2, f4, b1 = drift(*trig.sincos(th), dth, dal, params)
+    f2, f4, ctx = params.drift(mechanical_state(th, dth, al, dal))
     u2 = -f2 + ref_acc[0] - lam[0] * de1 - k[0] * s1 - K[0] * jnp.sign(s1)
     u4 = -f4 + ref_acc[1] - lam[1] * de3 - k[1] * s3 - K[1] * jnp.sign(s3)
-    return solve_voltages(u2, u4, b1, params), jnp.stack([e1, s1, e3, s3])
+    return params.solve_voltages(u2, u4, ctx), jnp.stack([e1, s1, e3, s3])
 
 
 def _vec2(name: str, v: Any) -> jnp.ndarray:
@@ -161,8 +162,8 @@ def sliding_mode(lam: Any = 12.5, k: Any = 12.5, K: Any = 2.0) -> jax.tree_util.
 def _feedforward(ref: Any, params: PlantParams):
     """Voltage that makes the nominal, undisturbed plant follow ``ref`` exactly."""
     ref_ang, ref_vel, ref_acc = ref
-    f2, f4, b1 = drift(*trig.sincos(ref_ang[0]), ref_vel[0], ref_vel[1], params)
-    return solve_voltages(ref_acc[0] - f2, ref_acc[1] - f4, b1, params)
+    f2, f4, ctx = params.drift(mechanical_state(ref_ang[0], ref_vel[0], ref_ang[1], ref_vel[1]))
+    return params.solve_voltages(ref_acc[0] - f2, ref_acc[1] - f4, ctx)
 
 
 def lqr_control(lq: LQRGains, y: Any, x_hat: Any, ref: Any, gains: Gains,
@@ -208,8 +209,8 @@ def _linearize(theta: Any, alpha: Any, params: PlantParams):
     zero = jnp.zeros(2, theta.dtype)
     x = jnp.stack([theta, zero[0], alpha, zero[0]])
     V = _feedforward((jnp.stack([theta, alpha]), zero, zero), params)
-    A = jax.jacfwd(plant_vf, argnums=0)(x, V, zero, params)
-    B = jax.jacfwd(plant_vf, argnums=1)(x, V, zero, params)
+    A = jax.jacfwd(params.vector_field, argnums=0)(x, V, zero)
+    B = jax.jacfwd(params.vector_field, argnums=1)(x, V, zero)
     return A, B, V
 
 

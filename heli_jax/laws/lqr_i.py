@@ -77,7 +77,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .baselines import _feedforward, care, linearize
-from ..model.params import PlantParams, SimConfig, concrete
+from ..model.params import PlantParams, concrete
+from ..sim.config import SimConfig
 
 __all__ = ["LQRI", "LQRIState", "lqr_i", "lqr_i_gain", "augment", "filter_matrix",
            "rate_update", "QUANSER_QI", "QUANSER_Q", "QUANSER_R"]

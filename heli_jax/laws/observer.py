@@ -24,18 +24,17 @@ refuses such gains and the rollout flags them (``Trajectory.unstable``).
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from ..sim import integrators
-from ..model import trig
 from .controller import sat
-from ..model.params import Gains, PlantParams, SimConfig
-from ..model.plant import drift, input_accel
+from ..model.params import Gains, PlantParams
+from ..sim.config import SimConfig
 
-__all__ = ["observer_rhs", "error_modes", "integration_stable"]
+__all__ = ["NSO", "observer_rhs", "error_modes", "integration_stable", "as_observer"]
 
 
 def observer_rhs(x_hat: Any, y: Any, V: Any, gains: Gains, params: PlantParams,
@@ -56,8 +55,8 @@ def observer_rhs(x_hat: Any, y: Any, V: Any, gains: Gains, params: PlantParams,
     k, l = gains.kappa, gains.l
     s1 = k[0] * sat((y[0] - x_hat[0]) / config.eps_o)
     s3 = k[1] * sat((y[1] - x_hat[2]) / config.eps_o)
-    f2, f4, b1 = drift(*trig.sincos(x_hat[0]), x_hat[1], x_hat[3], params)
-    u2, u4 = input_accel(V, b1, params)
+    f2, f4, ctx = params.drift(x_hat)
+    u2, u4 = params.input_accel(V, ctx)
     return jnp.stack([x_hat[1] + s1, f2 + u2 + l[0] * s1,
                       x_hat[3] + s3, f4 + u4 + l[1] * s3])
 
@@ -96,3 +95,48 @@ def integration_stable(gains: Gains, config: SimConfig, slack: float = 1e-6):
 def _stable(kappa: Any, l: Any, eps_o: Any, period: Any, integrator: str, slack: float):
     r = jnp.abs(integrators.amplification(integrator, period * _modes(kappa, l, eps_o)))
     return jnp.all(r <= 1.0 + slack, axis=(0, 1))
+
+
+class NSO(NamedTuple):
+    """The NSO of eq. (25) as the loop's observer: the default of :func:`heli_jax.simulate`.
+
+    An observer is a pytree with ``rhs(x_hat, y, V, gains, model, config) -> x_hat_dot``
+    (the estimate ``x_hat`` (4, ...) of the mechanical state, the readings ``y``
+    (2, ...), the applied voltages (2, ...), the loop's :class:`Gains`, the
+    :class:`~heli_jax.model.protocol.Model` and the config) and, optionally,
+    ``stable(gains, config)``: whether the integrator follows it (a flag per
+    sample; the rollout marks a run that fails it as diverged from step 0).
+    """
+
+    def rhs(self, x_hat, y, V, gains, model, config):
+        """Eq. (25): :func:`observer_rhs`."""
+        return observer_rhs(x_hat, y, V, gains, model, config)
+
+    def stable(self, gains, config):
+        """:func:`integration_stable`."""
+        return integration_stable(gains, config)
+
+
+class _Function(NamedTuple):
+    fn: Any        # a jax.tree_util.Partial
+
+    def rhs(self, *args):
+        return self.fn(*args)
+
+
+def as_observer(observer: Any) -> Any:
+    """``observer`` as a pytree observer: ``None`` is the :class:`NSO`; a plain function
+    ``f(x_hat, y, V, gains, model, config)`` becomes one (without a stability check).
+
+    Raises:
+      ValueError: if it is neither.
+    """
+    if observer is None:
+        return NSO()
+    if callable(getattr(observer, "rhs", None)):
+        return observer
+    if callable(observer):
+        fn = observer if isinstance(observer, jax.tree_util.Partial) else jax.tree_util.Partial(observer)
+        return _Function(fn)
+    raise ValueError("observer must be None, an object with rhs(x_hat, y, V, gains, model, "
+                     f"config), or such a function, got {type(observer).__name__}")

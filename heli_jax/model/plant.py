@@ -20,12 +20,11 @@ from typing import Any
 import jax.numpy as jnp
 
 from . import trig
-from .params import PlantParams
 
 __all__ = ["plant_vf", "drift", "input_accel", "solve_voltages"]
 
 
-def drift(sin_th: Any, cos_th: Any, dtheta: Any, dalpha: Any, params: PlantParams):
+def drift(sin_th: Any, cos_th: Any, dtheta: Any, dalpha: Any, params: Any):
     """Drift accelerations ``f2 = a2/a1``, ``f4 = b2/b1`` and inertia ``b1`` (eqs. 2-4).
 
     ``sin_th``/``cos_th`` are passed in (not ``theta``) so that a caller that
@@ -41,7 +40,7 @@ def drift(sin_th: Any, cos_th: Any, dtheta: Any, dalpha: Any, params: PlantParam
     return f2, f4, b1
 
 
-def input_accel(V: Any, b1: Any, params: PlantParams):
+def input_accel(V: Any, b1: Any, params: Any):
     """Accelerations produced by the voltages: ``(u_2, u_4)`` of eq. (4)."""
     a1 = params.J_p + params.m * params.l_cm ** 2
     u2 = (params.K_pp * V[0] + params.K_py * V[1]) / a1
@@ -49,7 +48,7 @@ def input_accel(V: Any, b1: Any, params: PlantParams):
     return u2, u4
 
 
-def solve_voltages(u2: Any, u4: Any, b1: Any, params: PlantParams):
+def solve_voltages(u2: Any, u4: Any, b1: Any, params: Any):
     """Invert eq. (4) for ``V``: solve ``K V = (a1 u2, b1 u4)``, i.e. eq. (23)/(32).
 
     Written as the explicit 2x2 inverse; identical to eq. (23) algebraically and
@@ -63,14 +62,14 @@ def solve_voltages(u2: Any, u4: Any, b1: Any, params: PlantParams):
     return jnp.stack([Vp, Vy])
 
 
-def plant_vf(x: Any, V: Any, d: Any, params: PlantParams, sincos: Any = None) -> jnp.ndarray:
+def plant_vf(x: Any, V: Any, d: Any, params: Any, sincos: Any = None) -> jnp.ndarray:
     """Right-hand side of eq. (4): ``xdot = F(x, V, d)``.
 
     Args:
       x: state, shape (4, ...).
       V: voltages, shape (2, ...).
       d: acceleration disturbances, shape (2, ...).
-      params: :class:`PlantParams`.
+      params: :class:`~heli_jax.PlantParams`.
       sincos: optional precomputed ``(sin theta, cos theta)``.
 
     Returns:

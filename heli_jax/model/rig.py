@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from ..cli.io import atomic_write_bytes, load_config_file, one_line
-from .params import PlantParams, SimConfig, numeric, show
+from .params import PlantParams, numeric, show
+from ..sim.config import SimConfig
 
 __all__ = ["Rig", "RIGS", "get_rig", "load_rig", "save_rig"]
 
@@ -171,6 +172,16 @@ class Rig:
         if self.encoder_counts is None:
             return None
         return tuple(2.0 * math.pi / n for n in self.encoder_counts)
+
+    def plant(self) -> PlantParams:
+        """The rig's plant: its eq. (1) parameters (a :class:`~heli_jax.model.protocol.Plant`)."""
+        return self.params
+
+    def loop(self, dt: float = SimConfig.dt, *, encoders: bool = True) -> Any:
+        """The rig's control loop as a typed object (:mod:`heli_jax.sim.loop`) at step ``dt``:
+        ``Sampled(every, encoder_step)`` for a rig with a loop rate or encoders, else
+        ``Continuous()``. Its saturation and pitch range are in :meth:`config`."""
+        return self.config(SimConfig(dt=dt), encoders=encoders).loop
 
     def config(self, base: SimConfig | None = None, *, encoders: bool = True) -> SimConfig:
         """``base`` with this rig's hardware: the :class:`SimConfig` of its loop.

@@ -123,7 +123,7 @@ _scan.defvjp(_scan_fwd, _scan_bwd, symbolic_zeros=True)
 
 
 def seed_tangents(carry0: Any, inputs: Any, config: Any) -> Any:
-    """The loop's ``carry0`` (a :class:`heli_jax.sim.rollout.Carry`), tangent-seeded.
+    """The loop's ``carry0`` (a :class:`heli_jax.sim.trajectory.Carry`), tangent-seeded.
 
     The leaves that any input's tangent reaches are marked as tangent-carrying.
 
@@ -136,20 +136,24 @@ def seed_tangents(carry0: Any, inputs: Any, config: Any) -> Any:
     """
     floats = [v for v in jax.tree_util.tree_leaves(inputs)
               if jnp.issubdtype(jnp.result_type(v), jnp.floating)]
-    dtype = jnp.result_type(carry0.x)
+    dtype = jnp.result_type(carry0.plant.x)
     seed = jnp.where(False, sum(jnp.sum(v) for v in floats), 0.0).astype(dtype)
 
     def add(tree):
         return jax.tree_util.tree_map(
             lambda v: v + seed if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v, tree)
 
-    acc = carry0.metrics
+    acc = carry0.acc.metrics
     # The metrics that the loop's config makes identically zero stay untouched.
     seeded = (("ise", "effort", "obs_err", "v_peak")
               + (() if config.v_max is None else ("sat_excess",))
-              + (("slew_p", "slew_y") if config.control == "sampled" else ()))
+              + (("slew_p", "slew_y") if config.sampled else ()))
     acc = acc._replace(**{f: add(getattr(acc, f)) for f in seeded})
-    first = carry0.first._replace(x=add(carry0.first.x), x_hat=add(carry0.first.x_hat),
-                                  V=add(carry0.first.V), psi=add(carry0.first.psi))
-    return carry0._replace(x=add(carry0.x), x_hat=add(carry0.x_hat), metrics=acc, first=first,
-                           held=add(carry0.held), law_state=add(carry0.law_state))
+    first = carry0.acc.first
+    first = first._replace(x=add(first.x), x_hat=add(first.x_hat), V=add(first.V),
+                           psi=add(first.psi))
+    return carry0._replace(plant=carry0.plant._replace(x=add(carry0.plant.x)),
+                           observer=add(carry0.observer),
+                           law=carry0.law._replace(held=add(carry0.law.held),
+                                                   state=add(carry0.law.state)),
+                           acc=carry0.acc._replace(metrics=acc, first=first))

@@ -15,12 +15,14 @@ import numpy as np
 
 from ..laws.controller import control
 from .disturbances import Disturbance, key_shape, zero
-from ..laws.observer import integration_stable
-from ..model.params import Gains, PlantParams, SimConfig, concrete, is_real_dtype, numeric, show
+from ..laws.observer import NSO, integration_stable
+from ..model.params import Gains, PlantParams, concrete, is_real_dtype, numeric, show
+from ..model.protocol import Model, Plant, missing
+from .config import SimConfig
 from .references import as_pytree, check as check_reference, describe, traced_shapes
 
 __all__ = ["as_law", "is_stateful", "validated", "check_state", "check_batch", "check_law_for",
-           "check_noise_key", "check_stable"]
+           "check_noise_key", "check_stable", "check_model", "state_size"]
 
 
 def is_stateful(law: Any) -> bool:
@@ -164,22 +166,24 @@ def validated(gains, reference, disturbance, params, config, model_params, batch
     if not isinstance(config, SimConfig):
         raise ValueError(f"config must be a SimConfig, got {type(config).__name__}")
     params = PlantParams() if params is None else params
-    if not isinstance(params, PlantParams):
-        raise ValueError(f"params must be a PlantParams, got {type(params).__name__}")
+    check_plant(params)
     if not isinstance(gains, Gains):
         raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
     disturbance = zero() if disturbance is None else disturbance
     if not isinstance(disturbance, Disturbance):
         raise ValueError(f"disturbance must be a Disturbance, got {type(disturbance).__name__}")
-    params.validate(batch)
+    if callable(getattr(params, "validate", None)):
+        params.validate(batch)
     if model_params is not None:
-        if not isinstance(model_params, PlantParams):
-            raise ValueError(f"model_params must be a PlantParams, "
+        if missing(model_params, Model):
+            raise ValueError(f"model_params must be a PlantParams or a Model (methods "
+                             f"{', '.join(missing(model_params, Model))} missing), "
                              f"got {type(model_params).__name__}")
-        try:
-            model_params.validate(batch)
-        except ValueError as err:
-            raise ValueError(f"model_params: {err}") from None
+        if callable(getattr(model_params, "validate", None)):
+            try:
+                model_params.validate(batch)
+            except ValueError as err:
+                raise ValueError(f"model_params: {err}") from None
     check_reference(reference)
     reference = as_pytree(reference)
     disturbance.validate(batch)
@@ -187,6 +191,42 @@ def validated(gains, reference, disturbance, params, config, model_params, batch
         raise ValueError(f"disturbance array must have n_steps={config.n_steps} rows, "
                          f"got {disturbance.values.shape[0]}")
     return reference, disturbance, params, config
+
+
+def check_plant(plant: Any) -> None:
+    """``plant`` meets :class:`~heli_jax.model.protocol.Plant`: a pytree, ``n_state >= 4``."""
+    if isinstance(plant, PlantParams):
+        return
+    lacks = missing(plant, Plant)
+    if lacks:
+        raise ValueError(f"params must be a PlantParams or a Plant (heli_jax.model.protocol): "
+                         f"{type(plant).__name__} has no {', '.join(lacks)}")
+    n = plant.n_state
+    if not (isinstance(n, int) and not isinstance(n, bool) and n >= 4):
+        raise ValueError(f"{type(plant).__name__}.n_state must be an int >= 4 (theta, "
+                         f"theta_dot, alpha, alpha_dot first), got {show(n)}")
+    if jax.tree_util.tree_leaves(plant) == [plant]:
+        raise ValueError(f"a plant must be a pytree (a NamedTuple of its numbers, say), so "
+                         f"that jit traces them; {type(plant).__name__} is not one")
+
+
+def state_size(plant: Any) -> int:
+    """The plant's state size: 4 for eq. (1), and for anything :func:`check_plant` refuses."""
+    n = getattr(plant, "n_state", 4)
+    return n if isinstance(n, int) and not isinstance(n, bool) and n >= 4 else 4
+
+
+def check_model(params: Any, model_params: Any, controller: Any, observer: Any) -> None:
+    """The TSC and the NSO run on a :class:`~heli_jax.model.protocol.Model`: a plant that is
+    not one needs ``model_params=``."""
+    if model_params is not None or not (controller is None or isinstance(observer, NSO)):
+        return
+    lacks = missing(params, Model)
+    if lacks:
+        user = "the TSC" if controller is None else "the NSO"
+        raise ValueError(f"{user} needs the plant model's {', '.join(lacks)}, which "
+                         f"{type(params).__name__} lacks: give model_params= (a PlantParams "
+                         "or a Model of this plant)")
 
 
 def check_batch(name: str, value: Any, shapes: list[tuple]) -> tuple:

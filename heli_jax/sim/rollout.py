@@ -5,18 +5,17 @@ Public entry points, one batch convention: a *leading* batch axis.
 * :func:`simulate` -- one trajectory; validates its inputs (when they are
   concrete). Users jit, vmap, grad and jacfwd it from outside;
   ``jax.vmap(simulate)`` gives a :class:`Trajectory` of shape (B, n, ...).
-* :func:`simulate_batch` -- the same batch, ``x0`` of shape (B, 4), the same
+* :func:`simulate_batch` -- the same batch, ``x0`` of shape (B, n_state), the same
   (B, n, ...) :class:`Trajectory`, computed by one batch-last rollout (faster
   on CPU than ``vmap``, see ``docs/performance.md``).
 * :func:`rollout` -- the internal fast path behind both: unvalidated, jitted
-  with the config static, states component-first (``x`` of shape (4, ...))
+  with the config static, states component-first (``x`` of shape (n_state, ...))
   with *trailing* batch axes (``x0`` (4, B), gains ``T`` (4, B) and so on),
   so that every operation is a plain elementwise loop over the batch.
 
-A control law is any callable ``law(y, x_hat, ref, gains, params, config) ->
-(V, psi)`` (shapes as in :func:`heli_jax.control`). A pytree (a
-``jax.tree_util.Partial``, an equinox Module...) has its arrays traced; a plain
-function is wrapped in a ``Partial``.
+The plant, its model, the law and the observer are arguments, each a pytree
+with a small protocol (``docs/architecture.md``, :mod:`heli_jax.model.protocol`);
+the loop is an object of :mod:`heli_jax.sim.loop`, which the step dispatches on.
 
 Time loop: an outer scan over saved points and an inner scan over
 ``save_every`` steps, so long horizons need not store every step. The
@@ -42,8 +41,7 @@ here and the continuous angles inside the RK4 stages there: a difference of
 first order in ``dt`` (``tests/test_sampled.py``). The observer's discretisation is
 stable when its linear-zone error modes ``lambda`` (:func:`heli_jax.laws.observer.error_modes`,
 rates up to ``kappa / eps_o``) satisfy ``|R(control_period * lambda)| <= 1`` for the
-integrator's amplification ``R`` (the continuous loop's check with the control period
-for ``dt``; the tuner's ``kappa`` box is built from it). A stateful law
+integrator's amplification ``R`` (the tuner's ``kappa`` box is built from it). A stateful law
 (``init``/``step``, such as the lab's LQR+I in :mod:`heli_jax.laws.lqr_i`) keeps its
 discrete state in the carry and runs only here.
 """
@@ -55,94 +53,43 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import adjoint, integrators, sensors
-from ..model import trig
+from . import actuators, adjoint, integrators, sensors
+from .config import SimConfig
 from .disturbances import BatchedDisturbance, Disturbance, key_shape
-from .loop_inputs import (
-    as_law, check_batch, check_law_for, check_noise_key, check_stable, check_state, is_stateful,
-    validated)
-from ..laws.observer import integration_stable, observer_rhs
-from ..model.params import Gains, PlantParams, SimConfig, concrete, numeric
-from ..model.plant import plant_vf
-from .trajectory import Metrics, Trajectory
+from .loop import ZeroOrderHold
+from .loop_inputs import (as_law, check_batch, check_law_for, check_noise_key, check_stable,
+                          check_model, check_state, is_stateful, state_size,
+                          validated)
+from ..laws.observer import NSO, as_observer
+from ..model.params import Gains, concrete, numeric
+from .trajectory import (Accumulators, Carry, LawState, Metrics, PlantState, Snapshot,
+                         Trajectory)
 
 __all__ = ["simulate", "simulate_batch", "rollout", "Trajectory", "Metrics", "Carry"]
 
 
-class Snapshot(NamedTuple):
-    """The outputs saved at one point (one row of a :class:`Trajectory`)."""
+class _Loop(NamedTuple):
+    """Everything a step reads besides the carry (trace-time constants and arrays)."""
 
-    t: Any
-    x: Any
-    x_hat: Any
-    V: Any
-    ref: Any
-    psi: Any
-    d: Any
+    gains: Any
+    reference: Any
+    plant: Any
+    model: Any
+    config: SimConfig
+    law: Any
+    observer: Any
+    noise_key: Any
+    knots: Any
+    hold_steps: Any
+    disturbance: Disturbance
+    dtype: Any
+    batch: tuple
 
+    def ref(self, t):
+        return _as_dtype(self.reference(t), self.dtype)     # a closure may hold float64
 
-class Carry(NamedTuple):
-    """The carry of the time loop (trailing batch axes on every per-sample leaf)."""
-
-    k: Any              # () int32 step index
-    x: Any              # (4, ...) plant state
-    x_hat: Any          # (4, ...) observer state
-    metrics: Metrics    # online costs so far
-    diverged_at: Any    # (...) int32 first non-finite step, -1 if none
-    first: Snapshot     # outputs of the first step of the current saved block
-    d: Any              # (2, ...) disturbance held over step k
-    held: Any = None    # "sampled": (V_cmd, V, psi) held since the last control instant
-    law_state: Any = None  # "sampled": the discrete state of a stateful law
-
-
-def _closed_loop(gains, reference, params, model, config, controller):
-    """Vector field of the augmented state ``z = (x, x_hat)`` for fixed ``d``.
-
-    The plant integrates with ``params``; the control law and the observer use
-    their internal ``model`` of the plant (the same unless mismatch is studied).
-
-    Returns ``vf(t, z, d, V_hold) -> (z_dot, aux)`` with
-    ``aux = (V_cmd, V, psi, ref_angles)``; ``V_hold`` (or ``None``) is a
-    zero-order-held command for the ``"zoh"`` mode.
-    """
-    def vf(t, z, d, V_hold):
-        x, x_hat = z
-        y = jnp.stack([x[0], x[2]])
-        if V_hold is None:
-            dtype = jnp.result_type(t)
-            ref = _as_dtype(reference(t), dtype)               # a closure may hold float64
-            V_cmd, psi = _as_dtype(controller(y, x_hat, ref, gains, model, config), dtype)
-            r_ang = ref[0]
-        else:
-            V_cmd, psi, r_ang = V_hold
-        V = _saturate(V_cmd, config)
-        x_dot = plant_vf(x, V, d, params, sincos=trig.sincos(x[0]))
-        xh_dot = observer_rhs(x_hat, y, V, gains, model, config)
-        return (x_dot, xh_dot), (V_cmd, V, psi, r_ang)
-    return vf
-
-
-def _limits(config: SimConfig, like: Any) -> Any:
-    """The per-channel limits as a (2, 1, ...) column that broadcasts against ``like``."""
-    v = jnp.asarray(config.v_limits, jnp.result_type(like))
-    return jnp.reshape(v, (2,) + (1,) * (jnp.ndim(like) - 1))
-
-
-def _saturate(V: Any, config: SimConfig) -> Any:
-    """The voltages the amplifiers deliver: ``V`` clipped to each channel's limit."""
-    if config.v_max is None:
-        return V
-    lim = _limits(config, V)
-    return jnp.clip(V, -lim, lim)
-
-
-def _excess(V_cmd: Any, config: SimConfig):
-    """``(sum relu(|V_cmd| - v_max)^2, any channel beyond its limit)`` per sample."""
-    if config.v_max is None:
-        return 0.0, 0.0
-    over = jnp.abs(V_cmd) - _limits(config, V_cmd)
-    return (jnp.sum(jnp.maximum(over, 0.0) ** 2, axis=0),
-            jnp.any(over > 0, axis=0).astype(V_cmd.dtype))
+    def integrator(self, vf, h):
+        return integrators.get(self.config.integrator)(vf, h)
 
 
 def _outside(theta: Any, config: SimConfig) -> Any:
@@ -169,23 +116,217 @@ def _bcast(v: Any, like: Any) -> Any:
     return jnp.broadcast_to(v, (2,) + batch)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Disturbance,
-            params: PlantParams, config: SimConfig, controller: Any = None,
-            model_params: PlantParams | None = None, noise_key: Any = None) -> Trajectory:
-    """Unvalidated closed-loop rollout; see :func:`simulate` for the arguments.
+def _angles(x: Any) -> Any:
+    """The measured angles ``(theta, alpha)`` of a plant state (its components 0 and 2)."""
+    return jnp.stack([x[0], x[2]])
 
-    Accepts trailing batch axes on any array input (broadcast together);
-    ``noise_key`` is one key or one per sample (shape ``batch``). The loop runs
-    in the floating dtype of ``x0`` and ``x_hat0``; floating gains, parameters,
-    disturbances, arrays held by the reference or the law, and the law's outputs
-    are cast to it (gradients flow back in their own dtype).
+
+# --- the continuous and the held loop: plant and observer in one integrator step ---
+
+def _vector_field(lp: _Loop, d: Any, hold: Any):
+    """Vector field of the augmented state ``z = (x, x_hat)`` for fixed ``d``.
+
+    The plant integrates with ``lp.plant``; the law and the observer use their
+    internal ``lp.model`` (the same unless mismatch is studied). ``hold`` is
+    ``None`` (the law at every stage) or a held ``(V_cmd, psi, ref_angles)``.
+    Returns ``vf(t, z) -> (z_dot, (V_cmd, V, psi, ref_angles))``.
     """
-    controller = as_law(controller)
+    def vf(t, z):
+        x, x_hat = z
+        y = _angles(x)
+        if hold is None:
+            ref = lp.ref(t)
+            V_cmd, psi = _as_dtype(lp.law(y, x_hat, ref, lp.gains, lp.model, lp.config), lp.dtype)
+            r_ang = ref[0]
+        else:
+            V_cmd, psi, r_ang = hold
+        V = actuators.saturate(V_cmd, lp.config)
+        x_dot = lp.plant.vector_field(x, V, d)
+        xh_dot = lp.observer.rhs(x_hat, y, V, lp.gains, lp.model, lp.config)
+        return (x_dot, xh_dot), (V_cmd, V, psi, r_ang)
+    return vf
+
+
+def _reported(lp: _Loop, t: Any, x: Any, x_hat: Any, d: Any):
+    """``(V_cmd, V, psi, ref_angles)`` that the vector field reports at ``(t, x, x_hat)``."""
+    return _vector_field(lp, d, None)(t, (x, x_hat))[1]
+
+
+def _continuous_step(lp: _Loop, c: Carry):
+    """One step of the continuous loop (or of the held one): plant and observer together."""
+    t = c.k.astype(lp.dtype) * lp.config.dt
+    x, x_hat, d = c.plant.x, c.observer, c.plant.d
+    hold = None
+    if isinstance(lp.config.loop, ZeroOrderHold):
+        V_cmd0, _, psi0, r0 = _reported(lp, t, x, x_hat, d)
+        hold = (V_cmd0, psi0, r0)
+    stepper = lp.integrator(lambda tt, z: _vector_field(lp, d, hold)(tt, z), lp.config.dt)
+    (x_new, xh_new), out = stepper(t, (x, x_hat))
+    return x_new, xh_new, out, c.law
+
+
+# --- the sampled loop: a control instant every m steps, the plant at dt in between ---
+
+def _noise(lp: _Loop, j: Any):
+    """Standard normal draws (2, *batch) for control instant ``j``, or ``None``."""
+    if lp.config.noise_std is None:
+        return None
+    return sensors.noise_at(lp.noise_key, j, lp.batch, lp.dtype)
+
+
+def _control_instant(lp: _Loop, k: Any, x: Any, x_hat: Any, law_state: Any):
+    """One control instant: read the sensors, run the law, step the observer."""
+    cfg, dtype = lp.config, lp.dtype
+    t = k.astype(dtype) * cfg.dt
+    y_m = sensors.measure(_angles(x), cfg, _noise(lp, k // cfg.control_every))
+    ref = lp.ref(t)
+    if is_stateful(lp.law):
+        V_cmd, psi, law_state = lp.law.step(law_state, y_m, x_hat, ref, lp.gains, lp.model, cfg)
+    else:
+        V_cmd, psi = lp.law(y_m, x_hat, ref, lp.gains, lp.model, cfg)
+    V_cmd, psi = _as_dtype((V_cmd, psi), dtype)     # the placeholders' dtype
+    V_cmd = jnp.broadcast_to(V_cmd, (2,) + lp.batch)
+    psi = jnp.broadcast_to(psi, (4,) + lp.batch)
+    V = actuators.saturate(V_cmd, cfg)
+    obs = lp.integrator(lambda tt, xh: (lp.observer.rhs(xh, y_m, V, lp.gains, lp.model, cfg),
+                                        None), cfg.control_period)
+    xh_new, _ = obs(t, x_hat)
+    return LawState((V_cmd, V, psi), law_state), xh_new
+
+
+def _sampled_step(lp: _Loop, c: Carry):
+    """The plant's step at ``dt`` under the held voltages (and a control instant every m)."""
+    m = lp.config.control_every
+    if m == 1:
+        law, xh_new = _control_instant(lp, c.k, c.plant.x, c.observer, c.law.state)
+    else:
+        law, xh_new = jax.lax.cond(
+            c.k % m == 0,
+            lambda: _control_instant(lp, c.k, c.plant.x, c.observer, c.law.state),
+            lambda: (c.law, c.observer))
+    V_cmd, V, psi = law.held
+    t = c.k.astype(lp.dtype) * lp.config.dt
+    d = c.plant.d
+    step = lp.integrator(lambda tt, xx: (lp.plant.vector_field(xx, V, d), None), lp.config.dt)
+    x_new, _ = step(t, c.plant.x)
+    return x_new, xh_new, (V_cmd, V, psi, lp.ref(t)[0]), law
+
+
+# --- one step, the accumulators, the time loop ---
+
+def _accumulate(lp: _Loop, c: Carry, out: Any, law: LawState, x_new: Any, xh_new: Any):
+    """The accumulators after step ``c.k`` (left Riemann sums of the online metrics)."""
+    cfg, dtype, dt = lp.config, lp.dtype, lp.config.dt
+    V_cmd, V, psi, r_ang = out
+    k, x, x_hat, acc = c.k, c.plant.x, c.observer, c.acc.metrics
+    t = k.astype(dtype) * dt
+    e2 = (x[0] - r_ang[0]) ** 2 + (x[2] - r_ang[1]) ** 2
+    w = (t >= cfg.metric_start - 0.5 * dt).astype(dtype)
+    sat_ex, sat_on = actuators.excess(V_cmd, cfg)
+    # The held voltages move only at control instants (step 0 jumps from the placeholder).
+    slew = ((law.held[1] - c.law.held[1]) ** 2 * (w * (k > 0) / cfg.control_period)
+            if cfg.sampled else (0.0, 0.0))
+    metrics = Metrics(
+        ise=acc.ise + dt * w * e2,
+        effort=acc.effort + dt * jnp.sum(V ** 2, axis=0),
+        obs_err=acc.obs_err + dt * jnp.sum((x[:4] - x_hat) ** 2, axis=0),
+        v_peak=jnp.maximum(acc.v_peak, jnp.max(jnp.abs(V_cmd), axis=0)),
+        sat_excess=acc.sat_excess + dt * sat_ex,
+        sat_time=acc.sat_time + dt * sat_on,
+        t_out=acc.t_out + dt * _outside(x[0], cfg),
+        slew_p=acc.slew_p + slew[0], slew_y=acc.slew_y + slew[1])
+    finite = jnp.all(jnp.isfinite(x_new), axis=0) & jnp.all(jnp.isfinite(xh_new), axis=0)
+    div_at = c.acc.diverged_at
+    div_at = jnp.where((div_at < 0) & ~finite, k + 1, div_at)
+    # Keep the outputs of the first step of each saved block (a select, cheap).
+    snap = Snapshot(t, x, x_hat, V, _bcast(r_ang, x), psi, _bcast(c.plant.d, x))
+    first = jax.tree_util.tree_map(lambda f, s_: jnp.where(k % cfg.save_every == 0, s_, f),
+                                   c.acc.first, snap)
+    return Accumulators(metrics, div_at, first)
+
+
+def _step(lp: _Loop, c: Carry) -> Carry:
+    """One integration step of the closed loop."""
+    stepper = _sampled_step if lp.config.sampled else _continuous_step
+    x_new, xh_new, out, law = stepper(lp, c)
+    acc = _accumulate(lp, c, out, law, x_new, xh_new)
+    # The next step's disturbance is looked up here and carried. Looked up at
+    # the top of the step, a per-sample (2, B) slice of the knots was fused
+    # into every stage's loops, and XLA:CPU ran the Monte Carlo loop (one
+    # key per sample) at less than half the speed of a shared disturbance.
+    d_next = lp.disturbance.at(lp.knots, lp.hold_steps, c.k + 1)
+    return Carry(c.k + 1, PlantState(x_new, d_next), xh_new, law, acc)
+
+
+def _time_loop(lp: _Loop, carry0: Carry):
+    """An outer scan over the saved points, an inner one over ``save_every`` steps."""
+    cfg = lp.config
+    step = lambda c, _: (_step(lp, c), None)
+    # Plain reverse mode saves hundreds of intermediates per step, stacked once per
+    # scan level; a checkpointed step saves its carry and recomputes the rest on
+    # the way back (``experiments.benchmark``, batch 256, 10 000 steps: 10.6 s
+    # instead of 17.2 s, compiled in 23 s instead of 34 s). Forward passes are
+    # unchanged. Under ``remat`` the block is checkpointed instead (both: 1.25x slower).
+    step_ad = step if cfg.remat else jax.checkpoint(step, prevent_cse=False)
+
+    def block(carry, _):
+        if cfg.adjoint == "recompute":
+            carry = adjoint.scan(lambda c: _step(lp, c), carry, cfg.save_every)
+        else:
+            carry, _ = jax.lax.scan(step_ad, carry, None, length=cfg.save_every)
+        return carry, carry.acc.first
+
+    if cfg.remat:
+        block = jax.checkpoint(block)
+    return jax.lax.scan(block, carry0, None, length=cfg.n_steps // cfg.save_every)
+
+
+def _initial_carry(lp: _Loop, x0: Any, x_hat0: Any) -> Carry:
+    """The carry at step 0, with placeholders that step 0 overwrites."""
+    dtype, batch, cfg = lp.dtype, lp.batch, lp.config
+    acc0 = Metrics(*(jnp.zeros(batch, dtype),) * len(Metrics._fields))
+    k0 = jnp.zeros((), jnp.int32)
+    d0 = lp.disturbance.at(lp.knots, lp.hold_steps, k0)
+    law_state0 = None
+    if cfg.sampled and is_stateful(lp.law):
+        y0 = sensors.measure(_angles(x0), cfg, _noise(lp, k0))
+        law_state0 = lp.law.init(y0, lp.ref(jnp.zeros((), dtype)), lp.model, cfg)
+    # Placeholders, which step 0 overwrites (it starts a saved block and is a control
+    # instant): evaluated here, the outputs would add a copy of the loop to the program.
+    z2, z4 = jnp.zeros((2,) + batch, dtype), jnp.zeros((4,) + batch, dtype)
+    held0 = (z2, z2, z4) if cfg.sampled else None
+    first0 = Snapshot(jnp.zeros((), dtype), x0, x_hat0, z2, z2, z4, _bcast(d0, x0))
+    # One policy for runs that cannot be trusted: non-finite (first bad step) or,
+    # from the start, integrated outside the stability region (step 0).
+    stable = getattr(lp.observer, "stable", None)
+    ok = True if stable is None else stable(lp.gains, cfg)
+    div0 = jnp.where(ok, -1, 0) + jnp.zeros(batch, jnp.int32)
+    carry0 = Carry(k0, PlantState(x0, d0), x_hat0, LawState(held0, law_state0),
+                   Accumulators(acc0, div0, first0))
+    return adjoint.seed_tangents(carry0, (lp.gains, lp.reference, x0, x_hat0, lp.knots, lp.plant,
+                                          lp.model, lp.law, lp.observer), cfg)
+
+
+def _last(lp: _Loop, c: Carry) -> Snapshot:
+    """The outputs at the final step, reported without advancing the loop."""
+    t = c.k.astype(lp.dtype) * lp.config.dt
+    x, x_hat, d = c.plant.x, c.observer, c.plant.d
+    if lp.config.sampled:
+        law, _ = _control_instant(lp, c.k, x, x_hat, c.law.state)
+        (_, V, psi), r = law.held, lp.ref(t)[0]
+    else:
+        _, V, psi, r = _reported(lp, t, x, x_hat, d)
+    return Snapshot(t, x, x_hat, V, _bcast(r, x), psi, _bcast(d, x))
+
+
+def _prepared(gains, reference, x0, x_hat0, disturbance, params, config, controller,
+              model_params, noise_key, observer):
+    """The loop's constants, cast to the loop's dtype, and ``x0``, ``x_hat0`` in it."""
+    controller, observer = as_law(controller), as_observer(observer)
     model = params if model_params is None else model_params
     dtype = jnp.result_type(x0, x_hat0, float)
-    gains, params, model, reference, controller = _as_dtype(
-        (gains, params, model, reference, controller), dtype)
+    gains, params, model, reference, controller, observer = _as_dtype(
+        (gains, params, model, reference, controller, observer), dtype)
     # Table 1 values usually arrive as Python floats. Closed over by an outer jit
     # (``jit(vmap(simulate))`` with the default params) they become literals, and
     # XLA's constant folding then reshapes the fusions of the step into larger
@@ -193,176 +334,44 @@ def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Dis
     # on CPU. The barrier keeps them opaque values, as when they are jit arguments;
     # it is the identity for values, vmap and autodiff. The same holds for arrays
     # that a reference or a control law built inside an outer jit carries.
-    params, model, reference, controller = jax.lax.optimization_barrier(
-        (params, model, reference, controller))
-    n, dt, every = config.n_steps, config.dt, config.save_every
+    params, model, reference, controller, observer = jax.lax.optimization_barrier(
+        (params, model, reference, controller, observer))
     x0 = jnp.asarray(x0, dtype)
-    x_hat0 = jnp.broadcast_to(jnp.asarray(x_hat0, dtype), x0.shape)
-    knots, hold_steps = disturbance.table(n, dt)
-    knots = knots.astype(dtype)
-    vf = _closed_loop(gains, reference, params, model, config, controller)
-    integrator = integrators.get(config.integrator)
-    t_metric = config.metric_start
-    batch = x0.shape[1:]
-    sampled = config.control == "sampled"
-    m = config.control_every
-    stateful = is_stateful(controller)
+    x_hat0 = jnp.broadcast_to(jnp.asarray(x_hat0, dtype), (4,) + x0.shape[1:])
+    knots, hold_steps = disturbance.table(config.n_steps, config.dt)
+    lp = _Loop(gains, reference, params, model, config, controller, observer, noise_key,
+               knots.astype(dtype), hold_steps, disturbance, dtype, x0.shape[1:])
+    return lp, x0, x_hat0
 
-    def aux_at(t, x, x_hat, d):
-        """What the vector field reports at ``(t, x, x_hat)`` (no integration)."""
-        _, aux = vf(t, (x, x_hat), d, None)
-        return aux
 
-    def noise_at(j):
-        """Standard normal draws (2, *batch) for control instant ``j``, or ``None``."""
-        if noise_key is None or config.noise_std is None:
-            return None
-        if key_shape(noise_key) in (None, ()):
-            return sensors.noise_draw(noise_key, j, (2,) + batch, dtype)
-        z = jax.vmap(lambda kk: sensors.noise_draw(kk, j, (2,), dtype))(
-            jnp.reshape(noise_key, (-1,) + noise_key.shape[len(key_shape(noise_key)):]))
-        return jnp.reshape(z.T, (2,) + batch)
+@functools.partial(jax.jit, static_argnames=("config",))
+def rollout(gains: Gains, reference: Any, x0: Any, x_hat0: Any, disturbance: Disturbance,
+            params: Any, config: SimConfig, controller: Any = None,
+            model_params: Any = None, noise_key: Any = None,
+            observer: Any = None) -> Trajectory:
+    """Unvalidated closed-loop rollout; see :func:`simulate` for the arguments.
 
-    def control_update(k, x, x_hat, law_state):
-        """One control instant of the sampled loop: read, run the law, step the observer."""
-        t = k.astype(dtype) * dt
-        y_m = sensors.measure(jnp.stack([x[0], x[2]]), config, noise_at(k // m))
-        ref = _as_dtype(reference(t), dtype)
-        if stateful:
-            V_cmd, psi, law_state = controller.step(law_state, y_m, x_hat, ref, gains, model,
-                                                    config)
-        else:
-            V_cmd, psi = controller(y_m, x_hat, ref, gains, model, config)
-        V_cmd, psi = _as_dtype((V_cmd, psi), dtype)     # the placeholders' dtype
-        V_cmd = jnp.broadcast_to(V_cmd, (2,) + batch)
-        psi = jnp.broadcast_to(psi, (4,) + batch)
-        V = _saturate(V_cmd, config)
-        obs = integrator(lambda tt, xh: (observer_rhs(xh, y_m, V, gains, model, config), None),
-                         config.control_period)
-        xh_new, _ = obs(t, x_hat)
-        return (V_cmd, V, psi), xh_new, law_state
-
-    def sampled_step(carry: Carry):
-        """The plant's step at ``dt`` under the held voltages (and a control instant every m)."""
-        if m == 1:
-            held, xh_new, law_state = control_update(carry.k, carry.x, carry.x_hat,
-                                                     carry.law_state)
-        else:
-            held, xh_new, law_state = jax.lax.cond(
-                carry.k % m == 0,
-                lambda: control_update(carry.k, carry.x, carry.x_hat, carry.law_state),
-                lambda: (carry.held, carry.x_hat, carry.law_state))
-        V_cmd, V, psi = held
-        t = carry.k.astype(dtype) * dt
-        plant = integrator(lambda tt, xx: (plant_vf(xx, V, carry.d, params), None), dt)
-        x_new, _ = plant(t, carry.x)
-        r_ang = _as_dtype(reference(t), dtype)[0]
-        return x_new, xh_new, (V_cmd, V, psi, r_ang), held, law_state
-
-    def step(carry: Carry, _):
-        k, x, x_hat, acc, div_at, first, d = carry[:7]
-        t = k.astype(dtype) * dt
-        held, law_state = carry.held, carry.law_state
-        if sampled:
-            x_new, xh_new, (V_cmd, V, psi, r_ang), held, law_state = sampled_step(carry)
-        else:
-            if config.control == "zoh":
-                V_cmd0, _, psi0, r0 = aux_at(t, x, x_hat, d)
-                hold = (V_cmd0, psi0, r0)
-            else:
-                hold = None
-            stepper = integrator(lambda tt, z: vf(tt, z, d, hold), dt)
-            (x_new, xh_new), (V_cmd, V, psi, r_ang) = stepper(t, (x, x_hat))
-
-        e2 = (x[0] - r_ang[0]) ** 2 + (x[2] - r_ang[1]) ** 2
-        w = (t >= t_metric - 0.5 * dt).astype(dtype)
-        sat_ex, sat_on = _excess(V_cmd, config)
-        # The held voltages move only at control instants (step 0 jumps from the placeholder).
-        slew = ((held[1] - carry.held[1]) ** 2 * (w * (k > 0) / config.control_period)
-                if sampled else (0.0, 0.0))
-        acc = Metrics(
-            ise=acc.ise + dt * w * e2,
-            effort=acc.effort + dt * jnp.sum(V ** 2, axis=0),
-            obs_err=acc.obs_err + dt * jnp.sum((x - x_hat) ** 2, axis=0),
-            v_peak=jnp.maximum(acc.v_peak, jnp.max(jnp.abs(V_cmd), axis=0)),
-            sat_excess=acc.sat_excess + dt * sat_ex,
-            sat_time=acc.sat_time + dt * sat_on,
-            t_out=acc.t_out + dt * _outside(x[0], config),
-            slew_p=acc.slew_p + slew[0], slew_y=acc.slew_y + slew[1])
-        finite = jnp.all(jnp.isfinite(x_new), axis=0) & jnp.all(jnp.isfinite(xh_new), axis=0)
-        div_at = jnp.where((div_at < 0) & ~finite, k + 1, div_at)
-        # Keep the outputs of the first step of each saved block (a select, cheap).
-        snap = Snapshot(t, x, x_hat, V, _bcast(r_ang, x), psi, _bcast(d, x))
-        first = jax.tree_util.tree_map(lambda f, s_: jnp.where(k % every == 0, s_, f),
-                                       first, snap)
-        # The next step's disturbance is looked up here and carried. Looked up at
-        # the top of the step, a per-sample (2, B) slice of the knots was fused
-        # into every stage's loops, and XLA:CPU ran the Monte Carlo loop (one
-        # key per sample) at less than half the speed of a shared disturbance.
-        d_next = disturbance.at(knots, hold_steps, k + 1)
-        return Carry(k + 1, x_new, xh_new, acc, div_at, first, d_next, held, law_state), None
-
-    # Plain reverse mode saves hundreds of intermediates per step, stacked once per
-    # scan level; a checkpointed step saves its carry and recomputes the rest on
-    # the way back (``experiments.benchmark``, batch 256, 10 000 steps: 10.6 s
-    # instead of 17.2 s, compiled in 23 s instead of 34 s). Forward passes are
-    # unchanged. Under ``remat`` the block is checkpointed instead (both: 1.25x slower).
-    step_ad = step if config.remat else jax.checkpoint(step, prevent_cse=False)
-
-    def block(carry, _):
-        if config.adjoint == "recompute":
-            carry = adjoint.scan(lambda c: step(c, None)[0], carry, every)
-        else:
-            carry, _ = jax.lax.scan(step_ad, carry, None, length=every)
-        return carry, carry.first
-
-    if config.remat:
-        block = jax.checkpoint(block)
-
-    def outputs_at(k, x, x_hat, d, law_state):
-        """``(V, psi, r_angles)`` reported at step ``k`` without advancing the loop."""
-        t = k.astype(dtype) * dt
-        if sampled:
-            (_, V, psi), _, _ = control_update(k, x, x_hat, law_state)
-            return V, psi, _as_dtype(reference(t), dtype)[0]
-        _, V, psi, r = aux_at(t, x, x_hat, d)
-        return V, psi, r
-
-    acc0 = Metrics(*(jnp.zeros(batch, dtype),) * len(Metrics._fields))
-    k0 = jnp.zeros((), jnp.int32)
-    d0 = disturbance.at(knots, hold_steps, k0)
-    law_state0 = None
-    if sampled and stateful:
-        y0 = sensors.measure(jnp.stack([x0[0], x0[2]]), config, noise_at(k0))
-        law_state0 = controller.init(y0, _as_dtype(reference(jnp.zeros((), dtype)), dtype),
-                                     model, config)
-    # Placeholders, which step 0 overwrites (it starts a saved block and is a control
-    # instant): evaluated here, the outputs would add a copy of the loop to the program.
-    z2, z4 = jnp.zeros((2,) + batch, dtype), jnp.zeros((4,) + batch, dtype)
-    held0 = (z2, z2, z4) if sampled else None
-    first0 = Snapshot(jnp.zeros((), dtype), x0, x_hat0, z2, z2, z4, _bcast(d0, x0))
-    # One policy for runs that cannot be trusted: non-finite (first bad step) or,
-    # from the start, integrated outside the stability region (step 0).
-    div0 = jnp.where(integration_stable(gains, config), -1, 0) + jnp.zeros(batch, jnp.int32)
-    carry0 = adjoint.seed_tangents(Carry(k0, x0, x_hat0, acc0, div0, first0, d0, held0, law_state0),
-                            (gains, reference, x0, x_hat0, knots, params, model, controller),
-                            config)
-    carry, saved = jax.lax.scan(block, carry0, None, length=n // every)
-    k_end, x_end, xh_end, acc, div_at, _, d_end = carry[:7]
-
-    V_end, psi_end, r_end = outputs_at(k_end, x_end, xh_end, d_end, carry.law_state)
-    last = Snapshot(k_end.astype(dtype) * dt, x_end, xh_end, V_end, _bcast(r_end, x_end),
-                    psi_end, _bcast(d_end, x_end))
+    Accepts trailing batch axes on any array input (broadcast together);
+    ``noise_key`` is one key or one per sample (shape ``batch``). The loop runs
+    in the floating dtype of ``x0`` and ``x_hat0``; floating gains, parameters,
+    disturbances, arrays held by the reference, the law or the observer, and the
+    law's outputs are cast to it (gradients flow back in their own dtype).
+    """
+    lp, x0, x_hat0 = _prepared(gains, reference, x0, x_hat0, disturbance, params, config,
+                               controller, model_params, noise_key, observer)
+    carry, saved = _time_loop(lp, _initial_carry(lp, x0, x_hat0))
+    last = _last(lp, carry)
     t, x, xh, V, ref, psi, d = jax.tree_util.tree_map(
         lambda s, l: jnp.concatenate([s, l[None]], axis=0), saved, last)
-    return Trajectory(t=t, x=x, x_hat=xh, V=V, ref=ref, psi=psi, d=d, metrics=acc,
-                      diverged_at=div_at)
+    return Trajectory(t=t, x=x, x_hat=xh, V=V, ref=ref, psi=psi, d=d, metrics=carry.acc.metrics,
+                      diverged_at=carry.acc.diverged_at)
 
 
 def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
-             disturbance: Disturbance | None = None, params: PlantParams | None = None,
+             disturbance: Disturbance | None = None, params: Any = None,
              config: SimConfig | None = None, controller: Any = None,
-             model_params: PlantParams | None = None, noise_key: Any = None) -> Trajectory:
+             model_params: Any = None, noise_key: Any = None,
+             observer: Any = None) -> Trajectory:
     """Simulate the TSC + NSO closed loop on the 2-DOF helicopter: one trajectory.
 
     Args:
@@ -370,10 +379,13 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
       reference: a reference from :mod:`heli_jax.sim.references`, or any callable
         ``t -> (r, r_dot, r_ddot)`` returning three (2,) arrays (a plain function
         is static under jit, like a plain control law).
-      x0: initial plant state (theta, theta_dot, alpha, alpha_dot), shape (4,).
+      x0: initial plant state, shape (n_state,): (theta, theta_dot, alpha,
+        alpha_dot) for eq. (1), those four first for any plant.
       x_hat0: initial observer state, shape (4,); zeros by default (Section 4).
       disturbance: a :class:`~heli_jax.sim.disturbances.Disturbance`; none by default.
-      params: :class:`PlantParams` of the simulated plant; Table 1 by default.
+      params: the simulated plant: :class:`PlantParams` (eq. 1; Table 1 by
+        default) or any :class:`~heli_jax.model.protocol.Plant` (a pytree with
+        ``n_state`` and ``vector_field(x, V, d)``).
       config: :class:`SimConfig`; defaults by default.
       controller: the control law, ``None`` for the TSC (:func:`heli_jax.control`);
         any callable ``law(y, x_hat, ref, gains, params, config) -> (V, psi)``
@@ -382,10 +394,15 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
         in :mod:`heli_jax.laws.baselines` are examples). Arrays held by a pytree law
         (``jax.tree_util.Partial``) are traced, so changing them does not recompile.
       model_params: the plant model inside the control law and the observer
-        (eqs. 13, 25: f, g and b1), for studies of model mismatch; ``None``
-        means the model is exact (``params``).
+        (eqs. 13, 25: f, g and b1): a :class:`PlantParams` or any
+        :class:`~heli_jax.model.protocol.Model`, for studies of model mismatch
+        and for plants that are not models themselves; ``None`` means the model
+        is exact (``params``).
       noise_key: the ``jax.random`` key of the measurement noise, needed
         exactly when ``config.noise_std`` is set.
+      observer: ``None`` for the NSO of eq. (25) (:class:`heli_jax.laws.observer.NSO`),
+        or a pytree with ``rhs(x_hat, y, V, gains, model, config) -> x_hat_dot``
+        (or such a function) estimating the mechanical 4-state.
 
     With ``SimConfig(control="sampled")`` the controller may also be a
     stateful law (methods ``init(y, ref, params, config) -> state`` and
@@ -404,26 +421,28 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
     reference, disturbance, params, config = validated(gains, reference, disturbance, params,
                                                         config, model_params, batch=())
     gains.validate()
-    check_stable(gains, config)
-    check_state("x0", x0)
+    law, obs = as_law(controller), as_observer(observer)
+    check_model(params, model_params, controller, obs)
+    if isinstance(obs, NSO):
+        check_stable(gains, config)
+    check_state("x0", x0, (state_size(params),))
     x0 = jnp.asarray(x0, jnp.result_type(float))
-    x_hat0 = jnp.zeros_like(x0) if x_hat0 is None else x_hat0
+    x_hat0 = jnp.zeros((4,), x0.dtype) if x_hat0 is None else x_hat0
     check_state("x_hat0", x_hat0)
     if isinstance(x_hat0, (list, tuple)):       # the loop's dtype is x0's: no change of values
         x_hat0 = jnp.asarray(x_hat0, x0.dtype)
-    law = as_law(controller)
     check_law_for(law, gains, params if model_params is None else model_params, config,
                    jnp.result_type(x0, x_hat0, float))
     check_noise_key(noise_key, config, ())
     return rollout(gains, reference, x0, x_hat0, disturbance, params, config, law,
-                   model_params, noise_key)
+                   model_params, noise_key, obs)
 
 
 def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
-                   disturbance: Disturbance | None = None, params: PlantParams | None = None,
+                   disturbance: Disturbance | None = None, params: Any = None,
                    config: SimConfig | None = None, controller: Any = None,
-                   model_params: PlantParams | None = None,
-                   noise_key: Any = None) -> Trajectory:
+                   model_params: Any = None, noise_key: Any = None,
+                   observer: Any = None) -> Trajectory:
     """A batch of closed-loop trajectories, leading batch axis in and out.
 
     The same numbers as ``jax.vmap(simulate)`` (up to rounding), from one
@@ -434,12 +453,12 @@ def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
       gains: :class:`Gains` shared by the batch (``T`` (4,)...) or one set per
         sample (``T`` (B, 4), ``kappa`` (B, 2)...).
       reference: one reference for the whole batch.
-      x0: initial plant states, shape (B, 4).
+      x0: initial plant states, shape (B, n_state).
       x_hat0: initial observer states, (B, 4) or (4,); zeros by default.
       disturbance: one disturbance for the whole batch, or a random one with
         one key per sample (``bounded_random(jax.random.split(key, B))``).
       params: :class:`PlantParams` with scalar fields or fields of shape (B,).
-      config, controller, model_params: as :func:`simulate`.
+      config, controller, model_params, observer: as :func:`simulate`.
       noise_key: one key (shared) or B keys (one per sample, reproducible
         sample by sample) for the measurement noise; as :func:`simulate`.
 
@@ -448,30 +467,33 @@ def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
       ``V`` (B, n, 2)..., ``metrics`` fields (B,), ``diverged_at`` (B,).
     """
     shape = x0.shape if isinstance(x0, jax.core.Tracer) else numeric("x0", x0).shape
-    if len(shape) != 2 or shape[1] != 4 or shape[0] < 1:
-        raise ValueError(f"x0 must have shape (B, 4) with B >= 1, got {shape}")
+    size = state_size(params)
+    if len(shape) != 2 or shape[1] != size or shape[0] < 1:
+        raise ValueError(f"x0 must have shape (B, {size}) with B >= 1, got {shape}")
     n = shape[0]
     reference, disturbance, params, config = validated(gains, reference, disturbance, params,
                                                         config, model_params, batch=(n,))
+    law, obs = as_law(controller), as_observer(observer)
+    check_model(params, model_params, controller, obs)
     check_state("x0", x0, shape)
     x0 = jnp.asarray(x0, jnp.result_type(float)) if concrete(x0) is not None else x0
     if x_hat0 is None:
-        x_hat0 = jnp.zeros_like(x0)
+        x_hat0 = jnp.zeros((n, 4), jnp.result_type(x0))
     else:
         check_batch("x_hat0", x_hat0, [(4,), (n, 4)])
-        x_hat0 = jnp.broadcast_to(x_hat0, jnp.shape(x0))
+        x_hat0 = jnp.broadcast_to(x_hat0, (n, 4))
     gains.validate(batch=n)
-    check_stable(gains, config)
+    if isinstance(obs, NSO):
+        check_stable(gains, config)
     g = Gains(*(jnp.asarray(v) for v in gains))
     g = Gains(*(v.T if jnp.ndim(v) == 2 else v[:, None] for v in g))  # (k, B) or (k, 1)
     if disturbance.key is not None and key_shape(disturbance.key) == (n,):
         disturbance = BatchedDisturbance(disturbance)
-    law = as_law(controller)
     check_law_for(law, g, params if model_params is None else model_params, config,
                    jnp.result_type(x0, x_hat0, float), batch=(n,))
     check_noise_key(noise_key, config, (n,))
     tr = rollout(g, reference, x0.T, x_hat0.T, disturbance, params, config, law,
-                 model_params, noise_key)
+                 model_params, noise_key, obs)
     lead = lambda a: jnp.moveaxis(a, -1, 0)            # (n, c, B) -> (B, n, c)
     return Trajectory(t=jnp.broadcast_to(tr.t, (n,) + tr.t.shape), x=lead(tr.x),
                       x_hat=lead(tr.x_hat), V=lead(tr.V), ref=lead(tr.ref), psi=lead(tr.psi),

@@ -20,9 +20,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ..model.params import SimConfig
+from .config import SimConfig
+from .disturbances import key_shape
 
-__all__ = ["quantise", "measure", "noise_draw"]
+__all__ = ["quantise", "measure", "noise_draw", "noise_at"]
 
 
 def _column(values: tuple, like: Any) -> jnp.ndarray:
@@ -51,6 +52,16 @@ def noise_draw(key: Any, index: Any, shape: tuple, dtype: Any) -> jnp.ndarray:
     """
     z = jax.random.normal(jax.random.fold_in(key, index), shape, jnp.float32)
     return z.astype(dtype)
+
+
+def noise_at(key: Any, index: Any, batch: tuple, dtype: Any) -> jnp.ndarray:
+    """:func:`noise_draw` of shape (2, *batch) from one key or from one key per sample."""
+    shape = key_shape(key)
+    if shape in (None, ()):
+        return noise_draw(key, index, (2,) + batch, dtype)
+    z = jax.vmap(lambda kk: noise_draw(kk, index, (2,), dtype))(
+        jnp.reshape(key, (-1,) + key.shape[len(shape):]))
+    return jnp.reshape(z.T, (2,) + batch)
 
 
 def measure(y: Any, config: SimConfig, noise: Any = None) -> jnp.ndarray:

@@ -1,9 +1,11 @@
-"""What a closed-loop run returns: the saved :class:`Trajectory` and its online :class:`Metrics`."""
+"""What a closed-loop run returns (the saved :class:`Trajectory`, its online :class:`Metrics`)
+and what its time loop carries from step to step (the :class:`Carry`, in named groups)."""
 from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-__all__ = ["Metrics", "Trajectory"]
+__all__ = ["Metrics", "Trajectory", "Snapshot", "Carry", "PlantState", "LawState",
+           "Accumulators"]
 
 
 class Metrics(NamedTuple):
@@ -61,3 +63,51 @@ class Trajectory(NamedTuple):
         stability region (:func:`heli_jax.laws.observer.integration_stable`): the run is an
         integration artefact from step 0, so ``diverged_at`` is 0."""
         return self.diverged_at == 0
+
+
+class Snapshot(NamedTuple):
+    """The outputs saved at one point (one row of a :class:`Trajectory`)."""
+
+    t: Any
+    x: Any
+    x_hat: Any
+    V: Any
+    ref: Any
+    psi: Any
+    d: Any
+
+
+class PlantState(NamedTuple):
+    """The plant's group of the carry."""
+
+    x: Any              # (n_state, ...) plant state
+    d: Any              # (2, ...) disturbance held over the current step
+
+
+class LawState(NamedTuple):
+    """The law's group of the carry (the sampled loop only; ``None`` elsewhere)."""
+
+    held: Any = None    # (V_cmd, V, psi) held since the last control instant
+    state: Any = None   # the discrete state of a stateful law
+
+
+class Accumulators(NamedTuple):
+    """What the loop accumulates over the steps."""
+
+    metrics: Metrics    # online costs so far
+    diverged_at: Any    # (...) int32 first non-finite step, -1 if none
+    first: Snapshot     # outputs of the first step of the current saved block
+
+
+class Carry(NamedTuple):
+    """The carry of the time loop, in named groups (trailing batch axes on every leaf).
+
+    The sensors hold no state: the noise of control instant ``j`` is drawn from
+    the key and ``j`` (:func:`heli_jax.sim.sensors.noise_draw`).
+    """
+
+    k: Any              # () int32 step index
+    plant: PlantState
+    observer: Any       # (4, ...) the observer's estimate x_hat
+    law: LawState
+    acc: Accumulators

@@ -29,7 +29,8 @@ import numpy as np
 
 from ..sim import disturbances as dist_mod
 from ..evaluation import scenarios
-from ..model.params import PlantParams, SimConfig
+from ..model.params import PlantParams
+from ..sim.config import SimConfig
 
 __all__ = ["MCSpec", "Sample", "sample", "sample_one", "perturbed_params", "model_for",
            "reference_for", "PERTURBED_FIELDS", "CASES", "MODELS"]

@@ -70,7 +70,8 @@ from .mc_checkpoint import Progress
 from .mc_spec import (
     CASES, MODELS, PERTURBED_FIELDS, MCSpec, Sample, _nominal_params, _sample_jit, model_for,
     reference_for, sample, sample_one)
-from ..model.params import Gains, PlantParams, SimConfig
+from ..model.params import Gains, PlantParams
+from ..sim.config import SimConfig
 from ..sim.rollout import Trajectory, rollout, simulate
 
 __all__ = ["MCSpec", "Sample", "SampleStats", "Study", "sample", "sample_one", "evaluate",
