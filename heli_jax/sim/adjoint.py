@@ -24,6 +24,7 @@ import functools
 from typing import Any, Callable
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
@@ -35,8 +36,25 @@ def scan(step: Callable[[Any], Any], carry: Any, length: int) -> Any:
 
     Arrays that ``step`` closes over (gains, parameters...) are differentiated too.
     """
-    closed, consts = jax.closure_convert(step, carry)
-    return _scan(closed, length, carry, *consts)
+    # Every value the step closes over becomes an argument of the custom-VJP loop,
+    # the non-float ones too (a noise key traced by an outer jit): a custom_vjp
+    # cannot close over tracers, and jax.closure_convert hoists only the float ones.
+    leaves, tree = jax.tree_util.tree_flatten(carry)
+    closed_jaxpr = jax.make_jaxpr(
+        lambda *ls: jax.tree_util.tree_leaves(step(jax.tree_util.tree_unflatten(tree, ls))))(*leaves)
+    return _scan(_Closed(closed_jaxpr.jaxpr, tree), length, carry, *closed_jaxpr.consts)
+
+
+class _Closed:
+    """``step(carry, *consts)`` replaying the step's jaxpr (hashable by identity)."""
+
+    def __init__(self, jaxpr: Any, tree: Any):
+        self.jaxpr, self.tree = jaxpr, tree
+
+    def __call__(self, carry: Any, *consts: Any) -> Any:
+        out = jax.extend.core.jaxpr_as_fun(jax.extend.core.ClosedJaxpr(self.jaxpr, consts))(
+            *jax.tree_util.tree_leaves(carry))
+        return jax.tree_util.tree_unflatten(self.tree, out)
 
 
 def _split(tree: Any):
