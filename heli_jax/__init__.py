@@ -6,21 +6,32 @@ State Observer for 2-DOF Helicopter System" (equation numbers refer to it).
 
     import jax, heli_jax as hj
     traj = hj.simulate(hj.paper_gains(), hj.references.sinusoid(), x0=[2., 2., 3., 3.])
+
+The names below are imported on first use (PEP 562): ``import heli_jax.cli.io``
+then needs neither JAX nor the simulator, so a tool's ``--help`` and its flag
+checks run before JAX is imported (:mod:`heli_jax.cli.runtime` configures JAX
+first), and ``hj.simulate`` is the same function as ever once it is touched.
 """
-from .cli import io
-from .evaluation import cost, metrics, scenarios
-from .evaluation.scenarios import PAPER_X0
-from .laws import baselines, lqr_i
-from .laws.controller import (control, linear_law, sat, settling_time_bound,
-                              synergetic_control, terminal_law)
-from .laws.observer import observer_rhs
-from .model import trig
-from .model.params import Gains, PlantParams, SimConfig, make_gains, paper_gains
-from .model.plant import plant_vf
-from .model.rig import RIGS, Rig, get_rig, load_rig, save_rig
-from .sim import disturbances, integrators, references, sensors
-from .sim.rollout import Metrics, Trajectory, rollout, simulate, simulate_batch
-from .studies import monte_carlo
+import importlib
+
+# module (relative to this package) -> the public names it provides
+_EXPORTS = {
+    ".cli": ("io",),
+    ".evaluation": ("cost", "metrics", "scenarios"),
+    ".evaluation.scenarios": ("PAPER_X0",),
+    ".laws": ("baselines", "lqr_i"),
+    ".laws.controller": ("control", "linear_law", "sat", "settling_time_bound",
+                         "synergetic_control", "terminal_law"),
+    ".laws.observer": ("observer_rhs",),
+    ".model": ("trig",),
+    ".model.params": ("Gains", "PlantParams", "SimConfig", "make_gains", "paper_gains"),
+    ".model.plant": ("plant_vf",),
+    ".model.rig": ("RIGS", "Rig", "get_rig", "load_rig", "save_rig"),
+    ".sim": ("disturbances", "integrators", "references", "sensors"),
+    ".sim.rollout": ("Metrics", "Trajectory", "rollout", "simulate", "simulate_batch"),
+    ".studies": ("monte_carlo",),
+}
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 
 __all__ = [
     "Gains", "PlantParams", "SimConfig", "make_gains", "paper_gains", "PAPER_X0",
@@ -32,3 +43,22 @@ __all__ = [
     "Rig", "RIGS", "get_rig", "load_rig", "save_rig",
 ]
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    """A public name on first use, or a subpackage (``hj.model``, ``hj.sim``, ...)."""
+    if name in _WHERE:
+        module = importlib.import_module(_WHERE[name], __name__)
+        value = getattr(module, name, None)
+        if value is None:                    # a submodule of a subpackage (``.sim`` -> ``sensors``)
+            value = importlib.import_module(f"{_WHERE[name]}.{name}", __name__)
+    elif name in ("cli", "evaluation", "identify", "laws", "model", "sim", "studies"):
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list:
+    return sorted(set(globals()) | set(__all__))

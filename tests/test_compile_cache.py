@@ -23,7 +23,6 @@ from heli_jax.cli import compile_cache as cc
 from heli_jax.cli import compile_profile as cp
 from heli_jax.cli import io as hio
 from heli_jax.cli import runtime
-from tuning import options
 
 
 def test_folder_is_per_user_and_per_jax_version(tmp_path):
@@ -81,20 +80,29 @@ def test_every_command_line_has_the_flag(name, capsys):
     assert cc.FLAG in text and cp.FLAG in text
 
 
-@pytest.mark.parametrize("parser_class", [hio.ArgumentParser, options.ArgumentParser])
-def test_the_flags_set_the_variables_for_this_process_and_its_workers(parser_class,
-                                                                       monkeypatch):
+def test_the_flags_set_the_variables_for_this_process_and_its_workers(monkeypatch):
     monkeypatch.setenv(cc.ENV_VAR, "1")          # both restored after the test
     monkeypatch.setenv(cp.ENV_VAR, "0")
-    parser = parser_class(prog="tool")
+    parser = hio.ArgumentParser(prog="tool")
     parser.add_argument("--n", type=int, default=1)
     assert vars(parser.parse_args(["--n", "2"])) == {"n": 2}
     assert (os.environ[cc.ENV_VAR], os.environ[cp.ENV_VAR]) == ("1", "0")
     assert cc.wanted(os.environ) and not cp.wanted(os.environ)
     assert vars(parser.parse_args([cc.FLAG, cp.FLAG])) == {"n": 1}   # nothing in the namespace
     assert not cc.wanted(os.environ) and cp.wanted(os.environ)
-    # the JAX-free copy in tuning.options says the same
-    assert options.COMPILE_FLAGS == hio.compile_flag_specs()
+
+
+def test_the_parser_and_the_flag_checks_import_no_jax():
+    # What a tool's --help and its flag checks run before main() starts JAX (heli_jax's
+    # names load on first use): the parser, the runner, the tuner's options.
+    code = ("import sys, heli_jax.cli.interrupt, tuning.optimize, tuning.search, "
+            "experiments.monte_carlo.study as mc; tuning.optimize.build_parser(); "
+            "tuning.search.build_parser(); mc.build_parser(); "
+            "print(sorted(m for m in ('jax', 'jaxlib', 'heli_jax.sim', 'heli_jax.model') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).resolve().parents[1]).stdout
+    assert out.strip() == "[]", out
 
 
 def test_the_benchmark_has_no_flag(capsys):

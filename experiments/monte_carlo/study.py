@@ -30,24 +30,12 @@ from __future__ import annotations
 import argparse
 import io
 import os
-import re
 import resource
 import shlex
 import sys
 import time
 
-from tuning.options import ArgumentParser  # free of JAX: --help stays instant
-
-
-class _Parser(ArgumentParser):
-    """The tools' parser (one-line errors, exit 2, no prefix guessing, ``--no-compile-cache``)."""
-
-    def __init__(self, *a, **kw):
-        super().__init__(*a, **kw)
-        # argparse takes "-0.5:0.5" for an option (it is not a plain negative number),
-        # so an --ic box below zero could not be given; read such ranges as values
-        self._negative_number_matcher = re.compile(
-            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(:[-+]?[\d.eE+-]+)?$")
+from heli_jax.cli.io import ArgumentParser  # free of JAX: --help stays instant
 
 
 def _range(text: str) -> tuple[float, float]:
@@ -59,7 +47,7 @@ def _range(text: str) -> tuple[float, float]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m experiments.monte_carlo",
+    p = ArgumentParser(prog="python -m experiments.monte_carlo",
                 description="Monte Carlo robustness of the TSC + NSO loop over disturbance "
                             "seeds, initial conditions and plant-parameter uncertainty, "
                             "chunked and spread over all JAX devices.")

@@ -40,6 +40,7 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import tempfile
@@ -77,7 +78,9 @@ class ArgumentParser(argparse.ArgumentParser):
     """``argparse.ArgumentParser`` whose errors are one line (``prog: error: ...``), exit 2.
 
     ``allow_abbrev`` defaults to False: ``--iter`` is an unknown flag, not a
-    silent ``--iterations``. ``compile_flags`` (default True) adds
+    silent ``--iterations``. A value that reads as a number (``-1e-3``) or a
+    range of them (``-0.5:0.5``) is a value, never taken for a flag (argparse's
+    own test knows plain negative numbers only). ``compile_flags`` (default True) adds
     ``--no-compile-cache`` (:mod:`heli_jax.cli.compile_cache`) and
     ``--profile-compiles`` (:mod:`heli_jax.cli.compile_profile`); a tool that
     measures compiles itself leaves them out.
@@ -86,6 +89,8 @@ class ArgumentParser(argparse.ArgumentParser):
     def __init__(self, *args: Any, compile_flags: bool = True, **kwargs: Any):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(:[-+]?[\d.eE+-]+)?$")
         if compile_flags:
             for flag, env, value, help_ in compile_flag_specs():
                 self.add_argument(flag, action=SetEnv, const=(env, value), help=help_)
