@@ -59,15 +59,16 @@ def train_slew(ctx: Any, theta: Any, opt_state: Any, weights: Any = None) -> lis
     return np.sqrt(np.asarray(so.slew, float)).tolist()
 
 
-def chatter_budget(ctx: Any, state: Any) -> dict:
-    """The run's chattering budget (:mod:`heli_jax.evaluation.cost`), from ``--chatter-budget``.
+def chatter_budget(setting: tuple | str | None, ctx: Any, state: Any) -> dict:
+    """The run's chattering budget (:mod:`heli_jax.evaluation.cost`) for ``setting``
+    (:attr:`tuning.options.TuneOptions.chatter_setting` of ``--chatter-budget``).
 
     Default: in a sampled-data loop (a rig), the paper gains' RMS dV/dt per
     channel on the first training batch (the batch LM trains on); off in the
     continuous loop, where the held-voltage slew is 0. Returns ``{"source",
     "budget": [p, y] or None, "paper_train": [p, y] or None}``.
     """
-    setting, problem = ctx.opts.chatter_setting, ctx.problem
+    problem = ctx.problem
     sampled = problem.train_config.control == "sampled"   # the loop whose slew the cost sees
     paper = train_slew(ctx, ctx.theta0, state.opt_state) if sampled else None
     if setting == "off" or (setting is None and not sampled):
@@ -87,7 +88,6 @@ def set_weights(ctx: Any, batch: Any, name: str) -> Any:
     budget does); the run's weights otherwise. Records the value under ``name``
     in ``ctx.chatter``.
     """
-    import jax.numpy as jnp
     from heli_jax.evaluation import cost
     if not ctx.chatter["source"].startswith("the paper gains'"):
         return ctx.weights
@@ -97,7 +97,16 @@ def set_weights(ctx: Any, batch: Any, name: str) -> Any:
     level = np.sqrt(np.mean(np.asarray(cost.mean_square_slew(m, cfg.t_final - cfg.metric_start),
                                        float)[:, ok], axis=1))
     ctx.chatter[name] = level.tolist()
-    return ctx.weights._replace(chatter_budget=jnp.asarray(level, ctx.weights.v_budget.dtype))
+    return with_chatter_budget(ctx.weights, level)
+
+
+def with_chatter_budget(weights: Any, budget: Any) -> Any:
+    """``weights`` with the per-channel chattering budget ``budget`` [V/s] in their dtype
+    (as they are for ``None``)."""
+    import jax.numpy as jnp
+    if budget is None:
+        return weights
+    return weights._replace(chatter_budget=jnp.asarray(budget, weights.v_budget.dtype))
 
 
 def chatter_report(ctx: Any, state: Any) -> dict:

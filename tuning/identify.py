@@ -99,9 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     from heli_jax.model import rig as hr
     from heli_jax.identify.log_sources import allow_from_args, check_logs, read_logs
     from heli_jax.identify.logs import join_logs
+    from .options import resolve_rig
     try:
-        rig = hr.load_rig(args.rig_file) if args.rig_file else hr.get_rig(args.rig or
-                                                                          "quanser_2dof")
+        rig = resolve_rig(args.rig, args.rig_file, default="quanser_2dof")
         options = idf.IdentifyOptions(window=args.window, holdout_every=args.holdout_every,
                                       max_iter=args.max_iter, rel_std_limit=args.rel_std_limit,
                                       reweight=not args.no_reweight)

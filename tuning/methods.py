@@ -16,16 +16,23 @@ A method is an object with this call signature, used by :mod:`tuning.run`:
   (``summary.json``'s ``rollouts``; LM's tangents are not counted as rollouts);
 * ``gradient(theta, key, refs, weights, problem, batch) -> (n_tuned,)``: the
   gradient the method follows, for the finite-difference check.
+
+A run takes its method from the options once (:func:`from_options`): a
+:class:`Tuner`, the method with its training batch size (``--batch``) and its
+learning-rate schedule (:func:`schedule`: ``--lr``, ``--schedule``,
+``--iterations``), so the run's loop passes iterations, never settings.
 """
 from __future__ import annotations
 
-from typing import Any
+import dataclasses
+from typing import Any, Callable
 
 import jax
 import numpy as np
 
 from . import lm as tlm
 from . import problem as tp
+from .options import TuneOptions
 
 
 class Adam:
@@ -94,3 +101,56 @@ METHODS = {m.name: m for m in (LevenbergMarquardt(), Adam())}
 def get(name: str):
     """The method called ``name`` (:data:`METHODS`)."""
     return METHODS[name]
+
+
+def schedule(opts: TuneOptions) -> Callable[[int], float]:
+    """Learning rate against iteration (evaluated in Python, written into the optimiser state)."""
+    import optax
+    if opts.schedule == "constant":
+        return optax.constant_schedule(opts.lr)
+    if opts.schedule == "cosine":
+        return optax.cosine_decay_schedule(opts.lr, opts.iterations, alpha=0.1)
+    return optax.exponential_decay(opts.lr, transition_steps=opts.iterations, decay_rate=0.1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Tuner:
+    """A run's method with its settings: what :mod:`tuning.run` calls, by iteration."""
+
+    method: Any                            # Adam or LevenbergMarquardt
+    batch: int                             # training samples per step (--batch)
+    rate_at: Callable[[int], float]        # the learning-rate schedule (:func:`schedule`)
+
+    @property
+    def name(self) -> str:
+        return self.method.name
+
+    @property
+    def skip_note(self) -> str:
+        return self.method.skip_note
+
+    def init_state(self, theta0: Any) -> Any:
+        return self.method.init_state(theta0, self.rate_at(0))
+
+    def prepare(self, opt_state: Any, iteration: int) -> Any:
+        return self.method.prepare(opt_state, self.rate_at(iteration))
+
+    def batch_key(self, train_key: Any, iteration: int) -> Any:
+        return self.method.batch_key(train_key, iteration)
+
+    def make_step(self, problem: Any):
+        return self.method.make_step(problem, self.batch)
+
+    def rate(self, opt_state: Any) -> float:
+        return self.method.rate(opt_state)
+
+    def rollouts_per_step(self) -> int:
+        return self.method.rollouts_per_step(self.batch)
+
+    def gradient(self, theta, key, refs, weights, problem) -> np.ndarray:
+        return self.method.gradient(theta, key, refs, weights, problem, self.batch)
+
+
+def from_options(opts: TuneOptions) -> Tuner:
+    """The method of ``--method`` with its batch size and learning-rate schedule."""
+    return Tuner(get(opts.method), opts.batch, schedule(opts))

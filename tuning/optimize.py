@@ -28,7 +28,9 @@ import argparse
 import dataclasses
 import sys
 
-from .options import ArgumentParser, TuneOptions, UsageError, field_type, flag
+from heli_jax.cli.io import ArgumentParser
+
+from .options import TuneOptions, UsageError, field_type, flag, usage_errors
 
 
 OUTPUTS = ("gains.json", "history.csv", "summary.json", "trajectories.png", "cost.png",
@@ -69,10 +71,8 @@ def resolve_options(argv: list[str] | None) -> TuneOptions:
     flags = vars(build_parser().parse_args(argv))
     if "config" in flags:
         path = flags.pop("config")
-        try:
+        with usage_errors():
             file_values = load_config_file(path)
-        except ValueError as e:
-            raise UsageError(str(e)) from None
         return TuneOptions.from_mapping(file_values, f"config file {path}", **flags)
     return TuneOptions.create(**flags)
 

@@ -1,9 +1,15 @@
 """The tuner's settings as one frozen dataclass: types, defaults, choices, help and resume keys.
 
 :class:`TuneOptions` is the single description of a tuning run's settings.
-The command line (:mod:`tuning.optimize`) builds its flags from the fields, a
-config file is read through :meth:`TuneOptions.from_mapping`, and the run, the
-checkpoint and :mod:`tuning.search` take the same object. Construction
+The command line (:mod:`tuning.optimize`) builds its flags from the fields and
+a config file is read through :meth:`TuneOptions.from_mapping`. The object is
+built once per run and read in one direction: the problem
+(:meth:`tuning.problem.Problem.from_options`), the method
+(:func:`tuning.methods.from_options`: the optimiser with its batch and
+learning-rate schedule) and the cost weights (:func:`tuning.problem.cost_weights`)
+are built from it, and the run (:mod:`tuning.run`) reads only its own settings
+(set sizes, seed, cadence, gradient check, output folder); nothing built from it
+reads it again. Construction
 validates every value (strict types: ``true`` is not an integer, ``3.0`` is
 not one either) and raises :class:`UsageError` naming the setting.
 
@@ -22,10 +28,9 @@ of a rig case takes the defaults of :data:`RIG_DEFAULTS` for every setting it
 does not give (:meth:`TuneOptions.create`): a short training window whose cost
 starts after the voltage-limited transient, sized for the runtime target.
 """
-import argparse
+import contextlib
 import dataclasses
 import math
-import os
 import types
 from typing import Any, Mapping
 
@@ -49,56 +54,6 @@ METHOD_DEFAULTS = {"lm": {}, "adam": {"iterations": 120, "eval_every": 10, "fd_c
 
 class UsageError(ValueError):
     """Bad flags, config or input file: reported as one line with exit code 2."""
-
-
-# heli_jax.cli.io.compile_flag_specs(): the flags of heli_jax.cli.compile_cache and
-# heli_jax.cli.compile_profile, as (flag, variable, value, help) (checked by the tests)
-COMPILE_FLAGS = (
-    ("--no-compile-cache", "HELI_JAX_COMPILE_CACHE", "0",
-     "compile every program afresh, without the persistent compilation cache "
-     "(also HELI_JAX_COMPILE_CACHE=0; see the README)"),
-    ("--profile-compiles", "HELI_JAX_PROFILE_COMPILES", "1",
-     "print on stderr, at exit, each program compiled or read from the compile cache, "
-     "and the seconds spent tracing, lowering and compiling"),
-)
-
-
-class _SetEnv(argparse.Action):
-    """:class:`heli_jax.cli.io.SetEnv`: a flag that sets an environment variable (``const``)."""
-
-    def __init__(self, option_strings, dest, **kwargs):
-        super().__init__(option_strings, dest=argparse.SUPPRESS, nargs=0,
-                         default=argparse.SUPPRESS, **kwargs)
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        name, value = self.const
-        os.environ[name] = value
-
-
-class ArgumentParser(argparse.ArgumentParser):
-    """The tuner's flag parser: errors as one line and exit 2, no prefix guessing,
-    ``--no-compile-cache`` and ``--profile-compiles``.
-
-    The same behaviour as :class:`heli_jax.cli.io.ArgumentParser`, kept free of
-    imports: importing :mod:`heli_jax` starts JAX, which would make ``--help``
-    take seconds.
-    """
-
-    def __init__(self, *args: Any, **kwargs: Any):
-        kwargs.setdefault("allow_abbrev", False)
-        super().__init__(*args, **kwargs)
-        for flag_, env, value, help_ in COMPILE_FLAGS:
-            self.add_argument(flag_, action=_SetEnv, const=(env, value), help=help_)
-
-    def _get_values(self, action, arg_strings):
-        # Python 3.11's argparse reads ``--n=--`` as ``[]`` (it drops the "--"), a list
-        # where one value belongs: refuse it as the missing value it is
-        if action.nargs is None and action.option_strings and arg_strings == ["--"]:
-            self.error(f"argument {'/'.join(action.option_strings)}: expected one argument")
-        return super()._get_values(action, arg_strings)
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())}\n")
 
 
 def _opt(default: Any, help: str, *, choices: tuple | None = None, resume: bool = False):
@@ -192,7 +147,7 @@ class TuneOptions:
     def __post_init__(self):
         for f in dataclasses.fields(self):
             object.__setattr__(self, f.name, _checked(f, getattr(self, f.name), flag(f.name)))
-        object.__setattr__(self, "_rig", _resolve_rig(self))
+        object.__setattr__(self, "_rig", resolve_rig(self.rig, self.rig_file))
         _check_ranges(self)
 
     @classmethod
@@ -326,21 +281,43 @@ def dt_limit() -> tuple[float, str]:
                                    f"floor {floor:g} (eps_o = {eps_o:g})")
 
 
-def _resolve_rig(o: TuneOptions):
-    """The :class:`heli_jax.Rig` of ``o`` (loaded and validated); UsageError otherwise."""
-    from heli_jax.model import rig as hr
-    if o.rig is not None and o.rig_file is not None:
-        raise UsageError(f"--rig and --rig-file are exclusive, got --rig {o.rig} and "
-                         f"--rig-file {o.rig_file}")
-    if o.rig_file is not None:
-        try:
-            return hr.load_rig(o.rig_file)
-        except ValueError as e:   # the message names the file; the flag is named here
-            raise UsageError(f"--rig-file: {e}") from None
+@contextlib.contextmanager
+def usage_errors(prefix: str = ""):
+    """A ``ValueError`` (a library's check) raised inside becomes a :class:`UsageError` of
+    the same message after ``prefix`` (the flag or file it is about)."""
     try:
-        return hr.get_rig("paper" if o.rig is None else o.rig)
+        yield
+    except UsageError:
+        raise
     except ValueError as e:
-        raise UsageError(str(e)) from None
+        raise UsageError(f"{prefix}{e}") from None
+
+
+def checked_seed(seed: Any, name: str = "--seed") -> int:
+    """``seed`` under the one seed policy (:func:`heli_jax.evaluation.scenarios.check_seed`)."""
+    from heli_jax.evaluation.scenarios import check_seed
+    with usage_errors():
+        return check_seed(seed, name)
+
+
+def check_bound(name: str, value: Any, low: float, *, strict: bool = True) -> None:
+    """``value`` finite and ``> low`` (``>= low`` if not ``strict``); UsageError naming ``name``."""
+    if not (math.isfinite(value) and (value > low if strict else value >= low)):
+        raise UsageError(f"{name} must be {'>' if strict else '>='} {low:g}, got {value}")
+
+
+def resolve_rig(rig: str | None, rig_file: str | None, default: str = "paper"):
+    """The :class:`heli_jax.Rig` of ``--rig NAME`` or ``--rig-file PATH`` (loaded and
+    validated; preset ``default`` when neither is given); UsageError otherwise."""
+    from heli_jax.model import rig as hr
+    if rig is not None and rig_file is not None:
+        raise UsageError(f"--rig and --rig-file are exclusive, got --rig {rig} and "
+                         f"--rig-file {rig_file}")
+    if rig_file is not None:
+        with usage_errors("--rig-file: "):   # the message names the file; the flag is named here
+            return hr.load_rig(rig_file)
+    with usage_errors():
+        return hr.get_rig(default if rig is None else rig)
 
 
 def _chatter_setting(text: str | None) -> tuple | str | None:
@@ -383,32 +360,24 @@ def _check_rig(o: TuneOptions) -> None:
 def _check_ranges(o: TuneOptions) -> None:
     """Range checks; raise :class:`UsageError` naming the flag."""
     for k in ("iterations", "batch", "heldout", "test", "eval_every", "checkpoint_every"):
-        if getattr(o, k) < 1:
-            raise UsageError(f"{flag(k)} must be >= 1, got {getattr(o, k)}")
+        check_bound(flag(k), getattr(o, k), 1, strict=False)
     _check_rig(o)
     for k in ("lr", "horizon", "eval_horizon", "dt", "clip_factor", "fd_step"):
-        if not (math.isfinite(getattr(o, k)) and getattr(o, k) > 0):
-            raise UsageError(f"{flag(k)} must be > 0, got {getattr(o, k)}")
+        check_bound(flag(k), getattr(o, k), 0)
     if not (math.isfinite(o.param_spread) and 0 <= o.param_spread < 1):
         raise UsageError(f"--param-spread must lie in [0, 1), got {o.param_spread}")
     for k in ("rho", "w_obs", "w_sat", "ic_spread", "dist_bound", "metric_start"):
-        if not (math.isfinite(getattr(o, k)) and getattr(o, k) >= 0):
-            raise UsageError(f"{flag(k)} must be >= 0, got {getattr(o, k)}")
-    if o.v_max is not None and not (math.isfinite(o.v_max) and o.v_max > 0):
-        raise UsageError(f"--v-max must be > 0, got {o.v_max}")
-    if o.v_budget is not None and not (math.isfinite(o.v_budget) and o.v_budget > 0):
-        raise UsageError(f"--v-budget must be > 0, got {o.v_budget}")
+        check_bound(flag(k), getattr(o, k), 0, strict=False)
+    for k in ("v_max", "v_budget"):
+        if getattr(o, k) is not None:
+            check_bound(flag(k), getattr(o, k), 0)
     chatter = _chatter_setting(o.chatter_budget)
     if isinstance(chatter, tuple) and o.rig_spec.control_rate is None \
             and o.rig_spec.encoder_counts is None:
         raise UsageError(f"--chatter-budget needs a sampled-data loop (a rig with a loop rate "
                          f"or encoders); rig {o.rig_name} runs the continuous loop, whose "
                          f"held-voltage slew is 0")
-    from heli_jax.evaluation.scenarios import check_seed
-    try:
-        check_seed(o.seed, "--seed")
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    checked_seed(o.seed)
     limit, why = dt_limit()
     if o.dt > limit:
         raise UsageError(f"--dt {o.dt:g} is above the limit {limit:g} s: {why}, so the gain "
@@ -422,8 +391,6 @@ def _check_ranges(o: TuneOptions) -> None:
             raise UsageError(f"--metric-start {o.metric_start:g} must be below {flag(k)} "
                              f"{getattr(o, k):g}")
     from heli_jax import SimConfig
-    try:        # e.g. a loop rate that is no whole number of steps dt
+    with usage_errors():        # e.g. a loop rate that is no whole number of steps dt
         o.rig_spec.config(SimConfig(dt=o.dt, t_final=o.horizon))
         o.rig_spec.config(SimConfig(dt=o.dt, t_final=o.eval_horizon))
-    except ValueError as e:
-        raise UsageError(str(e)) from None

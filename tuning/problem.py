@@ -35,6 +35,7 @@ import heli_jax as hj
 from heli_jax.evaluation import cost
 from heli_jax.evaluation import metrics as hm
 
+from .options import TuneOptions
 from .samples import Batch, plants, sample_batch
 
 CASES = hj.scenarios.CASES
@@ -115,8 +116,8 @@ class Problem:
         return cfg
 
     @classmethod
-    def from_options(cls, opts: Any) -> "Problem":
-        """The problem a :class:`tuning.options.TuneOptions` describes."""
+    def from_options(cls, opts: TuneOptions) -> "Problem":
+        """The problem ``opts`` describes: its fields of the same names, and the rig."""
         values = {f.name: getattr(opts, f.name) for f in dataclasses.fields(cls)
                   if f.name not in ("remat", "rig")}
         rig = opts.rig_spec
@@ -148,12 +149,13 @@ def project(theta: hj.Gains, problem: Problem) -> hj.Gains:
     return optax.projections.projection_box(theta, *problem.log_box)
 
 
-def cost_weights(opts: Any, dtype: Any = None, chatter_budget: Any = None) -> cost.CostWeights:
-    """The cost weights of ``opts`` as strongly typed arrays of one dtype.
+def cost_weights(opts: TuneOptions, dtype: Any = None,
+                 chatter_budget: Any = None) -> cost.CostWeights:
+    """The cost weights of ``opts`` (its fields of the same names) as strongly typed arrays.
 
     One dtype and no weak types: the jitted step then sees the same abstract
     types on every call, whatever the values. ``chatter_budget`` is the resolved
-    per-channel budget [V/s] (:func:`tuning.run.chatter_budget`), off if ``None``.
+    per-channel budget [V/s] (:func:`tuning.constraints.chatter_budget`), off if ``None``.
     """
     dtype = jnp.result_type(float) if dtype is None else dtype
     off = cost.CostWeights()

@@ -38,8 +38,9 @@ import numpy as np
 from heli_jax.cli.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
 
 from . import constraints, methods
-from .reporting import print_summary
+from .methods import schedule  # noqa: F401  (tuning.run.schedule: the race's workers use it)
 from .options import TuneOptions, UsageError, flag
+from .reporting import print_summary
 
 HISTORY_FIELDS = ["iteration", "train_cost", "heldout_cost", "grad_norm", "grad_norm_median",
                   "grad_norm_max", "n_finite", "skipped", "lr", "wall_time"]
@@ -74,13 +75,12 @@ class State:
 class Context:
     """What stays fixed during a run; ``start`` fills in the simulated part."""
 
-    opts: TuneOptions
+    opts: TuneOptions           # read here for the run's own settings only
     out: Path
-    problem: Any
+    problem: Any                # tuning.problem.Problem.from_options(opts)
     keys: dict                  # train, heldout, test, calibration
     dtype: Any
-    schedule: Any               # iteration -> learning rate
-    method: Any                 # the optimiser (tuning.methods)
+    method: Any                 # tuning.methods.from_options(opts): optimiser, batch, schedule
     step: Any
     evaluate: Any
     theta0: Any                 # the paper's gains, in log space
@@ -118,16 +118,6 @@ class Context:
                 (self.held_weights or self.weights) if weights is None else weights)
 
 
-def schedule(opts: TuneOptions):
-    """Learning rate against iteration (evaluated in Python, written into the optimiser state)."""
-    import optax
-    if opts.schedule == "constant":
-        return optax.constant_schedule(opts.lr)
-    if opts.schedule == "cosine":
-        return optax.cosine_decay_schedule(opts.lr, opts.iterations, alpha=0.1)
-    return optax.exponential_decay(opts.lr, transition_steps=opts.iterations, decay_rate=0.1)
-
-
 def run(opts: TuneOptions) -> dict:
     """Run (or resume) a tuning job; returns the summary dict (see :mod:`tuning.optimize`).
 
@@ -148,7 +138,7 @@ def run(opts: TuneOptions) -> dict:
               "(--resume continues from it)", flush=True)
     finally:
         save(ctx, state)
-    brief = {"case": opts.case, "interrupted": True, "iterations_done": state.iteration,
+    brief = {"case": ctx.problem.case, "interrupted": True, "iterations_done": state.iteration,
              "best_iteration": state.best_iteration}
     if ctx.paper is None:   # stopped before the paper's gains were evaluated
         return brief
@@ -169,24 +159,20 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
     import heli_jax as hj
     from heli_jax.evaluation import cost
     from . import problem as tp
+    from .samples import run_keys
 
     problem = tp.Problem.from_options(opts)
-    root = jax.random.key(opts.seed)
-    keys = dict(zip(("train", "heldout", "test", "calibration"),
-                    (jax.random.fold_in(root, i) for i in range(4))))
-    sched = schedule(opts)
-    method = methods.get(opts.method)
+    method = methods.from_options(opts)
     theta0 = cost.to_log(hj.paper_gains(), problem.box)
-    state = State(theta=theta0, opt_state=method.init_state(theta0, sched(0)),
-                  best_theta=theta0)
+    state = State(theta=theta0, opt_state=method.init_state(theta0), best_theta=theta0)
     ckpt = out / "checkpoint.npz"
     if opts.resume:
         if not ckpt.exists():
             raise CheckpointError(f"--resume but no checkpoint at {ckpt}")
         state = load_checkpoint(ckpt, state, opts)
         print(f"resuming from iteration {state.iteration} ({ckpt})")
-    ctx = Context(opts=opts, out=out, problem=problem, keys=keys, dtype=jnp.result_type(float),
-                  schedule=sched, method=method, step=method.make_step(problem, opts.batch),
+    ctx = Context(opts=opts, out=out, problem=problem, keys=run_keys(opts.seed),
+                  dtype=jnp.result_type(float), method=method, step=method.make_step(problem),
                   evaluate=tp.make_evaluate(problem), theta0=theta0,
                   t_start=time.time() - state.elapsed)
     return ctx, state
@@ -200,7 +186,7 @@ def start(ctx: Context, state: State) -> None:
 
     opts, problem = ctx.opts, ctx.problem
     ctx.held = tp.sample_batch(ctx.keys["heldout"], opts.heldout, problem)
-    if problem.on_rig or opts.method != "adam":
+    if problem.on_rig or ctx.method.name != "adam":
         # The same numbers as calibrate() without its two compiles (the budget of a rig run,
         # and of every run of a method other than Adam, whose paper results stay as they were):
         # the training batch through the compiled step, the held-out through evaluate.
@@ -208,13 +194,15 @@ def start(ctx: Context, state: State) -> None:
                                           ctx.keys["calibration"], ctx.dtype)
         ctx.held_refs = _refs_of(ctx, ctx.held)
     else:
-        cal = tp.sample_batch(ctx.keys["calibration"], opts.batch, problem)
+        cal = tp.sample_batch(ctx.keys["calibration"], ctx.method.batch, problem)
         ctx.refs = tp.calibrate(cal, problem, problem.train_config)
         ctx.held_refs = tp.calibrate(ctx.held, problem, problem.eval_config)
+    # The paper gains' training slew (the default chattering budget) is measured with
+    # the weights without a budget; the run's weights then carry the one resolved.
     ctx.weights = tp.cost_weights(opts, ctx.dtype)
     ctx.step_refs = cost.CostRefs(*(jnp.asarray(v, ctx.dtype) for v in ctx.refs))
-    ctx.chatter = constraints.chatter_budget(ctx, state)
-    ctx.weights = tp.cost_weights(opts, ctx.dtype, ctx.chatter["budget"])
+    ctx.chatter = constraints.chatter_budget(opts.chatter_setting, ctx, state)
+    ctx.weights = constraints.with_chatter_budget(ctx.weights, ctx.chatter["budget"])
     ctx.held_weights = constraints.set_weights(ctx, ctx.held, "heldout")
     ctx.paper = ctx.heldout(ctx.theta0)
     ctx.lab_law = tp.lab_controller(problem)
@@ -239,7 +227,7 @@ def loop(ctx: Context, state: State) -> None:
                disable=not opts.progress, unit="it")
     try:
         for it in range(state.iteration, opts.iterations):
-            opt_state = ctx.method.prepare(state.opt_state, ctx.schedule(it))
+            opt_state = ctx.method.prepare(state.opt_state, it)
             theta, opt_state, so = ctx.step(state.theta, opt_state,
                                             ctx.method.batch_key(ctx.keys["train"], it),
                                             ctx.step_refs, ctx.weights)
@@ -287,9 +275,9 @@ def save(ctx: Context, state: State) -> None:
     save_checkpoint(ctx.out / "checkpoint.npz", state, ctx.opts)
     best = cost.from_log(state.best_theta)
     if _finite(best):
-        rig = {} if not ctx.problem.on_rig else {"rig": ctx.opts.rig_name}
+        rig = {} if not ctx.problem.on_rig else {"rig": ctx.problem.rig_spec.name}
         write_json(ctx.out / "gains.json",
-                   dict(best.to_dict(), case=ctx.opts.case, source="tuning.optimize",
+                   dict(best.to_dict(), case=ctx.problem.case, source="tuning.optimize",
                         iteration=state.best_iteration, heldout_cost=state.best_heldout,
                         at_bounds=constraints.box_edges(best, ctx.problem), **rig))
     write_csv(ctx.out / "history.csv", state.history, HISTORY_FIELDS)
@@ -324,18 +312,18 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
     rows = [r for r in state.history if "train_cost" in r]
     dev = jax.devices()
     summary = {
-        "case": opts.case, "interrupted": interrupted,
-        "method": opts.method,
+        "case": problem.case, "interrupted": interrupted,
+        "method": ctx.method.name,
         "iterations_done": state.iteration, "best_iteration": state.best_iteration,
         "wall_time_s": time.time() - ctx.t_start,
-        "rollouts": state.iteration * ctx.method.rollouts_per_step(opts.batch),
+        "rollouts": state.iteration * ctx.method.rollouts_per_step(),
         "device": f"{dev[0].platform}:{dev[0].device_kind} x{len(dev)}",
         "gains": {"paper": hj.paper_gains().to_dict(),
                   "tuned": cost.from_log(best_theta).to_dict()},
         "heldout": _compare(paper_summary, tuned_summary, lab_held),
         "test": _compare(test_paper, test_tuned, lab_test),
         "gradient": {
-            "estimator": opts.estimator, "clip_factor": opts.clip_factor,
+            "estimator": problem.estimator, "clip_factor": problem.clip_factor,
             "per_sample_norm": {q: float(np.percentile(norms, p)) if norms.size else None
                                 for q, p in (("min", 0), ("median", 50), ("p95", 95),
                                              ("max", 100))},
@@ -351,11 +339,11 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
         "settings": opts.to_dict(),
     }
     if problem.on_rig:
-        summary["rig"] = opts.rig_spec.to_dict()
+        summary["rig"] = problem.rig_spec.to_dict()
         summary["quantisation_floor"] = tp.quantisation_floor(problem)
         summary["loop"] = rig_report.loop_settings(problem)
     write_json(ctx.out / "summary.json", summary)
-    plots.trajectories(ctx.out / "trajectories.png", paper_traj, tuned_traj, opts.case,
+    plots.trajectories(ctx.out / "trajectories.png", paper_traj, tuned_traj, problem.case,
                        lab=lab_traj)
     plots.cost_history(ctx.out / "cost.png", state.history)
     if problem.on_rig:
@@ -390,9 +378,8 @@ def _gradient_check(ctx: Context, theta: Any) -> dict:
     from . import problem as tp
     key = ctx.method.batch_key(ctx.keys["train"], 0)
     method_grad = (None if ctx.method.name == "adam" else
-                   ctx.method.gradient(theta, key, ctx.step_refs, ctx.weights, ctx.problem,
-                                       ctx.opts.batch))
-    return tp.gradient_check(theta, key, ctx.refs, ctx.weights, ctx.problem, ctx.opts.batch,
+                   ctx.method.gradient(theta, key, ctx.step_refs, ctx.weights, ctx.problem))
+    return tp.gradient_check(theta, key, ctx.refs, ctx.weights, ctx.problem, ctx.method.batch,
                              ctx.opts.fd_step, lambda th: ctx.heldout(th)[0]["cost"],
                              method_grad)
 

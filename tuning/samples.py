@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 import heli_jax as hj
@@ -53,3 +54,10 @@ def sample_batch(key: Any, n: int, problem: Any) -> Batch:
     lo = jnp.asarray(sc.x0) - problem.ic_spread
     x0 = hj.scenarios.initial_states(k_ic, lo, lo + 2 * problem.ic_spread)
     return Batch(x0=x0, keys=k_dist, params=params)
+
+
+def run_keys(seed: int) -> dict:
+    """The keys of a run of ``--seed``: ``train``, ``heldout``, ``test``, ``calibration``."""
+    root = jax.random.key(seed)
+    return dict(zip(("train", "heldout", "test", "calibration"),
+                    (jax.random.fold_in(root, i) for i in range(4))))

@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
 
-from .options import ArgumentParser, TuneOptions, UsageError
+from heli_jax.cli.io import ArgumentParser
+
+from .options import TuneOptions, UsageError, check_bound, checked_seed
 
 
 def es_budget(rollouts: int, batch: int) -> tuple[int, int]:
@@ -61,14 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit code (0, or 2 on bad input)."""
     a = build_parser().parse_args(argv)
     from heli_jax.cli.io import OutputError, one_line, prepare_output_dir, write_json
-    from heli_jax.evaluation.scenarios import check_seed
     try:
-        try:
-            check_seed(a.seed, "--seed")
-        except ValueError as e:
-            raise UsageError(str(e)) from None
-        if not (math.isfinite(a.sigma) and a.sigma > 0):
-            raise UsageError(f"--sigma must be > 0, got {a.sigma}")
+        checked_seed(a.seed)
+        check_bound("--sigma", a.sigma, 0)
         run_summary, opts = read_run(a.run)
         prepare_output_dir(a.run, flag="--run")   # random_search.json goes there
     except (UsageError, OutputError) as e:
@@ -128,11 +124,11 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
     from heli_jax.evaluation import cost
     from .problem import (Problem, batch_metrics, calibrate, cost_weights, make_evaluate,
                           project, sample_batch, summarize)
+    from .samples import run_keys
 
     problem = Problem.from_options(opts)
-    root = jax.random.key(opts.seed)
-    k_train, k_held, k_test, k_cal = (jax.random.fold_in(root, i) for i in range(4))
-    cal = sample_batch(k_cal, opts.batch, problem)
+    keys = run_keys(opts.seed)                 # the gradient run's samples
+    cal = sample_batch(keys["calibration"], opts.batch, problem)
     refs = calibrate(cal, problem, problem.train_config)
     weights = cost_weights(opts)
     box, mask = problem.box, problem.mask
@@ -162,7 +158,8 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
         vec = vec + sigma * rng.standard_normal(vec.size) * flat_mask
         cand = project(type(theta)(*(jnp.asarray(v) for v in
                                      np.split(vec, np.cumsum(sizes)[:-1]))), problem)
-        c_inc, c_cand = (float(v) for v in paired(theta, cand, jax.random.fold_in(k_train, it)))
+        c_inc, c_cand = (float(v) for v in paired(theta, cand,
+                                                  jax.random.fold_in(keys["train"], it)))
         if c_cand < c_inc:
             theta, successes = cand, successes + 1
             sigma *= np.exp(0.8)          # 1/5 rule: grow on success...
@@ -177,8 +174,8 @@ def search(run_summary: dict, opts: TuneOptions, sigma: float = 0.3, seed: int =
            "success_rate": successes / n_iter, "final_sigma": float(sigma), "wall_time_s": wall,
            "gains": cost.from_log(theta).to_dict()}
     from .reporting import ratio
-    for name, key, n in (("heldout", k_held, opts.heldout), ("test", k_test, opts.test)):
-        batch = sample_batch(key, n, problem)
+    for name, n in (("heldout", opts.heldout), ("test", opts.test)):
+        batch = sample_batch(keys[name], n, problem)
         brefs = calibrate(batch, problem, problem.eval_config)
         paper = summarize(evaluate(hj.paper_gains(), batch), brefs, weights, problem)
         found = summarize(evaluate(cost.from_log(theta), batch), brefs, weights, problem)

@@ -401,6 +401,19 @@ def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 120) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _read_input(path: str | os.PathLike, what: str, parse: Any) -> Any:
+    """``parse`` of the text of input file ``path`` (a ``what``: "config file"), registered
+    as an input (:func:`register_input`); ValueError naming it if missing or unparsable."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"{what} not found: {path}")
+    register_input(p)
+    try:
+        return parse(p.read_text())
+    except (OSError, ValueError) as e:   # ValueError: JSON's, TOML's and decoding errors
+        raise ValueError(f"cannot parse {what} {path}: {e}") from None
+
+
 def load_config_file(path: str) -> dict:
     """Read a JSON or TOML config file into a flat dict (keys use underscores).
 
@@ -408,18 +421,11 @@ def load_config_file(path: str) -> dict:
       ValueError: if the file is missing, unreadable, not a flat table, or gives
         a key both with '-' and with '_'.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"config file not found: {path}")
-    register_input(p)
-    try:
-        if p.suffix.lower() == ".toml":
-            data = tomllib.loads(p.read_text())
-        else:
-            data = json.loads(p.read_text(), object_pairs_hook=_no_duplicate_keys)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError, OSError,
-            ValueError) as e:
-        raise ValueError(f"cannot parse config file {path}: {e}") from None
+    def parse(text: str) -> Any:
+        if Path(path).suffix.lower() == ".toml":
+            return tomllib.loads(text)
+        return json.loads(text, object_pairs_hook=_no_duplicate_keys)
+    data = _read_input(path, "config file", parse)
     if not isinstance(data, dict):
         raise ValueError(f"config file {path} must hold a table of settings")
     out: dict = {}
@@ -441,14 +447,7 @@ def load_gains(path: str | os.PathLike) -> Any:
         missing or not JSON.
     """
     from ..model.params import Gains
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"gains file not found: {path}")
-    register_input(p)
-    try:
-        data = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"cannot parse gains file {path}: {e}") from None
+    data = _read_input(path, "gains file", json.loads)
     try:
         return Gains.from_dict(data)
     except ValueError as e:
