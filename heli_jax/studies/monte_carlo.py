@@ -249,11 +249,7 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
       ValueError: bad gains or chunk; from ``checkpoint.resume``, saved
         settings that differ (:class:`heli_jax.studies.mc_checkpoint.ResumeMismatch`).
     """
-    if not isinstance(gains, Gains):
-        raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
-    gains.validate()
-    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk <= 0:
-        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+    _check_study_args(gains, chunk)
     config = _saved_config(SimConfig() if config is None else config, save_dt)
     devices = dispatch.device_order(dispatch.make_mesh() if mesh is None else mesh)
     n_dev = len(devices)
@@ -263,28 +259,64 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
     unit = LANES * n_dev
     chunk = -(-min(int(chunk), spec.n) // unit) * unit
     stride = max(1, int(round(spec.env_dt / (config.dt * config.save_every))))
-    state = None
-    if checkpoint is not None:
-        state = checkpoint.resume(_settings(gains, spec, config, chunk, chunk // n_dev,
-                                            save_dt, controller))
-    if state is None:
-        state = Progress(0, 0, {f: np.empty(spec.n, bool if f in ("diverged", "left_range",
-                                                                  "success")
-                                            else np.float64) for f in SampleStats._fields},
-                         None, [])
-    elif progress is not None:
-        progress(state.done)
-    out, hist, chunk_s = state.stats, state.env_counts, list(state.chunk_s)
-    fn = _compiled_chunk(spec, config, stride)
-    gains = Gains(*(jnp.asarray(g) for g in gains))
-    seed = jnp.asarray(spec.seed, jnp.uint32)
-    law = jax.tree_util.Partial(control) if controller is None else controller
-    args = (gains, seed, _nominal_params(spec), law, reference_for(spec.case))
-
+    state = _start(spec, checkpoint, progress,
+                   lambda: _settings(gains, spec, config, chunk, chunk // n_dev, save_dt,
+                                     controller))
+    args = (Gains(*(jnp.asarray(g) for g in gains)), jnp.asarray(spec.seed, jnp.uint32),
+            _nominal_params(spec), _law(controller), reference_for(spec.case))
     t0 = time.perf_counter()
+    hist, chunk_s = _run_chunks(_compiled_chunk(spec, config, stride), devices, spec, chunk,
+                                args, state, checkpoint, progress)
+    wall = time.perf_counter() - t0 + sum(state.chunk_s)
+    n_saved = config.n_steps // config.save_every + 1
+    env_t = (np.arange(n_saved) * config.dt * config.save_every)[::stride]
+    return Study(stats=SampleStats(**state.stats), env_t=env_t, env_counts=hist, wall_s=wall,
+                 chunk_s=chunk_s, n_devices=n_dev, chunk=chunk, first_chunk=state.next_chunk)
+
+
+def _check_study_args(gains: Gains, chunk: Any) -> None:
+    """:func:`evaluate`'s checks of its gains and chunk, before any tracing."""
+    if not isinstance(gains, Gains):
+        raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
+    gains.validate()
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk <= 0:
+        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+
+
+def _law(controller: Any) -> Any:
+    """The control law as a loop argument: the TSC unless ``controller`` is given."""
+    return jax.tree_util.Partial(control) if controller is None else controller
+
+
+def _start(spec: MCSpec, checkpoint: Any, progress: Callable | None,
+           settings: Callable[[], dict]) -> Progress:
+    """Where the chunk loop starts: the checkpoint's progress, or empty per-sample arrays.
+
+    ``settings()`` (:func:`_settings`) is asked for only when there is a
+    checkpoint; a resume reports the samples it skips to ``progress`` at once.
+    """
+    state = None if checkpoint is None else checkpoint.resume(settings())
+    if state is None:
+        flags = ("diverged", "left_range", "success")
+        return Progress(0, 0, {f: np.empty(spec.n, bool if f in flags else np.float64)
+                               for f in SampleStats._fields}, None, [])
+    if progress is not None:
+        progress(state.done)
+    return state
+
+
+def _run_chunks(fn, devices, spec: MCSpec, chunk: int, args: tuple, state: Progress,
+                checkpoint: Any, progress: Callable | None) -> tuple[Any, list]:
+    """The chunks from ``state.next_chunk`` on: fills ``state.stats`` in place.
+
+    Returns ``(histogram counts, chunk times)``, the earlier runs' included;
+    the checkpoint is saved after every chunk.
+    """
+    out, hist, chunk_s = state.stats, state.env_counts, list(state.chunk_s)
+    per_device = chunk // len(devices)
     for ci in range(state.next_chunk, -(-spec.n // chunk)):
         tc, start = time.perf_counter(), ci * chunk
-        local = dispatch.run_slices(fn, devices, start, chunk // n_dev, spec.n, args)
+        local = dispatch.run_slices(fn, devices, start, per_device, spec.n, args)
         k = min(chunk, spec.n - start)
         for i, f in enumerate(SampleStats._fields):
             v = dispatch.gather(np.concatenate([np.asarray(st[i]) for st, _ in local]))
@@ -296,11 +328,7 @@ def evaluate(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, chu
             checkpoint.save(Progress(ci + 1, start + k, out, hist, chunk_s))
         if progress is not None:
             progress(k)
-    wall = time.perf_counter() - t0 + sum(state.chunk_s)
-    n_saved = config.n_steps // config.save_every + 1
-    env_t = (np.arange(n_saved) * config.dt * config.save_every)[::stride]
-    return Study(stats=SampleStats(**out), env_t=env_t, env_counts=hist, wall_s=wall,
-                 chunk_s=chunk_s, n_devices=n_dev, chunk=chunk, first_chunk=state.next_chunk)
+    return hist, chunk_s
 
 
 def trajectories(gains: Gains, spec: MCSpec, indices: Sequence[int],
@@ -390,6 +418,33 @@ def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, 
       ValueError: if ``n``, ``groups`` or ``offset`` are out of range, or
         ``log_scale`` names an unknown field.
     """
+    log_scale = _check_sensitivity_args(spec, n, groups, offset, log_scale)
+    config = SimConfig() if config is None else config
+    # reverse mode only: the recompute adjoint (same gradient, faster; see adjoint.py)
+    config = _saved_config(config, 0.1).replace(remat=True, adjoint="recompute")
+    devices = dispatch.device_order(dispatch.make_mesh() if mesh is None else mesh)
+    n_dev = len(devices)
+    size = n // groups
+    per_dev = -(-size // n_dev)          # each group padded to a multiple of the devices
+    fn = _compiled_sensitivity(spec, config)
+    scales = PlantParams(*(jnp.asarray(log_scale.get(f, 0.0), jnp.result_type(float))
+                           for f in PlantParams._fields))
+    args = (scales, Gains(*(jnp.asarray(g) for g in gains)), jnp.asarray(spec.seed, jnp.uint32),
+            _nominal_params(spec), _law(controller), reference_for(spec.case))
+    rows = []
+    for gi in range(groups):
+        start = offset + gi * size
+        local = dispatch.run_slices(fn, devices, start, per_dev, start + size, args)
+        # (total ISE, count, one gradient per field) summed over devices and processes
+        rows.append(dispatch.sum_over_processes(np.array(
+            [[float(tot), float(cnt), *(float(v) for v in g)] for tot, cnt, g in local]
+        ).sum(axis=0)))
+    return _sensitivity_summary(np.stack(rows), groups)
+
+
+def _check_sensitivity_args(spec: MCSpec, n: Any, groups: Any, offset: Any,
+                            log_scale: dict | None) -> dict:
+    """:func:`sensitivity`'s checks; returns ``log_scale`` as a dict (empty by default)."""
     for name, v, lo in (("n", n, 1), ("groups", groups, 1), ("offset", offset, 0)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
             raise ValueError(f"sensitivity {name} must be an integer >= {lo}, got {v!r}")
@@ -402,29 +457,14 @@ def sensitivity(gains: Gains, spec: MCSpec, config: SimConfig | None = None, *, 
     unknown = set(log_scale) - set(PlantParams._fields)
     if unknown:
         raise ValueError(f"log_scale has unknown PlantParams field(s): {sorted(unknown)}")
-    config = SimConfig() if config is None else config
-    # reverse mode only: the recompute adjoint (same gradient, faster; see adjoint.py)
-    config = _saved_config(config, 0.1).replace(remat=True, adjoint="recompute")
-    devices = dispatch.device_order(dispatch.make_mesh() if mesh is None else mesh)
-    n_dev = len(devices)
-    size = n // groups
-    per_dev = -(-size // n_dev)          # each group padded to a multiple of the devices
-    fn = _compiled_sensitivity(spec, config)
-    law = jax.tree_util.Partial(control) if controller is None else controller
-    gains = Gains(*(jnp.asarray(g) for g in gains))
-    seed = jnp.asarray(spec.seed, jnp.uint32)
-    scales = PlantParams(*(jnp.asarray(log_scale.get(f, 0.0), jnp.result_type(float))
-                           for f in PlantParams._fields))
-    args = (scales, gains, seed, _nominal_params(spec), law, reference_for(spec.case))
-    rows = []
-    for gi in range(groups):
-        start = offset + gi * size
-        local = dispatch.run_slices(fn, devices, start, per_dev, start + size, args)
-        # (total ISE, count, one gradient per field) summed over devices and processes
-        rows.append(dispatch.sum_over_processes(np.array(
-            [[float(tot), float(cnt), *(float(v) for v in g)] for tot, cnt, g in local]
-        ).sum(axis=0)))
-    rows = np.stack(rows)                                     # (groups, 2 + n_fields)
+    return log_scale
+
+
+def _sensitivity_summary(rows: np.ndarray, groups: int) -> dict:
+    """:func:`sensitivity`'s result from the groups' ``(total ISE, count, gradient...)`` rows.
+
+    ``rows`` is ``(groups, 2 + n_fields)``; the statistics are those its docstring states.
+    """
     tot, cnt, g = rows[:, 0], rows[:, 1], rows[:, 2:]
     count = float(cnt.sum())
     filled = cnt > 0
