@@ -5,17 +5,18 @@
 
 The tuned law is :class:`tuning.scheduled.ScheduledTSC`: ``K`` knots of
 ``log T`` (4 each) over the reference pitch range, plus the observer's
-``log kappa`` and ``log l``: ``n = 4 K + 4`` parameters (``K = 1``: the race's
-8). For each ``K`` of ``--knots`` and each method (``cmaes``: pycma, its
-default population for ``n``; ``adam``: the race's Adam on the exact
-reverse-mode gradient, a fresh batch per step) one worker process
-(:mod:`experiments.race.dimension_worker`) compiles once and runs the seeds in
-turn, each for ``--budget`` seconds of compute, on the race's cost, box,
-training sampler, calibration and held-out set (computed once per case here,
-:func:`experiments.race.study.calibrate`). The processes run in the order
+``log kappa`` and ``log l``: ``n = 4 K + 4`` parameters (``K = 1``: the race's 8). For each
+``K`` of ``--knots`` and each method (``cmaes``: pycma, its default population
+for ``n``; ``adam``: the race's Adam on the exact reverse-mode gradient, a
+fresh batch per step) one worker process (the race's,
+:mod:`experiments.race.worker`, on the scheduled law where its spec names
+``knots``) compiles once and runs the seeds in turn, each for ``--budget``
+seconds of compute, on the race's cost, box, training sampler, calibration and
+held-out set (computed once per case,
+:func:`experiments.race.driver.calibrate`). The processes run in the order
 ``(K1, cmaes), (K1, adam), (K2, adam), (K2, cmaes), ...`` (the first method
-alternates), so that on a shared machine neither method always runs first;
-the load average is recorded before and after each process and each run.
+alternates), so that on a shared machine neither method always runs first; the
+load average is recorded before and after each process and each run.
 
 Writes to ``--out`` (``results/race/dimension``): ``runs/K<K>_<method>.json``
 as each process ends (``--resume`` reuses those made with the same settings,
@@ -27,14 +28,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
-import time
-from pathlib import Path
 
-from .dimension_worker import METHODS
+from . import driver
+from .driver import settings
 
+METHODS = ("cmaes", "adam")
 BATCH = 16          # training samples per step (Adam) or per candidate (CMA-ES): the race's
 SIGMA0 = 0.5        # CMA-ES's initial step in log space: the race's
 CASES = ("tracking", "rig-tracking")
@@ -48,39 +46,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--case", default="tracking", help=f"one of {', '.join(CASES)}")
     p.add_argument("--knots", default="1,4,16",
                    help="comma-separated numbers of knots K (n = 4 K + 4 tuned parameters)")
-    p.add_argument("--methods", default=",".join(METHODS),
-                   help=f"comma-separated methods of {', '.join(METHODS)}")
-    p.add_argument("--seeds", type=int, default=3, help="seeds per (K, method) (0 .. N-1)")
-    p.add_argument("--budget", type=float, default=45.0,
-                   help="compute budget of each run [s]: steps and held-out evaluations, "
-                        "after its process's setup and compiles")
-    p.add_argument("--eval-interval", type=float, default=None,
-                   help="held-out evaluation of the candidate every this many seconds "
-                        "(default: budget / 8)")
-    p.add_argument("--heldout", type=int, default=None,
-                   help="held-out samples (default: the tuner's, 64)")
-    p.add_argument("--horizon", type=float, default=None,
-                   help="training horizon [s] (default: the tuner's for the case)")
-    p.add_argument("--eval-horizon", type=float, default=None,
-                   help="held-out horizon [s] (default: the tuner's, 10)")
-    p.add_argument("--out", default="results/race/dimension", help="output directory")
-    p.add_argument("--resume", action="store_true",
-                   help="reuse the finished processes in --out made with the same settings")
-    p.add_argument("--report-only", action="store_true",
-                   help="run nothing: rebuild dimension.json, table.md and dimension.png "
-                        "from the finished runs in --out/runs")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    driver.add_flags(p, methods=METHODS, per="(K, method)", budget=45.0, interval_parts=8,
+                     out="results/race/dimension", kept="processes",
+                     rebuilds="dimension.json, table.md and dimension.png")
     return p
 
 
-def _checked(a) -> tuple[list[int], list[str], tuple[float, float]]:
-    """``(knots, methods, (lo, hi))``: the checked flags and the knots' pitch span."""
-    from tuning.options import TuneOptions
-    from tuning.scheduled import check_knots, pitch_span
-
-    from .study import settings
-    if a.case not in CASES:
-        raise ValueError(f"unknown case {a.case!r}: choose from {', '.join(CASES)}")
+def _knots(a) -> list[int]:
+    """The checked ``--knots``."""
+    from tuning.scheduled import check_knots
     try:
         knots = [int(k) for k in a.knots.split(",") if k.strip()]
     except ValueError:
@@ -89,24 +63,7 @@ def _checked(a) -> tuple[list[int], list[str], tuple[float, float]]:
         check_knots(k)
     if not knots or len(set(knots)) != len(knots):
         raise ValueError(f"--knots must name distinct K >= 1, got {a.knots!r}")
-    rig = "quanser_2dof" if a.case == "rig-tracking" else None
-    horizon = TuneOptions.create(case=a.case, rig=rig, **settings(a)).horizon
-    lo, hi = pitch_span(a.case, horizon)
-    if max(knots) > 1 and not lo < hi:
-        raise ValueError(f"case {a.case} has a constant reference pitch over the "
-                         f"{horizon} s training window: only K = 1")
-    methods = [m for m in a.methods.split(",") if m]
-    bad = [m for m in methods if m not in METHODS]
-    if bad or not methods:
-        raise ValueError(f"unknown or missing method {', '.join(bad) or '(none)'}: methods "
-                         f"are {', '.join(METHODS)}")
-    if a.seeds < 1:
-        raise ValueError(f"--seeds must be >= 1, got {a.seeds}")
-    if not a.budget > 0:
-        raise ValueError(f"--budget must be > 0, got {a.budget}")
-    if a.eval_interval is not None and not a.eval_interval > 0:
-        raise ValueError(f"--eval-interval must be > 0, got {a.eval_interval}")
-    return knots, methods, (lo, hi)
+    return knots
 
 
 def order(knots: list[int], methods: list[str]) -> list[tuple[int, str]]:
@@ -118,58 +75,67 @@ def order(knots: list[int], methods: list[str]) -> list[tuple[int, str]]:
     return cells
 
 
-def main(argv: list[str] | None = None) -> int:
-    """The command line; returns the exit code (0, 2 on bad input, 130 if interrupted)."""
-    a = build_parser().parse_args(argv)
-    from heli_jax.cli.io import OutputError, one_line, prepare_output_dir, write_json
-    from .study import settings
-    try:
-        knots, methods, span = _checked(a)
-        out = prepare_output_dir(a.out)
+def popsize(knots: int) -> int:
+    """pycma's default population for ``n = 4 K + 4`` (``4 + floor(3 ln n)``)."""
+    import cma
+    from tuning import scheduled as ts
+    return int(cma.CMAOptions().eval("popsize", loc={"N": ts.dimension(knots)}))
+
+
+class Dimension:
+    """The dimension study for :mod:`experiments.race.driver`: one process per (K, method)."""
+
+    name, desc, interval_parts, kept = "tuner_dimension", "dimension", 8, "processes"
+
+    def __init__(self, a):
         from tuning.options import TuneOptions
-        rig = "quanser_2dof" if a.case == "rig-tracking" else None
-        TuneOptions.create(case=a.case, rig=rig, **settings(a))   # bad settings: one line
-    except (ValueError, OutputError) as e:
-        print(f"tuner_dimension: error: {one_line(e)}", file=sys.stderr)
-        return 2
-    from heli_jax.cli.runtime import configure
-    configure()  # before JAX starts: CPU settings, compile cache (heli_jax/cli/runtime.py)
-    from tqdm.auto import tqdm
-    from . import dimension_report
-    from .dimension_worker import popsize
-    from .study import calibrate
-    (out / "runs").mkdir(exist_ok=True)
-    interval = a.eval_interval if a.eval_interval is not None else a.budget / 8
-    runs, interrupted = [], False
-    cells = order(knots, methods)
-    if a.report_only:
-        runs = [r for p in sorted((out / "runs").glob("*.json"))
-                if not p.name.endswith(".spec.json") for r in json.loads(p.read_text())["runs"]]
-        runs = [r for r in runs if r["knots"] in knots and r["method"] in methods]
-        cells = []
-    bar = tqdm(total=len(cells) * a.seeds, desc="dimension", unit="run",
-               disable=a.no_progress or a.report_only)
-    try:
-        base = calibrate(a.case, settings(a)) if cells else {}
-        for k, method in cells:
-            spec = {"case": a.case, "rig": rig, "method": method, "knots": k,
-                    "seeds": list(range(a.seeds)), "budget_s": a.budget,
-                    "eval_interval_s": interval, "batch": BATCH,
-                    "popsize": popsize(k) if method == "cmaes" else None, "sigma0": SIGMA0,
-                    "knot_span": list(span), "settings": settings(a), **base}
-            bar.set_postfix(K=k, method=method)
-            runs += _run(spec, out / "runs" / f"K{k}_{method}.json", a.resume)
-            bar.update(a.seeds)
-    except KeyboardInterrupt:
-        interrupted = True
-        print("interrupted (exit 130): the finished processes are kept in runs/; --resume "
-              "continues, --report-only reports them", file=sys.stderr)
-    finally:
-        bar.close()
-    if runs:
-        runs.sort(key=lambda r: (r["knots"], methods.index(r["method"]), r["seed"]))
-        command = "python -m experiments.race.dimension " + " ".join(
-            sys.argv[1:] if argv is None else argv)
+        from tuning.scheduled import pitch_span
+        if a.case not in CASES:
+            raise ValueError(f"unknown case {a.case!r}: choose from {', '.join(CASES)}")
+        knots = _knots(a)
+        horizon = TuneOptions.create(case=a.case, rig=driver.RIGS[a.case],
+                                     **settings(a)).horizon
+        lo, hi = pitch_span(a.case, horizon)
+        if max(knots) > 1 and not lo < hi:
+            raise ValueError(f"case {a.case} has a constant reference pitch over the "
+                             f"{horizon} s training window: only K = 1")
+        methods = [m for m in a.methods.split(",") if m]
+        bad = [m for m in methods if m not in METHODS]
+        if bad or not methods:
+            raise ValueError(f"unknown or missing method {', '.join(bad) or '(none)'}: methods "
+                             f"are {', '.join(METHODS)}")
+        driver.check_budget(a)
+        self.a, self.cases, self.knots, self.methods = a, [a.case], knots, methods
+        self.span = (lo, hi)
+
+    def cells(self) -> list[tuple[int, str]]:
+        return order(self.knots, self.methods)
+
+    def label(self, cell) -> dict:
+        return {"K": cell[0], "method": cell[1]}
+
+    def file(self, cell) -> str:
+        return f"K{cell[0]}_{cell[1]}"
+
+    def spec(self, cell, interval: float, calibration) -> dict:
+        (k, method), a = cell, self.a
+        return {"case": a.case, "rig": driver.RIGS[a.case], "method": method, "knots": k,
+                "seeds": list(range(a.seeds)), "budget_s": a.budget,
+                "eval_interval_s": interval, "batch": BATCH,
+                "popsize": popsize(k) if method == "cmaes" else None, "sigma0": SIGMA0,
+                "knot_span": list(self.span), "settings": settings(a),
+                **calibration(a.case)}
+
+    def keeps(self, run: dict) -> bool:
+        return run["knots"] in self.knots and run["method"] in self.methods
+
+    def sort_key(self, run: dict) -> tuple:
+        return (run["knots"], self.methods.index(run["method"]), run["seed"])
+
+    def report(self, out, runs: list[dict], interval: float, command: str) -> None:
+        from heli_jax.cli.io import write_json
+        from . import dimension_report
+        a = self.a
         if a.report_only and (out / "dimension.json").exists():   # the command that ran them
             command = json.loads((out / "dimension.json").read_text()).get("command", command)
         report = dimension_report.build(runs, {
@@ -179,30 +145,11 @@ def main(argv: list[str] | None = None) -> int:
         write_json(out / "dimension.json", report)
         dimension_report.write(out, report)
         print(dimension_report.summary(report))
-    return 130 if interrupted else 0
 
 
-def _run(spec: dict, path: Path, resume: bool) -> list[dict]:
-    """One worker process, one (K, method) cell's seeds (or the saved ones with ``--resume``)."""
-    from heli_jax.cli.io import to_jsonable, write_json
-    if resume and path.exists():
-        saved = json.loads(path.read_text())
-        same = lambda x: json.dumps(to_jsonable(x), sort_keys=True)   # noqa: E731
-        if same(saved.get("spec")) == same(spec):
-            return saved["runs"]
-    spec_path = path.with_suffix(".spec.json")
-    write_json(spec_path, spec, staged=False)   # read by the worker, and resume state
-    load_before = os.getloadavg()
-    t = time.time()
-    subprocess.run([sys.executable, "-m", "experiments.race.dimension_worker", str(spec_path),
-                    str(path)], check=True)
-    result = json.loads(path.read_text())
-    for r in result["runs"]:
-        r.update(load_before=load_before)
-    result.update(process_s=time.time() - t, load_after=os.getloadavg(), spec=spec)
-    write_json(path, result, staged=False)
-    spec_path.unlink()
-    return result["runs"]
+def main(argv: list[str] | None = None) -> int:
+    """The command line; returns the exit code (0, 2 on bad input, 130 if interrupted)."""
+    return driver.main(Dimension, build_parser(), argv)
 
 
 if __name__ == "__main__":
