@@ -149,6 +149,32 @@ def markdown(res: dict) -> str:
              f"{host['jaxlib']}; load average {res['load_avg_start'][0]:.2f} at start, "
              f"{res['load_avg_end'][0]:.2f} at end{' (--quick)' if res['quick'] else ''}. "
              f"Workers' XLA_FLAGS: `{host['worker_xla_flags'] or '(none)'}`."]
+    lines += _forward_lines(res)
+    if res.get("scipy"):
+        s = res["scipy"]
+        lines += ["", f"SciPy solve_ivp (RK45, rtol {s['rtol']:g}, atol {s['atol']:g}), "
+                  f"{s['n_traj']} trajectories of {s['t_final']:g} s: {s['per_traj_s']:.2f} s "
+                  f"per trajectory ({s['nfev_per_traj']:.0f} RHS evaluations), "
+                  f"{s['steps_per_s'] / 1e3:.2f} k equivalent steps/s."]
+    lines += _gradient_lines(res)
+    if res.get("compile"):
+        c = res["compile"]
+        lines += ["", f"Compile: simulate {c['simulate_compile_s']:.2f} s; tuner step "
+                  f"(value_and_grad + adam, batch {c['tuner_batch']}, {c['n_steps']} steps) "
+                  f"{c['tuner_step_compile_s']:.2f} s."]
+    for p in res.get("profile", []):
+        lines += _profile_lines(p)
+    if res.get("targets"):
+        lines += ["", "| target | value | goal | met |", "| --- | ---: | ---: | --- |"]
+        for k, v in res["targets"].items():
+            goal = v.get("target", v.get("horizon_growth"))
+            met = v.get("met", v.get("sublinear"))
+            lines.append(f"| {k} | {v['value']:.2f} | {goal:g} | {met} |")
+    return "\n".join(lines)
+
+
+def _forward_lines(res: dict) -> list[str]:
+    """The forward-throughput tables, per second of wall time and of process CPU time."""
     impls, names = list(FORWARD_IMPLS), FORWARD_IMPLS
     rows = res["forward"] + res["numpy"]
     batches = sorted({r["batch"] for r in rows})
@@ -174,18 +200,18 @@ def markdown(res: dict) -> str:
                     out.append(f"| {label} | {dtype} | " + " | ".join(cells) + " |")
         return out
 
-    if rows:
-        lines += ["", f"Forward throughput, million trajectory-steps/s (RK4, dt = "
-                  f"{res['plan']['dt']:g} s; JAX over {res['plan']['t_final']:g} s, NumPy over "
-                  f"{res['plan']['numpy_steps']} steps):", ""] + table("steps_per_s")
-        lines += ["", "The same per second of process CPU time (all threads; less sensitive "
-                  "to other processes' load than wall time):", ""] + table("steps_per_cpu_s")
-    if res.get("scipy"):
-        s = res["scipy"]
-        lines += ["", f"SciPy solve_ivp (RK45, rtol {s['rtol']:g}, atol {s['atol']:g}), "
-                  f"{s['n_traj']} trajectories of {s['t_final']:g} s: {s['per_traj_s']:.2f} s "
-                  f"per trajectory ({s['nfev_per_traj']:.0f} RHS evaluations), "
-                  f"{s['steps_per_s'] / 1e3:.2f} k equivalent steps/s."]
+    if not rows:
+        return []
+    return (["", f"Forward throughput, million trajectory-steps/s (RK4, dt = "
+             f"{res['plan']['dt']:g} s; JAX over {res['plan']['t_final']:g} s, NumPy over "
+             f"{res['plan']['numpy_steps']} steps):", ""] + table("steps_per_s")
+            + ["", "The same per second of process CPU time (all threads; less sensitive "
+               "to other processes' load than wall time):", ""] + table("steps_per_cpu_s"))
+
+
+def _gradient_lines(res: dict) -> list[str]:
+    """The reverse-mode table, the forward-mode sentence and the reverse-mode memory table."""
+    lines = []
     if res["gradient"]:
         lines += ["", "| gradient (float32) | batch | steps | forward [s] | value_and_grad [s] "
                   "| ratio | compiled arithmetic / fwd: vg (its step loops) "
@@ -217,37 +243,30 @@ def markdown(res: dict) -> str:
             lines.append(f"| remat={m['remat']}, save_every={m['save_every']} | {m['n_steps']} | "
                          f"{m['batch']} | {m['rss_before_mb']:.0f} | {m['run_peak_mb']:.0f} | "
                          f"{m['run_delta_mb']:.0f} |")
-    if res.get("compile"):
-        c = res["compile"]
-        lines += ["", f"Compile: simulate {c['simulate_compile_s']:.2f} s; tuner step "
-                  f"(value_and_grad + adam, batch {c['tuner_batch']}, {c['n_steps']} steps) "
-                  f"{c['tuner_step_compile_s']:.2f} s."]
-    for p in res.get("profile", []):
-        lines += ["", f"Profile ({p['dtype']}, batch {p['batch']}), per trajectory-step "
-                  "(4 RK4 stages) and the one-core ceiling at the microbenchmarked rates:", "",
-                  "| op count | exp+log+sin+cos | sin+cos | ceiling [M steps/s] | "
-                  "batch-last measured / ceiling |", "| --- | ---: | ---: | ---: | ---: |"]
-        for label, key, c in (("as the equations need", "needed_", p["ops_per_traj_step_needed"]),
-                              ("compiled, each op once", "static_", p["ops_per_traj_step_static"]),
-                              ("compiled, stacked pieces re-evaluated", "", p["ops_per_traj_step"])):
-            tr = sum(c.get(o, 0) for o in ("exponential", "log", "sine", "cosine"))
-            sc = c.get("sine", 0) + c.get("cosine", 0)
-            frac = p.get(f"fraction_of_{key}ceiling")
-            lines.append(f"| {label} | {tr:.0f} | {sc:.0f} | "
-                         f"{p[f'ceiling_{key}steps_per_s_one_core'] / 1e6:.2f} | "
-                         + (f"{frac:.0%}" if frac is not None else "-") + " |")
-        r = p["elementwise_rates_per_s"]
-        lines.append("\nRates [G/s]: " + ", ".join(f"{k} {v / 1e9:.2f}" for k, v in r.items())
-                     + ". Time shares of the needed ops: "
-                     + ", ".join(f"{k} {v:.0%}" for k, v in sorted(
-                         p["time_share_needed"].items(), key=lambda kv: -kv[1])[:5]) + ".")
-    if res.get("targets"):
-        lines += ["", "| target | value | goal | met |", "| --- | ---: | ---: | --- |"]
-        for k, v in res["targets"].items():
-            goal = v.get("target", v.get("horizon_growth"))
-            met = v.get("met", v.get("sublinear"))
-            lines.append(f"| {k} | {v['value']:.2f} | {goal:g} | {met} |")
-    return "\n".join(lines)
+    return lines
+
+
+def _profile_lines(p: dict) -> list[str]:
+    """One op profile: its op counts against the one-core ceiling, its rates and time shares."""
+    lines = ["", f"Profile ({p['dtype']}, batch {p['batch']}), per trajectory-step "
+             "(4 RK4 stages) and the one-core ceiling at the microbenchmarked rates:", "",
+             "| op count | exp+log+sin+cos | sin+cos | ceiling [M steps/s] | "
+             "batch-last measured / ceiling |", "| --- | ---: | ---: | ---: | ---: |"]
+    for label, key, c in (("as the equations need", "needed_", p["ops_per_traj_step_needed"]),
+                          ("compiled, each op once", "static_", p["ops_per_traj_step_static"]),
+                          ("compiled, stacked pieces re-evaluated", "", p["ops_per_traj_step"])):
+        tr = sum(c.get(o, 0) for o in ("exponential", "log", "sine", "cosine"))
+        sc = c.get("sine", 0) + c.get("cosine", 0)
+        frac = p.get(f"fraction_of_{key}ceiling")
+        lines.append(f"| {label} | {tr:.0f} | {sc:.0f} | "
+                     f"{p[f'ceiling_{key}steps_per_s_one_core'] / 1e6:.2f} | "
+                     + (f"{frac:.0%}" if frac is not None else "-") + " |")
+    r = p["elementwise_rates_per_s"]
+    lines.append("\nRates [G/s]: " + ", ".join(f"{k} {v / 1e9:.2f}" for k, v in r.items())
+                 + ". Time shares of the needed ops: "
+                 + ", ".join(f"{k} {v:.0%}" for k, v in sorted(
+                     p["time_share_needed"].items(), key=lambda kv: -kv[1])[:5]) + ".")
+    return lines
 
 
 def write_results(res: dict, path: str) -> None:

@@ -142,11 +142,14 @@ def _crossover(pa: list, pb: list) -> str:
 
 def claims(res: dict) -> list[str]:
     """One sentence (or a few) per claim of the paper, worded from the numbers."""
+    return [claim(res) for claim in (_claim_convergence, _claim_no_chattering,
+                                     _claim_robustness, _claim_bounded_smooth)]
+
+
+def _claim_convergence(res: dict) -> str:
+    """The claim: faster convergence than (conventional) synergetic control."""
     s = res["settings"]
     n = s["n_disturbances"]
-    out = []
-
-    # 1. Faster convergence than (conventional) synergetic control.
     parts, faster_ts, lower_ise = [], [], []
     for case in CASES:
         c = res[case]["controllers"]
@@ -172,10 +175,14 @@ def claims(res: dict) -> list[str]:
                    "and faster only near the manifold")
     else:
         verdict = "does not hold on these numbers"
-    out.append(f"**Faster convergence than synergetic control (same T = 0.08)**: {verdict}. "
+    return (f"**Faster convergence than synergetic control (same T = 0.08)**: {verdict}. "
                + "; ".join(parts) + ".")
 
-    # 2. No chattering, unlike SMC (sampled-data runs: what a digital controller applies).
+
+def _claim_no_chattering(res: dict) -> str:
+    """The claim: no chattering, unlike SMC (in the sampled-data runs: what a digital
+    controller applies)."""
+    s = res["settings"]
     parts, ratios, ratios0 = [], [], []
     for case in CASES:
         c = res[case]["controllers"]
@@ -195,7 +202,7 @@ def claims(res: dict) -> list[str]:
     za_max = max(res[c_]["controllers"]["tsc"]["sampled"]["zero_disturbance"][
         "chattering_total"] / res[c_]["controllers"]["tsc"]["sampled"]["realisation0"][
         "chattering_total"] for c_ in CASES)
-    out.append(f"**No chattering, unlike SMC**: {verdict}: after t = {s['t_chatter']:g} s the "
+    return (f"**No chattering, unlike SMC**: {verdict}: after t = {s['t_chatter']:g} s the "
                f"total variation of V per second of sign-SMC (same gain levels) is "
                f"{_span(ratios)}× the TSC's under the "
                f"disturbance and at least {_f(min(ratios0), '.2g')}× without it; "
@@ -208,7 +215,11 @@ def claims(res: dict) -> list[str]:
                "of the SMC understates its switching; the sampled-data numbers are the "
                "relevant ones.")
 
-    # 3. Robustness to bounded disturbances.
+
+def _claim_robustness(res: dict) -> str:
+    """The claim: robustness to bounded disturbances."""
+    s = res["settings"]
+    n = s["n_disturbances"]
     parts, all_settle, tsc_ratio, bests = [], True, [], set()
     for case in CASES:
         c = res[case]["controllers"]
@@ -239,9 +250,12 @@ def claims(res: dict) -> list[str]:
                     "its worst steady-state error")
     else:
         verdict += ", with a smaller worst steady-state error than every baseline"
-    out.append(f"**Robustness to bounded disturbances**: {verdict}; " + "; ".join(parts) + ".")
+    return (f"**Robustness to bounded disturbances**: {verdict}; " + "; ".join(parts) + ".")
 
-    # 4. Bounded and smooth control.
+
+def _claim_bounded_smooth(res: dict) -> str:
+    """The claim: bounded and smooth control."""
+    s = res["settings"]
     parts, over, vs_lqr = [], [], []
     for case in CASES:
         c = res[case]["controllers"]
@@ -263,9 +277,8 @@ def claims(res: dict) -> list[str]:
                   else "; not clearly smoother than SMC")
                + (f", though {_span(vs_lqr)}× rougher than "
                   "the LQR's under the same disturbance" if min(vs_lqr) > 1 else ""))
-    out.append(f"**Bounded and smooth control**: {verdict}; " + "; ".join(parts)
+    return (f"**Bounded and smooth control**: {verdict}; " + "; ".join(parts)
                + ". See the saturation study below for what these voltages mean on a rig.")
-    return out
 
 
 def theorem_sentences(res: dict) -> list[str]:
