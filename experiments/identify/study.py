@@ -210,8 +210,7 @@ def tuned_gains(opts, run):
     return hj.Gains.from_dict(summary["gains"]["tuned"]), summary["wall_time_s"]
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Generate the logs, identify, tune three times, evaluate on the true rig."""
+def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="python -m experiments.identify", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="results/identify", help="output directory")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise and the samples")
@@ -224,7 +223,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="the identifier without its second, channel-reweighted pass")
     p.add_argument("--identify-only", action="store_true",
                    help="stop after the identification (no tuning, no evaluation)")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Generate the logs, identify, tune three times, evaluate on the true rig."""
+    args = build_parser().parse_args(argv)
     from heli_jax.cli.io import OutputError, one_line, prepare_output_dir
     from heli_jax.evaluation.scenarios import check_seed
     try:
@@ -238,27 +242,37 @@ def main(argv: list[str] | None = None) -> int:
     import jax
     jax.config.update("jax_enable_x64", True)   # the logs are generated in float64
     import heli_jax as hj
-    from heli_jax.identify import identification as idf
-    from heli_jax.identify.logs import write_log
-    from tuning import identify as cli
-    from tuning.options import TuneOptions
-    from tuning.run import run
 
     rig = true_rig()
     hj.save_rig(rig, out / "true_rig.toml")
+    code, summary = _identify(out, args, rig)
+    if code:
+        return code
+    if args.identify_only:
+        return _write_summary(out, summary)
+    jax.config.update("jax_enable_x64", False)  # the tuner's float32
+    summary.update(_tune_and_evaluate(out, args, rig))
+    return _write_summary(out, summary)
+
+
+def _identify(out: Path, args, rig) -> tuple[int, dict]:
+    """The logs and the identification: ``(the identifier's exit code, the summary so far)``."""
+    from heli_jax.cli.io import staged_path   # the log is read back before the outputs move in place
+    from heli_jax.identify import identification as idf
+    from heli_jax.identify.logs import write_log
+    from tuning import identify as cli
     t0 = time.time()
     t, V, y, exp = make_logs(rig, args.seed, args.design)
     write_log(out / "log.csv", t, V, y, exp)
     t_logs = time.time() - t0
     print(f"logs: {t.size} samples in {t_logs:.1f} s")
     t0 = time.time()
-    from heli_jax.cli.io import staged_path   # the log is read back before the outputs move in place
     code = cli.main(["--data", str(staged_path(out / "log.csv")), "--rig", "quanser_2dof",
                      "--out", str(out / "identified"), "--window", str(args.window)]
                     + ["--no-reweight"] * args.no_reweight)
     t_ident = time.time() - t0
     if code:
-        return code
+        return code, {}
     ident = json.loads(staged_path(out / "identified" / "identify.json").read_text())
     truth = idf.combinations(rig.params)
     recovery = {n: {"true": float(truth[i]), "identified": ident["combinations"][n]["value"],
@@ -266,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
                     "rel_std": ident["combinations"][n]["rel_std"],
                     "identified_flag": ident["combinations"][n]["identified"]}
                 for i, n in enumerate(idf.NAMES)}
-    summary = {"true_rig": rig.to_dict(), "recovery": recovery,
+    return 0, {"true_rig": rig.to_dict(), "recovery": recovery,
                "max_rel_error_identified": max(abs(r["rel_error"]) for r in recovery.values()
                                                if r["identified_flag"]),
                "identify_wall_s": ident["wall_time_s"], "identify_cli_wall_s": t_ident,
@@ -274,9 +288,14 @@ def main(argv: list[str] | None = None) -> int:
                "multisine": MULTISINE, "spin": SPIN, "experiments": DESIGNS[args.design],
                "experiments_x0": X0, "segment_s": SEGMENT,
                "log_stats": log_stats(t, V, y, exp, rig.v_max)}
-    if args.identify_only:
-        return _write_summary(out, summary)
-    jax.config.update("jax_enable_x64", False)  # the tuner's float32
+
+
+def _tune_and_evaluate(out: Path, args, rig) -> dict:
+    """Tune on the published, the identified and the true model; evaluate all on the true rig."""
+    import heli_jax as hj
+    from heli_jax.cli.io import staged_path
+    from tuning.options import TuneOptions
+    from tuning.run import run
     tuned, t_tune = {}, {}
     # This run's own rig files, read back before its outputs move into place.
     identified_file = staged_path(out / "identified" / "rig.toml")
@@ -301,15 +320,14 @@ def main(argv: list[str] | None = None) -> int:
         v["improvement"] = base - v["ise_mean"]
         v["fraction_of_true_improvement"] = (v["improvement"] / gain_true if gain_true > 0
                                              else None)
-    summary.update({"tune_wall_s": t_tune, "evaluation": ev,
-               "evaluation_settings": {"case": "rig-tracking", "horizon_s": 10.0,
-                                       "metric_start_s": 1.0, "samples": args.eval,
-                                       "disturbance": "the case's bounded random one",
-                                       "model": "each run's controller and observer use the "
-                                                "model its gains were tuned on",
-                                       "loop": "the true rig's (limits, encoders, 1 kHz)"},
-                    "gains": {k: g.to_dict() for k, (g, _) in runs.items()}})
-    return _write_summary(out, summary)
+    return {"tune_wall_s": t_tune, "evaluation": ev,
+            "evaluation_settings": {"case": "rig-tracking", "horizon_s": 10.0,
+                                    "metric_start_s": 1.0, "samples": args.eval,
+                                    "disturbance": "the case's bounded random one",
+                                    "model": "each run's controller and observer use the "
+                                             "model its gains were tuned on",
+                                    "loop": "the true rig's (limits, encoders, 1 kHz)"},
+            "gains": {k: g.to_dict() for k, (g, _) in runs.items()}}
 
 
 def _write_summary(out: Path, summary: dict) -> int:

@@ -172,12 +172,7 @@ def study(rig: Any, case: str = "rig-tracking", knot: float = KNOT,
         raise ValueError(f"--knot must be a whole number of control periods "
                          f"({config.control_period:g} s), got {knot!r}")
     v_lim = np.asarray(rig.v_max, float)
-    closed, inits, V_hist = {}, {}, {}
-    for name, (label, gains, law) in laws.items():
-        tr = closed_loop(rig, case, config, gains, law)
-        closed[name] = dict(label=label, **metrics_of(tr, config))
-        V_hist[name] = np.asarray(tr.V)
-        inits[name] = unsquash(knot_means(tr.V, K), v_lim)
+    closed, inits, V_hist = _closed_loops(rig, case, config, laws, K, v_lim)
     t_closed = time.perf_counter() - t_begin
     rng = np.asarray(jax.random.normal(jax.random.key(seed), (K, 2)))
     inits = {"zero": np.zeros((K, 2)), "random": 0.5 * rng, **inits}
@@ -206,17 +201,7 @@ def study(rig: Any, case: str = "rig-tracking", knot: float = KNOT,
         p.update(found=bool(ok), shoot_ise=float(ise), shoot_energy=float(e), **r)
     t_replay = time.perf_counter() - t0
     ok = [p for p in probs if not p["failed"]]     # every replayed point is achieved
-    at = {}
-    for name, c in closed.items():
-        within = [p for p in ok if p["energy"] <= c["energy"]]
-        b = min(within, key=lambda p: p["ise"]) if within else None
-        at[name] = dict(energy=c["energy"], rms_voltage=c["rms_voltage"], ise=c["ise"],
-                        least_ise=b["ise"] if b else None, least_energy=b["energy"] if b else None,
-                        from_problem=probs.index(b) if b else None,
-                        ratio=c["ise"] / b["ise"] if b else None)
-    lq = at["lqr_i"]
-    lq["half_ise"] = 0.5 * closed["lqr_i"]["ise"]
-    lq["target_reached"] = lq["least_ise"] is not None and lq["least_ise"] <= lq["half_ise"]
+    at = _at_energy(closed, probs, ok)
     best = at["lqr_i"]["from_problem"]
     return dict(
         rig=rig.name, case=case, knot=knot, t_final=t_final, dt=config.dt, seed=seed,
@@ -229,6 +214,40 @@ def study(rig: Any, case: str = "rig-tracking", knot: float = KNOT,
         load_average=list(os.getloadavg()),
         histories=dict(knot_voltages=V_opt[best].tolist() if best is not None else None,
                        closed_loop={n: v[::10].tolist() for n, v in V_hist.items()}))
+
+
+def _closed_loops(rig: Any, case: str, config: Any, laws: dict, K: int, v_lim: Any):
+    """``(metrics, knot voltages, delivered voltages)`` of each law's closed loop, by name.
+
+    The knot voltages (the means over each knot, unsquashed) start the shooting problems.
+    """
+    import numpy as np
+    closed, inits, V_hist = {}, {}, {}
+    for name, (label, gains, law) in laws.items():
+        tr = closed_loop(rig, case, config, gains, law)
+        closed[name] = dict(label=label, **metrics_of(tr, config))
+        V_hist[name] = np.asarray(tr.V)
+        inits[name] = unsquash(knot_means(tr.V, K), v_lim)
+    return closed, inits, V_hist
+
+
+def _at_energy(closed: dict, probs: list, ok: list) -> dict:
+    """Per closed loop, the least ISE of the achieved points ``ok`` within its energy.
+
+    The LQR+I's entry also holds half its ISE and whether a point reached it.
+    """
+    at = {}
+    for name, c in closed.items():
+        within = [p for p in ok if p["energy"] <= c["energy"]]
+        b = min(within, key=lambda p: p["ise"]) if within else None
+        at[name] = dict(energy=c["energy"], rms_voltage=c["rms_voltage"], ise=c["ise"],
+                        least_ise=b["ise"] if b else None, least_energy=b["energy"] if b else None,
+                        from_problem=probs.index(b) if b else None,
+                        ratio=c["ise"] / b["ise"] if b else None)
+    lq = at["lqr_i"]
+    lq["half_ise"] = 0.5 * closed["lqr_i"]["ise"]
+    lq["target_reached"] = lq["least_ise"] is not None and lq["least_ise"] <= lq["half_ise"]
+    return at
 
 
 def _parser():
