@@ -339,12 +339,8 @@ def main(argv=None) -> int:
 
 def _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead) -> int:
     import jax
-    from tqdm import tqdm
-    import heli_jax as hj
     from heli_jax.studies import dispatch
     from heli_jax.studies import mc_checkpoint
-    from heli_jax.studies import monte_carlo as mc
-    from experiments.monte_carlo import report as rep
 
     mesh = dispatch.make_mesh()
     # The sensitivity's few samples run on one device per process: each device
@@ -361,51 +357,15 @@ def _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead
     # distributed run resumes without a shared file system
     suffix = f".p{jax.process_index()}" if jax.process_count() > 1 else ""
     for name, entry, gains in gain_sets:
-        cpu0 = time.process_time()
-        bar = tqdm(total=spec.n, desc=f"{name}", unit="sample", disable=args.no_progress
-                   or not lead, file=sys.stderr)
         ckpt = mc_checkpoint.Checkpoint(out / "resume", name + suffix, resume=args.resume)
         checkpoints.append(ckpt)
-        try:
-            st = mc.evaluate(gains, spec, config, chunk=args.chunk, mesh=mesh,
-                             progress=bar.update, checkpoint=ckpt)
-        except mc_checkpoint.ResumeMismatch as err:
-            bar.close()
-            parser.error(f"--resume: {err}; rerun without --resume to start over")
-        bar.close()
-        if args.resume and lead and ckpt.resumed_from is None:
-            print(f"note: [{name}] no saved state in {out / 'resume'}; started from the first "
-                  "chunk", file=sys.stderr)
-        cpu_s = time.process_time() - cpu0
+        st, s, run[name], worst = _evaluate_gain_set(parser, args, spec, config, out, name,
+                                                     entry, gains, mesh, ckpt, lead)
         studies[name] = (st, gains)
-        s = rep.summarize(st.stats)
-        s["worst_samples"] = rep.worst_samples(st.stats, args.worst_k)
-        for row in s["worst_samples"]:
-            row["replay"] = replay_command(spec, config, row["index"], entry)
-            worst_rows.append({"gains": name, "seed": spec.seed, **row})
-        steady = st.chunk_s[1:]
-        n_steady = spec.n - min(st.chunk, spec.n)
-        run[name] = {
-            "wall_s": st.wall_s, "cpu_s": cpu_s, "first_chunk_s": st.chunk_s[0],
-            "n_chunks": len(st.chunk_s), "resumed_at_chunk": st.first_chunk,
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            "chunk": st.chunk, "samples_per_s": spec.n / st.wall_s,
-            "steps_per_s": spec.n * config.n_steps / st.wall_s,
-            "steady_steps_per_s": (n_steady * config.n_steps / sum(steady)) if steady
-            else None}
+        worst_rows += worst
         if sens_n > 0:
-            t0 = time.perf_counter()
-            sens = mc.sensitivity(gains, spec, config, n=sens_n, groups=sens_groups,
-                                  mesh=sens_mesh)
-            sens["wall_s"] = time.perf_counter() - t0
-            sens["n_requested"] = args.sens_n
-            s["sensitivity"] = sens
-            for f in hj.PlantParams._fields:
-                sens_rows.append({"gains": name, "param": f, **{k: sens[f][k] for k in
-                                                                ("grad", "stderr",
-                                                                 "elasticity")},
-                                  "mean_ise": sens["mean_ise"], "n": sens["n"],
-                                  "groups": sens["groups"]})
+            sens_rows += _sensitivity(args, spec, config, name, gains, sens_mesh, sens_n,
+                                      sens_groups, s)
         s["gains"] = gains.to_dict()
         summary[name] = s
         if lead:
@@ -414,12 +374,76 @@ def _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead
                   f"{s['success_rate']:.1%}; diverged {s['n_diverged']}; "
                   f"{run[name]['wall_s']:.1f} s", file=sys.stderr)
     total = time.perf_counter() - t_start
-    if not lead:
-        for ckpt in checkpoints:
-            ckpt.remove()
-        _remove_if_empty(out / "resume")
-        return 0
+    if lead:
+        _write_outputs(out, args, spec, config, studies, summary, worst_rows, sens_rows, run,
+                       devices, total)
+    for ckpt in checkpoints:  # the outputs now hold everything the state did
+        ckpt.remove()
+    _remove_if_empty(out / "resume")
+    return 0
 
+
+def _evaluate_gain_set(parser, args, spec, config, out, name, entry, gains, mesh, ckpt, lead):
+    """One gain set's study: ``(Study, its summary, its run measurements, its worst rows)``."""
+    from tqdm import tqdm
+    from heli_jax.studies import mc_checkpoint
+    from heli_jax.studies import monte_carlo as mc
+    from experiments.monte_carlo import report as rep
+
+    cpu0 = time.process_time()
+    bar = tqdm(total=spec.n, desc=f"{name}", unit="sample", disable=args.no_progress
+               or not lead, file=sys.stderr)
+    try:
+        st = mc.evaluate(gains, spec, config, chunk=args.chunk, mesh=mesh,
+                         progress=bar.update, checkpoint=ckpt)
+    except mc_checkpoint.ResumeMismatch as err:
+        bar.close()
+        parser.error(f"--resume: {err}; rerun without --resume to start over")
+    bar.close()
+    if args.resume and lead and ckpt.resumed_from is None:
+        print(f"note: [{name}] no saved state in {out / 'resume'}; started from the first "
+              "chunk", file=sys.stderr)
+    cpu_s = time.process_time() - cpu0
+    s = rep.summarize(st.stats)
+    s["worst_samples"] = rep.worst_samples(st.stats, args.worst_k)
+    worst_rows = []
+    for row in s["worst_samples"]:
+        row["replay"] = replay_command(spec, config, row["index"], entry)
+        worst_rows.append({"gains": name, "seed": spec.seed, **row})
+    steady = st.chunk_s[1:]
+    n_steady = spec.n - min(st.chunk, spec.n)
+    run = {
+        "wall_s": st.wall_s, "cpu_s": cpu_s, "first_chunk_s": st.chunk_s[0],
+        "n_chunks": len(st.chunk_s), "resumed_at_chunk": st.first_chunk,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "chunk": st.chunk, "samples_per_s": spec.n / st.wall_s,
+        "steps_per_s": spec.n * config.n_steps / st.wall_s,
+        "steady_steps_per_s": (n_steady * config.n_steps / sum(steady)) if steady
+        else None}
+    return st, s, run, worst_rows
+
+
+def _sensitivity(args, spec, config, name, gains, sens_mesh, sens_n, sens_groups, s):
+    """The gain set's sensitivity, into its summary ``s``; returns its ``sensitivity.csv`` rows."""
+    import heli_jax as hj
+    from heli_jax.studies import monte_carlo as mc
+    t0 = time.perf_counter()
+    sens = mc.sensitivity(gains, spec, config, n=sens_n, groups=sens_groups, mesh=sens_mesh)
+    sens["wall_s"] = time.perf_counter() - t0
+    sens["n_requested"] = args.sens_n
+    s["sensitivity"] = sens
+    return [{"gains": name, "param": f, **{k: sens[f][k] for k in ("grad", "stderr",
+                                                                    "elasticity")},
+             "mean_ise": sens["mean_ise"], "n": sens["n"], "groups": sens["groups"]}
+            for f in hj.PlantParams._fields]
+
+
+def _write_outputs(out, args, spec, config, studies, summary, worst_rows, sens_rows, run,
+                   devices, total) -> None:
+    """The lead process's files: the summaries, the tables, the samples and the plots."""
+    import jax
+    import heli_jax as hj
+    from experiments.monte_carlo import report as rep
     hj.io.write_csv(out / "summary.csv", rep.summary_rows(summary), rep.SUMMARY_FIELDS)
     hj.io.write_csv(out / "worst.csv", worst_rows,
                     ["gains", "index", "seed", *rep.TABLE_FIELDS, "diverged", "left_range",
@@ -447,12 +471,7 @@ def _study(parser, args, spec, config, gain_sets, out, sens_n, sens_groups, lead
            "results": summary, "run": measurements}
     hj.io.write_json(out / "summary.json", doc)
     hj.io.write_json(out / "run.json", measurements)
-    for ckpt in checkpoints:  # the outputs now hold everything the state did
-        ckpt.remove()
-    _remove_if_empty(out / "resume")
     print(f"wrote {out}/ (summary.json, run.json, summary.csv, worst.csv"
           f"{', sensitivity.csv' if sens_rows else ''}, samples_*.npz"
           f"{', envelope.png, histograms.png, comparison.png' if not args.no_plots else ''}); "
           f"{total:.1f} s, peak RSS {peak_mb:.0f} MB", file=sys.stderr)
-    return 0
-
