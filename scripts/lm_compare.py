@@ -9,10 +9,10 @@ residual function, from the same start:
   LM step (:func:`tuning.lm.make_step`) for the run's iterations, against
   ``optimistix.least_squares`` with ``optimistix.LevenbergMarquardt`` on the
   residuals of :func:`tuning.lm.costs_and_residuals`;
-* **identify** -- the three passes of :func:`heli_jax.rig_identify.identify`
-  on the demonstration's logs (``experiments.identify``: the true rig, seed 0,
+* **identify** -- the three passes of :func:`heli_jax.identify.rig_identify.identify`
+  on the demonstration's logs (``experiments.identify.study``: the true rig, seed 0,
   three 20 s experiments at 1 kHz, started from the Quanser preset):
-  :func:`heli_jax.identification.fit` against optimistix on the residuals of
+  :func:`heli_jax.identify.identification.fit` against optimistix on the residuals of
   the fit windows, each pass from the project's previous pass (the same start
   for both solvers).
 
@@ -60,7 +60,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from heli_jax.runtime import configure_cpu  # noqa: E402
+from heli_jax.cli.runtime import configure_cpu  # noqa: E402
 
 configure_cpu()   # the command lines' XLA settings, without the persistent compile cache
 
@@ -177,8 +177,8 @@ def tuner_rows(args) -> list[dict]:
 def demo_log():
     """The demonstration's log (experiments.identify, seed 0) and its initial-guess rig."""
     import heli_jax as hj
-    from experiments.identify import make_logs, true_rig
-    from heli_jax.logs import read_log, write_log
+    from experiments.identify.study import make_logs, true_rig
+    from heli_jax.identify.logs import read_log, write_log
 
     t, V, y, exp = make_logs(true_rig(), 0)
     path = Path(tempfile.mkdtemp(prefix="lm_compare_")) / "log.csv"
@@ -188,7 +188,7 @@ def demo_log():
 
 def identify_rows(args) -> list[dict]:
     """The identifier's three passes, each from our previous pass, ours against optimistix."""
-    from heli_jax import identification as idf, rig_identify as rid
+    from heli_jax.identify import identification as idf, rig_identify as rid
 
     log, rig = demo_log()
     options = idf.IdentifyOptions()
