@@ -120,7 +120,7 @@ def test_lm_step_does_not_recompile_and_is_deterministic(lm_run):
     assert bool(o2.skipped)
     for a, b in zip(th2, theta):
         np.testing.assert_array_equal(a, b)
-    assert float(st2.lam) == pytest.approx(tlm.LAMBDA0 * tlm.GROW)
+    assert float(st2.lam) == pytest.approx(tlm.DAMPING.initial * tlm.DAMPING.grow)
     # New values (weights, normalisations, gains, damping) reuse the compiled step.
     th3, st3, _ = step(new_theta, state, jax.random.key(6), refs, w)
     step(th3, st3, key, refs, w)

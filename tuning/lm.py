@@ -32,8 +32,10 @@ the log-gain box (gains at a bound whose gradient points out of the box are
 held there), evaluates all of them on the same batch in one batch-last
 rollout (:func:`tuning.population.population_costs`), and takes the best one
 if it lowers ``f``; ``lam`` then follows the accepted damping (down by
-:data:`SHRINK`), or grows by :data:`GROW` when no candidate helps. One jitted
-call per step, fixed shapes: never a recompile.
+``DAMPING.shrink``), or grows by ``DAMPING.grow`` when no candidate helps. One
+jitted call per step, fixed shapes: never a recompile. The damped solve, the
+accept test and the damping schedule are the library's Levenberg-Marquardt
+core (:mod:`heli_jax.optim.lm`), which the identifier shares.
 """
 from __future__ import annotations
 
@@ -45,15 +47,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from heli_jax.evaluation import cost
+from heli_jax.optim import lm as core
 
 from . import population as tpop
 from .problem import Problem, StepOut, sample_batch
 
 SAVE_EVERY = 10                     # residual grid: every 10 integration steps
 LAMBDA_GRID = (1e-2, 1e-1, 1.0, 10.0)
-LAMBDA0 = 1e-2                      # first damping (relative to diag(H))
-SHRINK, GROW = 0.3, 100.0
-LAMBDA_RANGE = (1e-6, 1e8)
+# lam relative to diag(H): from 1e-2, times 0.3 after an accepted step (of the accepted
+# damping), times 100 after a rejected one, within [1e-6, 1e8].
+DAMPING = core.Damping(initial=1e-2, shrink=0.3, grow=100.0, low=1e-6, high=1e8)
 
 
 class LMState(NamedTuple):
@@ -66,7 +69,7 @@ class LMState(NamedTuple):
 def init_state(dtype: Any = None) -> LMState:
     """LM's starting state."""
     dtype = jnp.result_type(float) if dtype is None else dtype
-    return LMState(jnp.asarray(LAMBDA0, dtype), jnp.zeros((), jnp.int32))
+    return LMState(jnp.asarray(DAMPING.initial, dtype), jnp.zeros((), jnp.int32))
 
 
 def residual_config(problem: Problem):
@@ -104,13 +107,14 @@ def costs_and_residuals(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: c
 
 
 def _solve(H: Any, g: Any, lam: Any, free: Any) -> Any:
-    """The damped step ``-(H + lam diag(H))^-1 g`` over the free coordinates (0 elsewhere)."""
+    """The damped step ``-(H + lam diag(H))^-1 g`` over the free coordinates (0 elsewhere).
+
+    The scaling is floored at ``1e-9`` of its mean: a gain the residuals do not
+    move (a zero row of ``H``) would leave the system singular.
+    """
     d = jnp.diag(H)
-    damp = lam * (d + 1e-9 * jnp.maximum(jnp.mean(d), 1e-30))
-    A = H + jnp.diag(damp)
-    both = free[:, None] & free[None, :]
-    A = jnp.where(both, A, jnp.eye(A.shape[0], dtype=A.dtype))
-    return jnp.where(free, jnp.linalg.solve(A, -jnp.where(free, g, 0.0)), 0.0)
+    A = core.damped(H, lam, d + 1e-9 * jnp.maximum(jnp.mean(d), 1e-30))
+    return core.solve_free(A, -g, free)
 
 
 class GaussNewton(NamedTuple):
@@ -165,16 +169,16 @@ def make_step(problem: Problem, batch_size: int):
         f0 = jnp.where(jnp.all(ok), jnp.mean(c), jnp.inf)
         at_lo, at_hi = v_sub <= lo_t + 1e-6, v_sub >= hi_t - 1e-6
         free = ~((at_lo & (g > 0)) | (at_hi & (g < 0)))
-        lams = jnp.clip(state.lam * grid, *LAMBDA_RANGE).astype(g.dtype)
+        lams = jnp.clip(state.lam * grid, DAMPING.low, DAMPING.high).astype(g.dtype)
         steps = jax.vmap(lambda lam: _solve(H, g, lam, free))(lams)
         cands = jnp.clip(v_sub[None] + steps, lo_t, hi_t)
         full = jnp.broadcast_to(v, (grid.size, v.size)).at[:, idx].set(cands)
         fc = tpop.population_costs(full, batch, refs, weights, problem)
         j = jnp.argmin(fc)
-        good = jnp.isfinite(g).all() & (fc[j] < f0)
+        good = jnp.isfinite(g).all() & core.improves(fc[j], f0)
         v_new = jnp.where(good, full[j], v)
-        lam = jnp.where(good, lams[j] * SHRINK, state.lam * GROW)
-        lam = jnp.clip(lam, *LAMBDA_RANGE).astype(state.lam.dtype)
+        lam = jnp.where(good, DAMPING.accepted(lams[j]), DAMPING.rejected(state.lam))
+        lam = lam.astype(state.lam.dtype)
         norms = jnp.where(ok, jnp.linalg.norm(jc, axis=1), jnp.nan)
         new = LMState(lam, state.accepted + good.astype(jnp.int32))
         mean_c = jnp.where(n_ok > 0, jnp.sum(jnp.where(ok, c, 0.0)) / jnp.maximum(n_ok, 1),

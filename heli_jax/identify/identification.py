@@ -48,9 +48,11 @@ One jitted function (:func:`linearise`) takes every window at once (fixed
 shapes: windows padded to one length, padding weighted zero) and returns the
 residuals and the Gauss-Newton blocks, from a forward-mode Jacobian (13
 tangents per window: the nine shared parameters and the window's four initial
-states), the window states eliminated by a Schur complement on the host. The
-coordinates: log for the positive combinations, logit for ``c_p`` (below 1 for
-``J_p > 0``), linear for the accelerations per volt.
+states), the window states eliminated by a Schur complement on the host; the
+damping, the accept test and the stop are the Levenberg-Marquardt core that
+the tuner shares (:mod:`heli_jax.optim.lm`). The coordinates: log for the
+positive combinations, logit for ``c_p`` (below 1 for ``J_p > 0``), linear for
+the accelerations per volt.
 
 **What is reported** (by :mod:`heli_jax.identify.rig_identify`): each combination
 with its standard deviation from the Gauss-Newton Hessian at the optimum (the
@@ -70,10 +72,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..sim.integrators import rk4
-from .logs import Log
 from ..model.params import PlantParams
 from ..model.plant import plant_vf
+from ..optim import lm as core
+from ..sim.integrators import rk4
+from .logs import Log
 
 __all__ = ["NAMES", "KINDS", "DESCRIPTIONS", "IdentifyOptions", "Windows", "combinations",
            "to_params", "smoothed_state", "make_windows", "linearise", "fit", "FitResult",
@@ -94,6 +97,7 @@ DESCRIPTIONS = {
     "b_yy": "K_yy / J_y: yaw acceleration per yaw volt (at cos theta = 0) [rad/s^2/V]",
 }
 STEP_TOL = 1e-9   # converged when no shared coordinate moves more than this (relative)
+DAMPING = core.Damping(initial=1e-3, shrink=1 / 3, grow=4.0, low=1e-12, high=1e12)
 REWEIGHT_CLIP = 10.0   # the second pass moves a channel's weight by at most this factor
 _LOG = np.array([k == "log" for k in KINDS])
 _LOGIT = np.array([k == "logit" for k in KINDS])
@@ -328,23 +332,19 @@ def linearise(z, X0, V, y, w, fit, sigma, m, g, *, dt):
 def _schur(lin: Linearisation, fit: np.ndarray, free: np.ndarray, lam: float):
     """The damped Gauss-Newton step ``(dz, dX)`` with the window states eliminated.
 
-    ``free`` (9,) masks the combinations that move; held-out windows' states stay.
+    ``free`` (9,) masks the combinations that move (the others' rows and columns
+    of the reduced system are the identity's); held-out windows' states stay.
+    Marquardt's scaling is floored: a combination the log does not excite has a zero row.
     """
     Htt, Htx = np.asarray(lin.Htt), np.asarray(lin.Htx)
     Hxx, gt, gx = np.asarray(lin.Hxx), np.asarray(lin.gt), np.asarray(lin.gx)
-    fz = free.astype(float)
-    Htt = Htt * np.outer(fz, fz)
-    Htt = Htt + np.diag(lam * np.maximum(np.diag(Htt), 1e-12) + (1.0 - fz))
-    gt = gt * fz
-    Htx = Htx * fz[None, :, None]
-    S, rhs = Htt.copy(), -gt.copy()
+    S, rhs = core.damped(Htt, lam, np.maximum(np.diag(Htt), 1e-12)), -gt
     inv = np.zeros_like(Hxx)
     for i in np.flatnonzero(fit):
-        A = Hxx[i] + lam * np.diag(np.maximum(np.diag(Hxx[i]), 1e-12))
-        inv[i] = np.linalg.inv(A)
+        inv[i] = np.linalg.inv(core.damped(Hxx[i], lam, np.maximum(np.diag(Hxx[i]), 1e-12)))
         S -= Htx[i] @ inv[i] @ Htx[i].T
         rhs += Htx[i] @ inv[i] @ gx[i]
-    dz = np.linalg.solve(S, rhs) * fz
+    dz = core.solve_free(S, rhs, free)
     dX = np.zeros_like(gx)
     for i in np.flatnonzero(fit):
         dX[i] = -inv[i] @ (gx[i] + Htx[i].T @ dz)
@@ -411,30 +411,30 @@ def fit(z0: np.ndarray, windows: Windows, sigma: np.ndarray, m: float, g: float,
     cost = fit_cost(lin)
     if not np.isfinite(cost):
         raise ValueError("the initial guess's simulation of the log is not finite")
-    lam, history, converged, it = 1e-3, [cost], False, 0
+    lam, history, converged, it = DAMPING.initial, [cost], False, 0
     for it in range(1, options.max_iter + 1):
         improved = False
-        while lam < 1e12:
+        while not DAMPING.exhausted(lam):
             dz, dX = _schur(lin, windows.fit, free, lam)
             if too_long(dz, z):
-                lam *= 4.0
+                lam = DAMPING.rejected(lam)
                 continue
             trial = lin_at(z + dz, X + dX)
             c_new = fit_cost(trial)
-            if c_new < cost:
+            if core.improves(c_new, cost):
                 improved = True
                 break
-            lam *= 4.0
+            lam = DAMPING.rejected(lam)
         if not improved:
             converged = True                 # no descent left at any damping
             break
-        drop = (cost - c_new) / max(cost, 1e-300)
+        stop = core.converged(cost, c_new, dz, options.tol, STEP_TOL)
         z, X, lin, cost = z + dz, X + dX, trial, c_new
-        lam = max(lam / 3.0, 1e-12)
+        lam = DAMPING.accepted(lam)
         history.append(cost)
         if progress is not None:
             progress(it, cost)
-        if drop < options.tol or np.max(np.abs(dz)) < STEP_TOL:
+        if stop:
             converged = True
             break
     return FitResult(z=z, X0=X, lin=lin, iterations=it, cost_history=history,

@@ -206,6 +206,7 @@ def identify(log: Log, rig: Rig, options: idf.IdentifyOptions | None = None,
 
 
 def _identify(log, rig, options, progress, t_start):
+    """:func:`identify`'s steps, in float64: check the guess, fit, assess, build the rig, report."""
     windows = idf.make_windows(log, options)
     sigma = (np.asarray(options.sigma, float) if options.sigma is not None
              else residual_sigma(rig))
@@ -215,63 +216,28 @@ def _identify(log, rig, options, progress, t_start):
         raise ValueError(f"rig {rig.name}: its parameters give a non-positive gravity, damping "
                          f"or inertia ratio {dict(zip(idf.NAMES, c0.round(6).tolist()))}; "
                          f"the fit needs them > 0")
-    z0 = idf.to_internal(c0)
     c_start = idf.equation_error(log, c0)
-    fit_args = (windows, sigma, p0.m, p0.g, log.dt, options)
-
-    # Two stages: the inertia ratios c_p and r, which the data tell least, wait until the
-    # other seven fit; free from the start, r soaked up the yaw's scale error and fell
-    # into a minimum at r = 0 (measured on the demonstration's logs).
-    weak = np.isin(np.array(idf.NAMES), ("c_p", "r"))
-    stage = idf.fit(idf.to_internal(c_start), *fit_args, free=~weak, progress=progress)
-    first = idf.fit(stage.z, *fit_args, progress=progress, X0=stage.X0)
-    sigma_prior, passes = sigma, [stage, first]
-    if options.reweight:
-        # The channels' weights by their noise: the first pass's residual level per channel.
-        sigma = reweighted_sigma(first, windows, sigma)
-        first = idf.fit(first.z, windows, sigma, p0.m, p0.g, log.dt, options,
-                        progress=progress, X0=first.X0)
-        passes.append(first)
-    final = first
+    passes, sigma_final = _passes(idf.to_internal(c_start), windows, sigma, p0, log.dt,
+                                  options, progress)
+    final = passes[-1]
     std, evals, evecs, s2, seen = _uncertainty(final, windows)
     c = idf.from_internal(final.z)
     rel = std / np.maximum(np.abs(c), 1e-300)
-    flagged = ~(rel <= options.rel_std_limit)
-    free = ~flagged
-    status = fit_status(final.converged, evals, seen, free)
-    status["params_from_initial_guess"] = from_initial_guess(free)
+    free = rel <= options.rel_std_limit
     params = idf.to_params(c, p0.m, p0.g)
     params = type(params)(*(float(v) for v in params))
-    warnings = []
-    for i in np.flatnonzero(flagged):
-        warnings.append(f"{idf.NAMES[i]} ({idf.DESCRIPTIONS[idf.NAMES[i]]}) is "
-                        f"not excited by this log: relative uncertainty "
-                        f"{rel[i]:.3g} > {options.rel_std_limit:g} (marginal); not identified "
-                        f"(the fit left it at {c[i]:.6g}, the initial guess is {c0[i]:.6g})")
-    names_free = [n for n, f in zip(idf.NAMES, seen) if f]
-    for val, vec in zip(evals, evecs.T):
-        if val < WEAK_DIRECTION:
-            top = np.argsort(-np.abs(vec))[:3]
-            combo = " ".join(f"{vec[k]:+.2f} {names_free[k]}" for k in top)
-            warnings.append(f"weakly excited direction (eigenvalue {val:.2g} of the unit-diagonal "
-                            f"Hessian): {combo}")
-    if not final.converged:
-        warnings.append(f"the fit stopped at {options.max_iter} iterations before converging")
-    try:
-        identified = Rig(name=f"{rig.name}_identified", source=_source(log, rig, flagged),
-                         units=rig.units, params=params, v_max=rig.v_max,
-                         encoder_counts=rig.encoder_counts, pitch_range=rig.pitch_range,
-                         control_rate=rig.control_rate)
-    except ValueError as e:
-        raise ValueError(f"the identified parameters are not a valid rig: {e}") from None
+    identified = _identified_rig(log, rig, params, ~free)
     # The initial guess on the held-out windows, for comparison (the same compiled function).
     r0 = np.asarray(idf.linearise(
-        *(jax.numpy.asarray(np.asarray(a)) for a in (z0, windows.x0, windows.V, windows.y,
-                                                     windows.w, windows.fit, sigma,
-                                                     np.float64(p0.m), np.float64(p0.g))),
+        *(jax.numpy.asarray(np.asarray(a)) for a in (idf.to_internal(c0), windows.x0, windows.V,
+                                                     windows.y, windows.w, windows.fit,
+                                                     sigma_final, np.float64(p0.m),
+                                                     np.float64(p0.g))),
         dt=log.dt).r)
     r = np.asarray(final.lin.r)
-    hold, fitw = ~windows.fit, windows.fit
+    names_free = [n for n, f in zip(idf.NAMES, seen) if f]
+    status = fit_status(final.converged, evals, seen, free)
+    status["params_from_initial_guess"] = from_initial_guess(free)
     report = {
         "combinations": {
             n: {"description": idf.DESCRIPTIONS[n], "initial": float(c0[i]),
@@ -290,20 +256,10 @@ def _identify(log, rig, options, progress, t_start):
                          "eigenvalues": evals.tolist(), "of": names_free,
                          "note": "the Gauss-Newton Hessian of the identified combinations "
                                  "(window states eliminated), scaled to unit diagonal"},
-        "residuals": {"sigma_rad": sigma.tolist(), "sigma_prior_rad": sigma_prior.tolist(),
-                      "s2": s2,
-                      "fit_rms_rad": _rms(r[fitw], windows.w[fitw], sigma),
-                      "heldout_rms_rad": _rms(r[hold], windows.w[hold], sigma),
-                      "heldout_rms_initial_rad": _rms(r0[hold], windows.w[hold], sigma)},
-        "warnings": warnings,
+        "residuals": _residuals(r, r0, windows, sigma_final, sigma, s2),
+        "warnings": _warnings(c, c0, rel, evals, evecs, names_free, final.converged, options),
         "status": status,
-        "solver": {"iterations": sum(f.iterations for f in passes),
-                   "iterations_per_pass": [f.iterations for f in passes],
-                   "stages": "first without c_p and r, then all nine"
-                             + (", then all nine with the channels reweighted by their "
-                                "residuals" if options.reweight else ""),
-                   "converged": final.converged,
-                   "cost_history": [f.cost_history for f in passes]},
+        "solver": _solver_summary(passes, options),
         "data": {"source": log.source, "samples": log.n_samples, "dt": log.dt,
                  "experiments": list(log.names), "windows": int(windows.fit.size),
                  "fit_windows": int(windows.fit.sum()),
@@ -312,14 +268,90 @@ def _identify(log, rig, options, progress, t_start):
         "settings": dataclasses.asdict(options),
         "wall_time_s": time.time() - t_start,
     }
+    return Identified(rig=identified, report=report,
+                      heldout=_heldout(log, windows, r, r0, sigma_final))
+
+
+def _passes(z_start, windows, sigma, p0, dt, options, progress):
+    """The fits, each from the last: ``([FitResult], the final pass's sigma)``.
+
+    Two stages: the inertia ratios c_p and r, which the data tell least, wait
+    until the other seven fit; free from the start, r soaked up the yaw's scale
+    error and fell into a minimum at r = 0 (measured on the demonstration's
+    logs). Then, with ``options.reweight``, the channels' weights by their
+    noise: the first pass's residual level per channel.
+    """
+    fit_args = (windows, sigma, p0.m, p0.g, dt, options)
+    weak = np.isin(np.array(idf.NAMES), ("c_p", "r"))
+    stage = idf.fit(z_start, *fit_args, free=~weak, progress=progress)
+    passes = [stage, idf.fit(stage.z, *fit_args, progress=progress, X0=stage.X0)]
+    if options.reweight:
+        sigma = reweighted_sigma(passes[-1], windows, sigma)
+        passes.append(idf.fit(passes[-1].z, windows, sigma, p0.m, p0.g, dt, options,
+                              progress=progress, X0=passes[-1].X0))
+    return passes, sigma
+
+
+def _warnings(c, c0, rel, evals, evecs, names_free, converged, options) -> list[str]:
+    """The report's warnings: combinations not identified, weak directions, no convergence."""
+    warnings = []
+    for i in np.flatnonzero(~(rel <= options.rel_std_limit)):
+        warnings.append(f"{idf.NAMES[i]} ({idf.DESCRIPTIONS[idf.NAMES[i]]}) is "
+                        f"not excited by this log: relative uncertainty "
+                        f"{rel[i]:.3g} > {options.rel_std_limit:g} (marginal); not identified "
+                        f"(the fit left it at {c[i]:.6g}, the initial guess is {c0[i]:.6g})")
+    for val, vec in zip(evals, evecs.T):
+        if val < WEAK_DIRECTION:
+            top = np.argsort(-np.abs(vec))[:3]
+            combo = " ".join(f"{vec[k]:+.2f} {names_free[k]}" for k in top)
+            warnings.append(f"weakly excited direction (eigenvalue {val:.2g} of the unit-diagonal "
+                            f"Hessian): {combo}")
+    if not converged:
+        warnings.append(f"the fit stopped at {options.max_iter} iterations before converging")
+    return warnings
+
+
+def _identified_rig(log: Log, rig: Rig, params, flagged: np.ndarray) -> Rig:
+    """``rig``'s hardware with the identified parameters; ValueError (one line) if invalid."""
+    try:
+        return Rig(name=f"{rig.name}_identified", source=_source(log, rig, flagged),
+                   units=rig.units, params=params, v_max=rig.v_max,
+                   encoder_counts=rig.encoder_counts, pitch_range=rig.pitch_range,
+                   control_rate=rig.control_rate)
+    except ValueError as e:
+        raise ValueError(f"the identified parameters are not a valid rig: {e}") from None
+
+
+def _residuals(r, r0, windows, sigma, sigma_prior, s2) -> dict:
+    """The report's residual levels: the fit's and the held-out windows', and the guess's."""
+    hold, fitw = ~windows.fit, windows.fit
+    return {"sigma_rad": sigma.tolist(), "sigma_prior_rad": sigma_prior.tolist(), "s2": s2,
+            "fit_rms_rad": _rms(r[fitw], windows.w[fitw], sigma),
+            "heldout_rms_rad": _rms(r[hold], windows.w[hold], sigma),
+            "heldout_rms_initial_rad": _rms(r0[hold], windows.w[hold], sigma)}
+
+
+def _solver_summary(passes, options) -> dict:
+    """The report's solver entry: iterations and cost history per pass."""
+    return {"iterations": sum(f.iterations for f in passes),
+            "iterations_per_pass": [f.iterations for f in passes],
+            "stages": "first without c_p and r, then all nine"
+                      + (", then all nine with the channels reweighted by their "
+                         "residuals" if options.reweight else ""),
+            "converged": passes[-1].converged,
+            "cost_history": [f.cost_history for f in passes]}
+
+
+def _heldout(log: Log, windows, r, r0, sigma) -> list:
+    """Per held-out window ``(t, y_meas, y_sim, y_initial)`` for the validation plot."""
     heldout = []
     L = windows.w.shape[1]
-    for i in np.flatnonzero(hold):
+    for i in np.flatnonzero(~windows.fit):
         n = int(windows.w[i].sum())
         t = log.t[windows.start[i]] + np.arange(L)[:n] * log.dt
         y = windows.y[i, :n]
         heldout.append((t, y, y + r[i, :n] * sigma, y + r0[i, :n] * sigma))
-    return Identified(rig=identified, report=report, heldout=heldout)
+    return heldout
 
 
 def _source(log: Log, rig: Rig, flagged: np.ndarray) -> str:
