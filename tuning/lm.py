@@ -109,8 +109,8 @@ def costs_and_residuals(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: c
 def _solve(H: Any, g: Any, lam: Any, free: Any) -> Any:
     """The damped step ``-(H + lam diag(H))^-1 g`` over the free coordinates (0 elsewhere).
 
-    The scaling is floored at ``1e-9`` of its mean: a gain the residuals do not
-    move (a zero row of ``H``) would leave the system singular.
+    The scaling is ``diag(H)`` plus ``1e-9`` of its mean: a gain the residuals
+    do not move (a zero row of ``H``) would leave the system singular.
     """
     d = jnp.diag(H)
     A = core.damped(H, lam, d + 1e-9 * jnp.maximum(jnp.mean(d), 1e-30))
