@@ -18,7 +18,9 @@ they share is here, once, for NumPy and JAX values alike:
 * :class:`Damping`: ``lam`` shrinks after an accepted step and grows after a
   rejected one, within ``[low, high]``; a fit with no descent at ``high`` has
   converged (:meth:`Damping.exhausted`);
-* :func:`converged`: the relative decrease or the step is below its tolerance.
+* :func:`converged`: the relative decrease or the step is below its tolerance
+  (the identifier's stop; the tuner runs its fixed number of steps and
+  evaluates the held-out set between them instead).
 
 How the Jacobian is formed, how many dampings a step tries and how the
 system is solved (dense, or with the window states eliminated) stay with each
