@@ -1,0 +1,263 @@
+"""Identify an :class:`~heli_jax.model.aero.AeroPlant` from Quanser Aero logs by output error.
+
+The logs measure angles only (and, in the open-loop run, the rotor speeds), so the plant
+is identified per unit inertia: ``J_p = J_y = m = 1``, ``l_cm`` = :data:`L_CM` (its
+centrifugal terms vanish; an along-beam centre of mass is the ``gravity`` term's
+``k_cos``). The fitted quantities are eq. (1)'s ``D_p, D_y, K_pp, K_py, K_yp, K_yy`` and
+the coefficients of the named terms (:data:`FIT_TERMS` by default), so every torque
+below is an acceleration [rad/s^2].
+
+Fit (:func:`fit`): output error over consecutive windows of ``window`` seconds, each
+restarted from the measured angles, the rates of a Savitzky-Golay derivative (31
+samples, cubic) and the rotor states of the lag run over the whole log (the lag is
+decoupled from the mechanics, so the rotor states are known once ``tau`` is); RK4 at
+the log's step with the voltage held over each step; SciPy's Levenberg-Marquardt with
+a forward-mode Jacobian. Physical bounds through the coordinates: damping and ``k_sin``
+are fitted as logarithms (> 0), the lags and the friction levels in the ranges of
+:data:`BOUNDED` through a logistic map.
+
+Staging (:func:`identify`): the output-error cost has a local minimum with the main
+rotor's lag at its upper bound, so the lags are first measured where they are
+observed directly, on the open-loop run's rotor speeds (:func:`lags_from_speeds`:
+``omega_i = k_i w_i``, ``w_i`` the lag of ``V_i``); then every other quantity is fitted
+with the lags held, and finally everything together.
+
+Validation (:func:`nrmse_fit`): ``100 (1 - |y - y_hat| / |y - mean y|)`` per channel,
+``y_hat`` simulated from the measured state at the start of every window of a horizon
+``H`` (MATLAB's ``compare(data, sys, H)``).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.io import loadmat
+from scipy.optimize import least_squares, minimize_scalar
+from scipy.signal import savgol_filter
+
+from ..model.aero import TERM_COEFFS, AeroCoeffs, AeroPlant
+from ..model.params import PlantParams
+from . import aero_data
+from .log_mapping import load_mapping
+from .log_sources import read_run
+
+__all__ = ["FIT_TERMS", "AeroRun", "load_runs", "plant_from", "predict", "nrmse_fit",
+           "lags_from_speeds", "fit", "identify", "FitResult"]
+
+FIT_TERMS = ("gravity", "offsets", "coulomb", "stribeck", "lag", "reaction", "thrust_map",
+             "tilt")
+TAU_MIN, TAU_MAX, V_MAX, L_CM = 0.02, 1.0, 24.0, 1e-4
+BASE_FREE = ("D_p", "D_y", "K_pp", "K_py", "K_yp", "K_yy")
+# Not fitted: the friction's shapes (documented in heli_jax.model.aero) and the pitch's
+# static friction (its Stribeck excess; the yaw's is fitted).
+FIXED = ("eps", "v_s", "s_p")
+POSITIVE = ("D_p", "D_y", "k_sin")
+# Friction levels in (0, 5) rad/s^2: a friction that the rotors' thrust at the voltage limit
+# could not overcome would hold the beam for good (the logs show it moving).
+BOUNDED = {"tau_p": (TAU_MIN, TAU_MAX), "tau_y": (TAU_MIN, TAU_MAX),
+           "c_p": (0.0, 5.0), "c_y": (0.0, 5.0), "s_y": (0.0, 5.0)}
+START = dict(D_p=0.5, D_y=0.3, K_pp=0.3, K_py=-0.1, K_yp=0.05, K_yy=0.1, k_sin=2.0, k_cos=0.0,
+             o_p=0.0, o_y=0.0, c_p=0.01, c_y=0.01, s_p=0.0, s_y=0.01, tau_p=0.15, tau_y=0.15,
+             r_pp=0.0, r_py=0.0, r_yp=0.0, r_yy=0.0, beta_p=0.0, beta_y=0.0)
+SCALE = np.array([0.1, 1.0])   # residual scale [rad]: yaw moves about ten times as far
+HORIZONS = (0.5, 2.0, 5.0)
+
+
+class AeroRun(NamedTuple):
+    """One log: voltages clipped to the amplifier's range, angles, differentiated rates."""
+
+    name: str
+    dt: float
+    V: np.ndarray        # (n, 2) [V], clip(V, -24, 24)
+    y: np.ndarray        # (n, 2) [rad]
+    rates: np.ndarray    # (n, 2) [rad/s], Savitzky-Golay
+    speeds: np.ndarray | None = None   # (n, 2) rotor speeds as logged, or None
+
+
+def load_runs(names: Any, root: Path | None = None) -> dict:
+    """The runs ``names`` (keys of :data:`aero_data.RUNS`) read through the shipped mappings."""
+    root = aero_data.find() if root is None else Path(root)
+    if root is None:
+        raise FileNotFoundError(aero_data.where_to_get())
+    runs = {}
+    for name in names:
+        log = read_run(str(root / name), load_mapping(str(aero_data.MAPPINGS[name])))
+        dt, y = float(log.dt), np.asarray(log.y, float)
+        speeds = None
+        if (root / name / "motor_speeds.mat").is_file():
+            speeds = np.asarray(loadmat(root / name / "motor_speeds.mat")["motor_speeds"],
+                                float)[1:3].T[:len(y)]
+        runs[name] = AeroRun(name, dt, np.clip(np.asarray(log.V, float), -V_MAX, V_MAX), y,
+                             savgol_filter(y, 31, 3, deriv=1, delta=dt, axis=0), speeds)
+    return runs
+
+
+def free_names(terms: Any) -> tuple:
+    """The quantities fitted for the structure ``terms``."""
+    used = {n for t in terms for n in TERM_COEFFS[t]}
+    return BASE_FREE + tuple(n for n in AeroCoeffs._fields if n in used and n not in FIXED)
+
+
+def _physical(name: str, z: Any) -> Any:
+    if name in POSITIVE:
+        return jnp.exp(z)
+    if name in BOUNDED:
+        lo, hi = BOUNDED[name]
+        return lo + (hi - lo) * jax.nn.sigmoid(z)
+    return z
+
+
+def _internal(name: str, v: float) -> float:
+    if name in POSITIVE:
+        return float(np.log(max(v, 1e-6)))
+    if name in BOUNDED:
+        lo, hi = BOUNDED[name]
+        u = np.clip((v - lo) / (hi - lo), 1e-6, 1 - 1e-6)
+        return float(np.log(u / (1 - u)))
+    return float(v)
+
+
+def plant_from(values: dict, terms: Any) -> AeroPlant:
+    """The per-unit-inertia plant of ``values`` (names of :data:`START`) and ``terms``."""
+    v = {**START, **values}
+    base = PlantParams(J_p=1.0, J_y=1.0, m=1.0, l_cm=L_CM,
+                       **{n: v[n] for n in BASE_FREE})
+    coeffs = AeroCoeffs(**{n: v[n] for n in AeroCoeffs._fields if n in v})
+    return AeroPlant(base, coeffs, frozenset(terms))
+
+
+def _rk4(f, s, dt):
+    k1 = f(s)
+    k2 = f(s + dt / 2 * k1)
+    k3 = f(s + dt / 2 * k2)
+    return s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + f(s + dt * k3))
+
+
+def predict(plant: AeroPlant, run: AeroRun, H: float):
+    """``(y_hat, idx)``: the angles (windows, n, 2) simulated from the measured state at the
+    start of every window of ``H`` seconds, and the log's sample indices (windows, n)."""
+    n = int(round(H / run.dt))
+    starts = np.arange((len(run.y) - 1) // n) * n
+    idx = starts[:, None] + np.arange(n)[None]
+    V = jnp.asarray(run.V)
+    zero = jnp.zeros(2, V.dtype)
+    if "lag" in plant.terms:
+        tau = jnp.stack([plant.coeffs.tau_p, plant.coeffs.tau_y])
+
+        def lag_step(w, v):
+            return _rk4(lambda w_: (v - w_) / tau, w, run.dt), w
+        w_all = jax.lax.scan(lag_step, V[0], V)[1]
+        rotors = [w_all[starts]]
+    else:
+        rotors = []
+    s0 = jnp.concatenate([jnp.stack([run.y[starts, 0], run.rates[starts, 0],
+                                     run.y[starts, 1], run.rates[starts, 1]], 1)] + rotors, 1)
+
+    def window(s0, Vw):
+        def step(s, v):
+            return _rk4(lambda s_: plant.vector_field(s_, v, zero), s, run.dt), s[jnp.array([0, 2])]
+        return jax.lax.scan(step, s0, Vw)[1]
+    return jax.vmap(window)(s0, V[idx]), idx
+
+
+def nrmse_fit(plant: AeroPlant, run: AeroRun, H: float) -> np.ndarray:
+    """The NRMSE fit [%] of (theta, psi) at the horizon ``H`` [s]."""
+    y_hat, idx = predict(plant, run, H)
+    y_hat, y = np.asarray(y_hat).reshape(-1, 2), run.y[idx].reshape(-1, 2)
+    return 100 * (1 - np.linalg.norm(y - y_hat, axis=0) / np.linalg.norm(y - y.mean(0), axis=0))
+
+
+def lags_from_speeds(run: AeroRun) -> tuple[float, float] | None:
+    """Each rotor's lag [s] from its logged speed: the ``tau`` (in the fit's bounds) whose
+    lag of the voltage, scaled by least squares, best matches the speed; ``None``
+    without speeds. The exact zero-order-hold step of the lag."""
+    if run.speeds is None:
+        return None
+    out = []
+    for i in range(2):
+        V, omega = run.V[:, i], run.speeds[:, i]
+
+        def misfit(tau):
+            a = 1.0 - np.exp(-run.dt / tau)
+            w = np.empty_like(V)
+            w[0] = V[0]
+            for k in range(1, len(V)):           # 17,500 steps: a few ms per call
+                w[k] = w[k - 1] + a * (V[k - 1] - w[k - 1])
+            gain = float(w @ omega / (w @ w))
+            return float(np.sum((omega - gain * w) ** 2))
+        out.append(float(minimize_scalar(misfit, bounds=(TAU_MIN, TAU_MAX),
+                                         method="bounded", options={"xatol": 1e-4}).x))
+    return out[0], out[1]
+
+
+class FitResult(NamedTuple):
+    """A fit: the plant, the values, and what SciPy said, read honestly."""
+
+    plant: AeroPlant
+    values: dict
+    cost: float
+    nfev: int
+    status: int
+    message: str
+    converged: bool        # a tolerance was met (status > 0), not the evaluation budget
+    at_bounds: tuple       # bounded quantities within 1 % of their range of a bound
+    wall_s: float
+
+
+def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: float = 2.0,
+        hold: tuple = (), max_nfev: int = 120) -> FitResult:
+    """Output error on ``runs`` over windows of ``window`` s; ``hold`` names quantities kept
+    at ``start``. Levenberg-Marquardt, forward-mode Jacobian."""
+    start = {**START, **(start or {})}
+    names = tuple(n for n in free_names(terms) if n not in hold)
+
+    def values_of(z):
+        return {**start, **{n: _physical(n, z[i]) for i, n in enumerate(names)}}
+
+    def residuals(z):
+        plant = plant_from(values_of(z), terms)
+        out = [((predict(plant, r, window)[0] - r.y[predict_idx[r.name]]) / SCALE).reshape(-1)
+               for r in runs]
+        return jnp.concatenate(out)
+    predict_idx = {}
+    for r in runs:
+        n = int(round(window / r.dt))
+        predict_idx[r.name] = (np.arange((len(r.y) - 1) // n) * n)[:, None] + np.arange(n)[None]
+    f, J = jax.jit(residuals), jax.jit(jax.jacfwd(residuals))
+    z0 = np.array([_internal(n, start[n]) for n in names])
+    t0 = time.perf_counter()
+    res = least_squares(lambda z: np.asarray(f(z)), z0, jac=lambda z: np.asarray(J(z)),
+                        method="lm", x_scale="jac", max_nfev=max_nfev)
+    values = {k: float(v) for k, v in values_of(res.x).items()}
+    at_bounds = tuple(n for n in names if n in BOUNDED and min(
+        values[n] - BOUNDED[n][0], BOUNDED[n][1] - values[n]) < 0.01 * np.ptp(BOUNDED[n]))
+    return FitResult(plant_from(values, terms), values, float(res.cost), int(res.nfev),
+                     int(res.status), str(res.message), res.status > 0, at_bounds,
+                     time.perf_counter() - t0)
+
+
+def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
+             max_nfev: tuple = (40, 120), first_window: float = 0.5) -> tuple:
+    """The staged fit: lags from the rotor speeds (when a run has them), the rest with the
+    lags held on short windows of ``first_window`` s (``max_nfev[0]`` evaluations: a
+    short horizon keeps the cost close to quadratic far from the optimum), then everything
+    on windows of ``window`` s (``max_nfev[1]``).
+
+    Returns ``(final, stages)``: the last :class:`FitResult` and a list of
+    ``(stage name, FitResult or lags)``.
+    """
+    stages = []
+    start = dict(START)
+    lags = next((lg for lg in map(lags_from_speeds, runs) if lg is not None), None)
+    if lags is not None and "lag" in terms:
+        start.update(tau_p=lags[0], tau_y=lags[1])
+        stages.append(("lags from rotor speeds", lags))
+    held = fit(runs, terms, start, first_window, hold=("tau_p", "tau_y"), max_nfev=max_nfev[0])
+    stages.append(("lags held", held))
+    final = fit(runs, terms, held.values, window, max_nfev=max_nfev[1])
+    stages.append(("all free", final))
+    return final, stages
