@@ -32,6 +32,8 @@ def main(argv=None) -> int:
     ap.add_argument("--terms", default=",".join(aero_fit.FIT_TERMS),
                     help=f"comma-separated, from {','.join(TERMS)}")
     ap.add_argument("--max-nfev", default="40,120", help="evaluations: lags held, all free")
+    ap.add_argument("--hold-lags", action="store_true",
+                    help="keep the lags measured on the rotor speeds in the last stage too")
     args = ap.parse_args(argv)
     if aero_data.find() is None:
         print(f"aero_fit: {aero_data.where_to_get()}", file=sys.stderr)
@@ -45,7 +47,8 @@ def main(argv=None) -> int:
     runs = aero_fit.load_runs(train + [args.validate])
     t0 = time.perf_counter()
     final, stages = aero_fit.identify([runs[n] for n in train], terms, args.window,
-                                      tuple(int(v) for v in args.max_nfev.split(",")))
+                                      tuple(int(v) for v in args.max_nfev.split(",")),
+                                      hold_lags=args.hold_lags)
     print(f"identification: {time.perf_counter() - t0:.0f} s (compile included); terms: "
           f"{', '.join(sorted(terms))}")
     for name, st in stages:

@@ -61,3 +61,20 @@ def test_open_loop_rotor_speeds_give_the_lags():
     tau = aero_fit.lags_from_speeds(run)
     # The README's reading of the same speeds: 63 % of a step in 0.16-0.18 s.
     assert all(0.15 < t < 0.19 for t in tau), tau
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(DATA is None, reason=aero_data.where_to_get())
+@pytest.mark.parametrize("train, held_out", [(("open_loop", "nominal_pd"), "nominal_pid"),
+                                             (("open_loop", "nominal_pid"), "nominal_pd")])
+def test_held_out_two_second_fit_meets_the_target(train, held_out):
+    """The issue's target on the published logs: 2-s fit >= 88 % pitch, >= 95 % yaw on the
+    held-out closed-loop log; whole open-loop run >= 55 % / 45 %. About 2-3 min each."""
+    with jax.enable_x64(True):
+        runs = aero_fit.load_runs(list(train) + [held_out])
+        final, _ = aero_fit.identify([runs[n] for n in train])
+        fit2 = aero_fit.nrmse_fit(final.plant, runs[held_out], 2.0)
+        assert fit2[0] >= 88.0 and fit2[1] >= 95.0, fit2
+        ol = runs["open_loop"]
+        whole = aero_fit.nrmse_fit(final.plant, ol, (len(ol.y) - 2) * ol.dt)
+        assert whole[0] >= 55.0 and whole[1] >= 45.0, whole

@@ -16,11 +16,12 @@ a forward-mode Jacobian. Physical bounds through the coordinates: damping and ``
 are fitted as logarithms (> 0), the lags and the friction levels in the ranges of
 :data:`BOUNDED` through a logistic map.
 
-Staging (:func:`identify`): the output-error cost has a local minimum with the main
-rotor's lag at its upper bound, so the lags are first measured where they are
-observed directly, on the open-loop run's rotor speeds (:func:`lags_from_speeds`:
+Staging (:func:`identify`): the output-error cost over the angles has local minima with
+a lag at a bound of its range, so the lags are first measured where they are observed
+directly, on the open-loop run's rotor speeds (:func:`lags_from_speeds`:
 ``omega_i = k_i w_i``, ``w_i`` the lag of ``V_i``); then every other quantity is fitted
-with the lags held, and finally everything together.
+with the lags held, and finally everything together. :attr:`FitResult.at_bounds` names
+what ends at a bound (on the published logs, the main rotor's lag at 0.02 s).
 
 Validation (:func:`nrmse_fit`): ``100 (1 - |y - y_hat| / |y - mean y|)`` per channel,
 ``y_hat`` simulated from the measured state at the start of every window of a horizon
@@ -48,8 +49,9 @@ from .log_sources import read_run
 __all__ = ["FIT_TERMS", "AeroRun", "load_runs", "plant_from", "predict", "nrmse_fit",
            "lags_from_speeds", "fit", "identify", "FitResult"]
 
-FIT_TERMS = ("gravity", "offsets", "coulomb", "stribeck", "lag", "reaction", "thrust_map",
-             "tilt")
+# The structure chosen on held-out logs (docs/aero.md): the thrust map lowered the held-out
+# 2-s pitch fit on both splits, and the yaw's Stribeck excess went to 0 in both.
+FIT_TERMS = ("gravity", "offsets", "coulomb", "lag", "reaction", "tilt")
 TAU_MIN, TAU_MAX, V_MAX, L_CM = 0.02, 1.0, 24.0, 1e-4
 BASE_FREE = ("D_p", "D_y", "K_pp", "K_py", "K_yp", "K_yy")
 # Not fitted: the friction's shapes (documented in heli_jax.model.aero) and the pitch's
@@ -241,11 +243,13 @@ def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: fl
 
 
 def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
-             max_nfev: tuple = (40, 120), first_window: float = 0.5) -> tuple:
+             max_nfev: tuple = (40, 120), first_window: float = 0.5,
+             hold_lags: bool = False) -> tuple:
     """The staged fit: lags from the rotor speeds (when a run has them), the rest with the
     lags held on short windows of ``first_window`` s (``max_nfev[0]`` evaluations: a
     short horizon keeps the cost close to quadratic far from the optimum), then everything
-    on windows of ``window`` s (``max_nfev[1]``).
+    on windows of ``window`` s (``max_nfev[1]``); with ``hold_lags`` the lags stay at the
+    speeds' values throughout (the speeds measure them; the angles only infer them).
 
     Returns ``(final, stages)``: the last :class:`FitResult` and a list of
     ``(stage name, FitResult or lags)``.
@@ -258,6 +262,7 @@ def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
         stages.append(("lags from rotor speeds", lags))
     held = fit(runs, terms, start, first_window, hold=("tau_p", "tau_y"), max_nfev=max_nfev[0])
     stages.append(("lags held", held))
-    final = fit(runs, terms, held.values, window, max_nfev=max_nfev[1])
-    stages.append(("all free", final))
+    hold = ("tau_p", "tau_y") if hold_lags and lags is not None else ()
+    final = fit(runs, terms, held.values, window, hold=hold, max_nfev=max_nfev[1])
+    stages.append(("lags held" if hold else "all free", final))
     return final, stages
