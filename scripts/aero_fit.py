@@ -4,9 +4,9 @@ The fit and the validation are :mod:`heli_jax.identify.aero_fit` (its docstring 
 model, the staging and the measure); the logs are read from ``../shared/data/quanser_aero``
 (:mod:`heli_jax.identify.aero_data` says where they come from) and never copied.
 
-    python scripts/aero_fit.py                                         # train open loop + PD, validate PID
+    python scripts/aero_fit.py                              # train open loop + PD, validate PID
     python scripts/aero_fit.py --train open_loop,nominal_pid --validate nominal_pd
-    python scripts/aero_fit.py --terms lag,gravity,tilt                # a smaller structure
+    python scripts/aero_fit.py --terms lag,gravity,tilt     # a smaller structure
 """
 from __future__ import annotations
 

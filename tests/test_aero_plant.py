@@ -57,7 +57,8 @@ def numpy_vf(x, V, d, p, k, terms):
 
 def _samples(n_state, n=7, seed=0):
     rng = np.random.default_rng(seed)
-    x = rng.uniform(-1.0, 1.0, (n_state, n)) * np.array([0.8, 2.0, 3.0, 2.0, 10, 10][:n_state])[:, None]
+    scale = np.array([0.8, 2.0, 3.0, 2.0, 10, 10][:n_state])[:, None]
+    x = rng.uniform(-1.0, 1.0, (n_state, n)) * scale
     x[1, 0] = x[3, 0] = 0.003                 # inside the friction's smoothing band
     V = rng.uniform(-20, 20, (2, n))
     d = rng.normal(0, 0.3, (2, n))

@@ -171,8 +171,10 @@ class AeroPlant:
         """Raise ``ValueError`` for an unknown term, ``reaction`` without ``lag``, or an
         invalid coefficient of a named term (lags, rates > 0, friction >= 0)."""
         if not isinstance(self.terms, frozenset) or not self.terms <= set(TERMS):
-            raise ValueError(f"AeroPlant.terms must be a frozenset of {', '.join(TERMS)}, got "
-                             f"{sorted(map(str, self.terms)) if isinstance(self.terms, (set, frozenset)) else self.terms!r}")
+            got = (sorted(map(str, self.terms)) if isinstance(self.terms, frozenset)
+                   else repr(self.terms))
+            raise ValueError(f"AeroPlant.terms must be a frozenset of {', '.join(TERMS)}, "
+                             f"got {got}")
         if "reaction" in self.terms and "lag" not in self.terms:
             raise ValueError("AeroPlant term 'reaction' needs 'lag' (it is driven by w')")
         self.base.validate(batch)
@@ -213,7 +215,7 @@ class AeroPlant:
         return jnp.stack(jnp.broadcast_arrays(*mech))
 
     def rigid_model(self) -> AeroModel:
-        """The :class:`AeroModel` (drift with gravity and offsets, tilted inversion) of this plant."""
+        """This plant's :class:`AeroModel`: drift with gravity and offsets, tilted inversion."""
         return AeroModel(self.base, self.coeffs, self.terms & {"gravity", "offsets", "tilt"})
 
     def to_dict(self) -> dict:
@@ -221,7 +223,8 @@ class AeroPlant:
         coefficients of the named terms (what a rig file states)."""
         used = sorted({n for term in self.terms for n in TERM_COEFFS[term]})
         return {"terms": sorted(self.terms),
-                "params": {n: float(np.asarray(getattr(self.base, n))) for n in PlantParams._fields},
+                "params": {n: float(np.asarray(getattr(self.base, n)))
+                           for n in PlantParams._fields},
                 "coeffs": {n: float(np.asarray(getattr(self.coeffs, n))) for n in used}}
 
     @classmethod
@@ -235,7 +238,8 @@ class AeroPlant:
             raise ValueError(f"terms must be a list of names from {', '.join(TERMS)}")
         unknown = set(terms) - set(TERMS)
         if unknown:
-            raise ValueError(f"unknown Aero term(s) {sorted(unknown)}: choose from {', '.join(TERMS)}")
+            raise ValueError(f"unknown Aero term(s) {sorted(unknown)}: choose from "
+                             f"{', '.join(TERMS)}")
         used = {n for term in terms for n in TERM_COEFFS[term]}
         coeffs = dict(d.get("coeffs", {}))
         stray = set(coeffs) - used
