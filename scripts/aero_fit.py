@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 jax.config.update("jax_enable_x64", True)
 
 from heli_jax.identify import aero_data, aero_fit  # noqa: E402
-from heli_jax.model.aero import TERMS  # noqa: E402
+from heli_jax.model.aero import TERMS, dumps  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -34,6 +34,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-nfev", default="40,120", help="evaluations: lags held, all free")
     ap.add_argument("--hold-lags", action="store_true",
                     help="keep the lags measured on the rotor speeds in the last stage too")
+    ap.add_argument("--write", metavar="PATH", help="write the identified plant (TOML)")
     args = ap.parse_args(argv)
     if aero_data.find() is None:
         print(f"aero_fit: {aero_data.where_to_get()}", file=sys.stderr)
@@ -73,6 +74,15 @@ def main(argv=None) -> int:
         run = runs["open_loop"]
         whole = aero_fit.nrmse_fit(final.plant, run, (len(run.y) - 1) * run.dt - run.dt)
         print(f"whole open-loop run: θ {whole[0]:.1f} %, ψ {whole[1]:.1f} %")
+    if args.write:
+        status = "converged" if final.converged else "not converged"
+        at = f", at a bound: {', '.join(final.at_bounds)}" if final.at_bounds else ""
+        source = (f"scripts/aero_fit.py --train {args.train} --validate {args.validate} on the "
+                  f"Quanser Aero logs of {aero_data.REPOSITORY} (commit {aero_data.COMMIT[:12]}); "
+                  f"per unit inertia; {status}{at}")
+        Path(args.write).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.write).write_text(dumps(final.plant, source))
+        print(f"wrote {args.write}")
     return 0
 
 

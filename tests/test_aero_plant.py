@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
+from heli_jax.model import aero
 from heli_jax.model.aero import TERMS, AeroCoeffs, AeroPlant
 
 COEFFS = dict(k_sin=0.09, k_cos=-0.02, o_p=0.004, o_y=-0.003, c_p=0.002, c_y=0.003,
@@ -127,6 +128,21 @@ def test_refuses_unknown_terms_and_bad_coefficients():
             build()
     p = AeroPlant.create(["lag", "gravity"], k_sin=0.1)
     assert AeroPlant.from_dict(p.to_dict()) == p
+
+
+def test_a_plant_file_round_trips_and_bad_files_fail_in_one_line(tmp_path):
+    plant = AeroPlant.create(TERMS, base=hj.get_rig("quanser_2dof").params, **COEFFS)
+    path = tmp_path / "aero.toml"
+    path.write_text(aero.dumps(plant, source="a test"))
+    back = aero.load(path)
+    assert back.terms == plant.terms and back.to_dict() == plant.to_dict()
+    for text, message in (("terms = [\"lag\"\n[coeffs]\n", "aero.toml"),
+                          ("terms = [\"lag\"]\n[coeffs]\nk_sin = 1.0\n", "no named term"),
+                          ("terms = [\"lag\"]\nwind = 2\n", "keys terms, params, coeffs")):
+        path.write_text(text)
+        with pytest.raises(ValueError, match=message) as err:
+            aero.load(path)
+        assert "\n" not in str(err.value)
 
 
 AERO = AeroPlant.create(TERMS, base=hj.get_rig("quanser_2dof").params,

@@ -49,6 +49,9 @@ instantaneous and linear in the voltage.
 from __future__ import annotations
 
 import dataclasses
+import json
+import tomllib
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -58,7 +61,7 @@ import numpy as np
 from . import plant, trig
 from .params import PlantParams, _require
 
-__all__ = ["TERMS", "AeroCoeffs", "AeroPlant", "AeroModel"]
+__all__ = ["TERMS", "AeroCoeffs", "AeroPlant", "AeroModel", "load", "dumps"]
 
 TERMS = ("gravity", "offsets", "coulomb", "stribeck", "lag", "reaction", "thrust_map", "tilt")
 # The coefficients each term reads (``eps`` is read by both friction terms).
@@ -246,6 +249,32 @@ class AeroPlant:
         if stray:
             raise ValueError(f"coefficient(s) {sorted(stray)} belong to no named term")
         return cls.create(terms, PlantParams.create(**d.get("params", {})), **coeffs)
+
+
+def load(path: Any) -> AeroPlant:
+    """The plant a TOML file states: ``terms = [...]``, ``[params]`` (eq. (1)'s fields),
+    ``[coeffs]`` (the named terms' coefficients), and an optional ``source`` string."""
+    try:
+        d = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"{path}: {err}") from None
+    source = d.pop("source", "")
+    if not isinstance(source, str):
+        raise ValueError(f"{path}: source must be a string")
+    try:
+        return AeroPlant.from_dict(d)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+def dumps(plant: AeroPlant, source: str = "") -> str:
+    """``plant`` as the TOML text :func:`load` reads (floats written with ``repr``)."""
+    d = plant.to_dict()
+    lines = [f"source = {json.dumps(source)}"] if source else []   # a TOML basic string
+    lines.append("terms = [" + ", ".join(f'"{t}"' for t in d["terms"]) + "]")
+    for table in ("params", "coeffs"):
+        lines += ["", f"[{table}]"] + [f"{k} = {v!r}" for k, v in d[table].items()]
+    return "\n".join(lines) + "\n"
 
 
 jax.tree_util.register_dataclass(AeroPlant, data_fields=["base", "coeffs"], meta_fields=["terms"])
