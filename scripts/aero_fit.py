@@ -32,8 +32,9 @@ def main(argv=None) -> int:
     ap.add_argument("--terms", default=",".join(aero_fit.FIT_TERMS),
                     help=f"comma-separated, from {','.join(TERMS)}")
     ap.add_argument("--max-nfev", default="40,120", help="evaluations: lags held, all free")
-    ap.add_argument("--hold-lags", action="store_true",
-                    help="keep the lags measured on the rotor speeds in the last stage too")
+    ap.add_argument("--hold", default="tau_p",
+                    help="lags kept at the rotor speeds' values in the last stage "
+                         "(comma-separated: tau_p, tau_y; '' frees both)")
     ap.add_argument("--write", metavar="PATH", help="write the identified plant (TOML)")
     args = ap.parse_args(argv)
     if aero_data.find() is None:
@@ -42,6 +43,8 @@ def main(argv=None) -> int:
     terms = [t for t in args.terms.split(",") if t]
     if set(terms) - set(TERMS):
         ap.error(f"--terms: unknown {sorted(set(terms) - set(TERMS))}")
+    if set(args.hold.split(",")) - {"tau_p", "tau_y", ""}:
+        ap.error("--hold: tau_p, tau_y or ''")
     if "reaction" in terms and "lag" not in terms:
         ap.error("--terms: reaction needs lag")
     train = args.train.split(",")
@@ -49,7 +52,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     final, stages = aero_fit.identify([runs[n] for n in train], terms, args.window,
                                       tuple(int(v) for v in args.max_nfev.split(",")),
-                                      hold_lags=args.hold_lags)
+                                      hold=tuple(h for h in args.hold.split(",") if h))
     print(f"identification: {time.perf_counter() - t0:.0f} s (compile included); terms: "
           f"{', '.join(sorted(terms))}")
     for name, st in stages:
@@ -77,9 +80,9 @@ def main(argv=None) -> int:
     if args.write:
         status = "converged" if final.converged else "not converged"
         at = f", at a bound: {', '.join(final.at_bounds)}" if final.at_bounds else ""
-        source = (f"scripts/aero_fit.py --train {args.train} --validate {args.validate} on the "
-                  f"Quanser Aero logs of {aero_data.REPOSITORY} (commit {aero_data.COMMIT[:12]}); "
-                  f"per unit inertia; {status}{at}")
+        source = (f"scripts/aero_fit.py --train {args.train} --validate {args.validate} "
+                  f"--hold '{args.hold}' on the Quanser Aero logs of {aero_data.REPOSITORY} "
+                  f"(commit {aero_data.COMMIT[:12]}); per unit inertia; {status}{at}")
         Path(args.write).parent.mkdir(parents=True, exist_ok=True)
         Path(args.write).write_text(dumps(final.plant, source))
         print(f"wrote {args.write}")

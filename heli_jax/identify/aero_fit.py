@@ -20,8 +20,8 @@ Staging (:func:`identify`): the output-error cost over the angles has local mini
 a lag at a bound of its range, so the lags are first measured where they are observed
 directly, on the open-loop run's rotor speeds (:func:`lags_from_speeds`:
 ``omega_i = k_i w_i``, ``w_i`` the lag of ``V_i``); then every other quantity is fitted
-with the lags held, and finally everything together. :attr:`FitResult.at_bounds` names
-what ends at a bound (on the published logs, the main rotor's lag at 0.02 s).
+with the lags held, and finally everything together but the main rotor's lag, which
+the angles barely constrain. :attr:`FitResult.at_bounds` names what ends at a bound.
 
 Validation (:func:`nrmse_fit`): ``100 (1 - |y - y_hat| / |y - mean y|)`` per channel,
 ``y_hat`` simulated from the measured state at the start of every window of a horizon
@@ -244,12 +244,14 @@ def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: fl
 
 def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
              max_nfev: tuple = (40, 120), first_window: float = 0.5,
-             hold_lags: bool = False) -> tuple:
+             hold: tuple = ("tau_p",)) -> tuple:
     """The staged fit: lags from the rotor speeds (when a run has them), the rest with the
     lags held on short windows of ``first_window`` s (``max_nfev[0]`` evaluations: a
     short horizon keeps the cost close to quadratic far from the optimum), then everything
-    on windows of ``window`` s (``max_nfev[1]``); with ``hold_lags`` the lags stay at the
-    speeds' values throughout (the speeds measure them; the angles only infer them).
+    on windows of ``window`` s (``max_nfev[1]``) but for the lags in ``hold``, which keep
+    the speeds' values: the speeds measure them, and the angles of the published logs
+    barely constrain the main rotor's (freed, it runs to the lower bound at no gain in
+    any held-out fit).
 
     Returns ``(final, stages)``: the last :class:`FitResult` and a list of
     ``(stage name, FitResult or lags)``.
@@ -262,7 +264,7 @@ def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
         stages.append(("lags from rotor speeds", lags))
     held = fit(runs, terms, start, first_window, hold=("tau_p", "tau_y"), max_nfev=max_nfev[0])
     stages.append(("lags held", held))
-    hold = ("tau_p", "tau_y") if hold_lags and lags is not None else ()
+    hold = tuple(hold) if lags is not None else ()
     final = fit(runs, terms, held.values, window, hold=hold, max_nfev=max_nfev[1])
-    stages.append(("lags held" if hold else "all free", final))
+    stages.append((f"all free but {', '.join(hold)}" if hold else "all free", final))
     return final, stages
