@@ -75,7 +75,6 @@ import numpy as np
 from .controller import control
 from ..model.params import Gains, PlantParams, concrete
 from ..sim.config import SimConfig
-from ..model.protocol import mechanical_state
 
 __all__ = ["SMCGains", "LQRGains", "sliding_mode", "sliding_mode_control", "lqr",
            "lqr_control", "lqr_gain", "linearize", "care", "switch", "BRYSON_Q",
@@ -127,7 +126,7 @@ def sliding_mode_control(smc: SMCGains, y: Any, x_hat: Any, ref: Any, gains: Gai
     de1, de3 = dth - ref_vel[0], dal - ref_vel[1]
     s1 = de1 + lam[0] * e1
     s3 = de3 + lam[1] * e3
-    f2, f4, ctx = params.drift(mechanical_state(th, dth, al, dal))
+    f2, f4, ctx = params.drift((th, dth, al, dal))
     u2 = -f2 + ref_acc[0] - lam[0] * de1 - k[0] * s1 - K[0] * jnp.sign(s1)
     u4 = -f4 + ref_acc[1] - lam[1] * de3 - k[1] * s3 - K[1] * jnp.sign(s3)
     return params.solve_voltages(u2, u4, ctx), jnp.stack([e1, s1, e3, s3])
@@ -162,7 +161,7 @@ def sliding_mode(lam: Any = 12.5, k: Any = 12.5, K: Any = 2.0) -> jax.tree_util.
 def _feedforward(ref: Any, params: PlantParams):
     """Voltage that makes the nominal, undisturbed plant follow ``ref`` exactly."""
     ref_ang, ref_vel, ref_acc = ref
-    f2, f4, ctx = params.drift(mechanical_state(ref_ang[0], ref_vel[0], ref_ang[1], ref_vel[1]))
+    f2, f4, ctx = params.drift((ref_ang[0], ref_vel[0], ref_ang[1], ref_vel[1]))
     return params.solve_voltages(ref_acc[0] - f2, ref_acc[1] - f4, ctx)
 
 

@@ -29,7 +29,6 @@ import jax.numpy as jnp
 from ..model import power
 from ..model.params import Gains, PlantParams
 from ..sim.config import SimConfig
-from ..model.protocol import mechanical_state
 
 __all__ = ["terminal_law", "linear_law", "control", "synergetic_control",
            "settling_time_bound", "sat"]
@@ -126,7 +125,7 @@ def _synergetic(y, x_hat, ref, gains, params, config, law):
 
     # The plant evaluates sincos(theta) too; XLA merges the two (same HLO), so a
     # law needs no precomputed argument to be as fast.
-    f2, f4, ctx = params.drift(mechanical_state(th, dth, al, dal))
+    f2, f4, ctx = params.drift((th, dth, al, dal))
     u2 = w2 - f2 + phi2_dot - psi1 - D[0] * sat(psi2 / config.eps_c)
     u4 = w4 - f4 + phi4_dot - psi3 - D[1] * sat(psi4 / config.eps_c)
     V = params.solve_voltages(u2, u4, ctx)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Plant", "Model", "missing", "mechanical_state"]
+__all__ = ["Plant", "Model", "missing"]
 
 
 @runtime_checkable
@@ -47,8 +47,10 @@ class Model(Protocol):
 
     def drift(self, x: Any) -> tuple:
         """``(f2, f4, ctx)``: the pitch and yaw accelerations at ``V = 0`` for the
-        mechanical state ``x`` (4, ...), and whatever ``ctx`` the two methods
-        below need (eq. 1: the yaw inertia ``b1(theta)``)."""
+        mechanical state ``x``, and whatever ``ctx`` the two methods below need
+        (eq. 1: the yaw inertia ``b1(theta)``). ``x`` is indexed ``x[0]``...``x[3]``:
+        an array (4, ...) or a tuple of the four components, as a law passes its
+        readings and estimates (stacked, they would cost the loop a copy)."""
 
     def input_accel(self, V: Any, ctx: Any) -> tuple:
         """``(u2, u4)``: the accelerations that the voltages ``V`` (2, ...) add."""
@@ -69,9 +71,3 @@ def missing(obj: Any, protocol: type) -> list[str]:
             out.append(name)
     return out
 
-
-def mechanical_state(theta: Any, theta_dot: Any, alpha: Any, alpha_dot: Any) -> Any:
-    """The 4-state ``(theta, theta_dot, alpha, alpha_dot)`` that :meth:`Model.drift` takes,
-    stacked after broadcasting the four to one shape (a law mixes readings and estimates)."""
-    import jax.numpy as jnp
-    return jnp.stack(jnp.broadcast_arrays(theta, theta_dot, alpha, alpha_dot))

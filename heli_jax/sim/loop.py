@@ -13,6 +13,12 @@ gives it back as an object, which the rollout dispatches on
   read through the encoders and the noise, the law runs, its voltages are held,
   and the observer takes one step of the control period.
 
+With ``every=1`` the sampled loop is the held one for a law that does not read
+the observer, step for step; with the TSC the two differ only in the observer's
+input, held over the step in the sampled loop and the exact angles inside the
+RK4 stages in the held one: a difference of first order in ``dt``
+(``tests/test_sampled.py``).
+
 Each constructor validates its fields; a sensor setting outside the sampled
 loop cannot be written (it has no field there).
 """

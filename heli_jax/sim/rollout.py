@@ -2,9 +2,8 @@
 
 Public entry points, one batch convention: a *leading* batch axis.
 
-* :func:`simulate` -- one trajectory; validates its inputs (when they are
-  concrete). Users jit, vmap, grad and jacfwd it from outside;
-  ``jax.vmap(simulate)`` gives a :class:`Trajectory` of shape (B, n, ...).
+* :func:`simulate` -- one trajectory, its inputs validated; users jit, vmap, grad
+  and jacfwd it (``jax.vmap(simulate)``: a :class:`Trajectory` of shape (B, n, ...)).
 * :func:`simulate_batch` -- the same batch, ``x0`` of shape (B, n_state), the same
   (B, n, ...) :class:`Trajectory`, computed by one batch-last rollout (faster
   on CPU than ``vmap``, see ``docs/performance.md``).
@@ -16,7 +15,6 @@ Public entry points, one batch convention: a *leading* batch axis.
 The plant, its model, the law and the observer are arguments, each a pytree
 with a small protocol (``docs/architecture.md``, :mod:`heli_jax.model.protocol`);
 the loop is an object of :mod:`heli_jax.sim.loop`, which the step dispatches on.
-
 Time loop: an outer scan over saved points and an inner scan over
 ``save_every`` steps, so long horizons need not store every step. The
 :class:`Metrics` are accumulated online at every step (left Riemann sums),
@@ -34,11 +32,8 @@ controller of a real rig. At every control instant ``t_j = j * control_period``
    the reading and the applied voltages held over it: one RK4 step (Euler with
    ``integrator="euler"``), the discretisation a rig's code runs.
 
-The plant integrates at ``dt`` in between. With ``control_every=1`` this is
-the ``"zoh"`` loop for a law that does not read the observer, step for step;
-with the TSC the two differ only in the observer's input, held over the step
-here and the continuous angles inside the RK4 stages there: a difference of
-first order in ``dt`` (``tests/test_sampled.py``). The observer's discretisation is
+The plant integrates at ``dt`` in between (against the held loop:
+:mod:`heli_jax.sim.loop`). The observer's discretisation is
 stable when its linear-zone error modes ``lambda`` (:func:`heli_jax.laws.observer.error_modes`,
 rates up to ``kappa / eps_o``) satisfy ``|R(control_period * lambda)| <= 1`` for the
 integrator's amplification ``R`` (the tuner's ``kappa`` box is built from it). A stateful law
@@ -114,6 +109,11 @@ def _bcast(v: Any, like: Any) -> Any:
     batch = jnp.shape(like)[1:]
     v = jnp.reshape(v, jnp.shape(v) + (1,) * (len(batch) + 1 - jnp.ndim(v)))
     return jnp.broadcast_to(v, (2,) + batch)
+
+
+def _mechanical(x: Any) -> Any:
+    """The mechanical 4-state of a plant state (the state itself for eq. 1: no slice)."""
+    return x if x.shape[0] == 4 else x[:4]
 
 
 def _angles(x: Any) -> Any:
@@ -229,7 +229,7 @@ def _accumulate(lp: _Loop, c: Carry, out: Any, law: LawState, x_new: Any, xh_new
     metrics = Metrics(
         ise=acc.ise + dt * w * e2,
         effort=acc.effort + dt * jnp.sum(V ** 2, axis=0),
-        obs_err=acc.obs_err + dt * jnp.sum((x[:4] - x_hat) ** 2, axis=0),
+        obs_err=acc.obs_err + dt * jnp.sum((_mechanical(x) - x_hat) ** 2, axis=0),
         v_peak=jnp.maximum(acc.v_peak, jnp.max(jnp.abs(V_cmd), axis=0)),
         sat_excess=acc.sat_excess + dt * sat_ex,
         sat_time=acc.sat_time + dt * sat_on,
