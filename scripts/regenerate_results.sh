@@ -40,6 +40,12 @@ run python -m experiments.rig.energy --out results/rig/quanser_2dof --no-progres
 if [ -z "${SKIP_IDENTIFY:-}" ]; then
   run python -m experiments.identify
 fi
+# The Quanser Aero plant fitted to the published logs (read from ../shared, never committed).
+if python -c "import sys; from heli_jax.identify import aero_data; sys.exit(aero_data.find() is None)"; then
+  run python scripts/aero_fit.py --write results/rig/quanser_aero/identified_plant.toml
+else
+  python -c "from heli_jax.identify import aero_data; print('skipping the Aero fit:', aero_data.where_to_get())" | tee -a "$log"
+fi
 # The tuners against each other at equal compute: LM, Adam, CMA-ES, random search.
 if [ -z "${SKIP_RACE:-}" ]; then
   run python -m experiments.race --budget 30 --eval-interval 6
