@@ -34,6 +34,7 @@ is never replaced by an output: the write is refused with one line (exit 2).
 from __future__ import annotations
 
 import argparse
+import difflib
 import contextlib
 import csv
 import io
@@ -104,6 +105,12 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
+
+
+def did_you_mean(word: Any, choices: Any) -> str:
+    """`` (did you mean 'x'?)`` for the choice closest to a misspelt ``word``, else ``""``."""
+    near = difflib.get_close_matches(str(word), list(choices), n=1)
+    return f" (did you mean {near[0]!r}?)" if near else ""
 
 
 def one_line(message: Any) -> str:

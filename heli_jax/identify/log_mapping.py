@@ -22,14 +22,13 @@ the signal; :data:`CSV_MAPPING` is the project's own CSV columns.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..cli.io import load_config_file, one_line
+from ..cli.io import did_you_mean, load_config_file, one_line
 from ..model.params import show
 
 __all__ = ["Signal", "Mapping", "SIGNALS", "REQUIRED", "CSV_MAPPING", "load_mapping",
@@ -140,8 +139,7 @@ def _signal(source: str, name: str, entry: Any) -> Signal:
         raise bad(f"must be a table (row = ... or column = ...), got {show(entry)}")
     unknown = [k for k in entry if k not in _KEYS]
     if unknown:
-        near = difflib.get_close_matches(str(unknown[0]), _KEYS, n=1)
-        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        hint = did_you_mean(unknown[0], _KEYS)
         raise bad(f"unknown key {unknown[0]!r}{hint}; the keys are {', '.join(_KEYS)}")
     row, column = entry.get("row"), entry.get("column")
     if row is not None and column is not None:
@@ -190,8 +188,7 @@ def mapping_from_dict(d: Any, source: str = "the mapping") -> Mapping:
         if key not in (*SIGNALS, "description"):
             hint = (f" (the {key!r} here is {_ALIASES[key]!r})" if key in _ALIASES else "")
             if not hint:
-                near = difflib.get_close_matches(str(key), SIGNALS, n=1)
-                hint = f" (did you mean {near[0]!r}?)" if near else ""
+                hint = did_you_mean(key, SIGNALS)
             raise _fail(source, f"unknown signal {key!r}{hint}; the signals are "
                         f"{', '.join(SIGNALS)}")
     missing = [s for s in REQUIRED if s not in d]

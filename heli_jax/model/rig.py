@@ -22,7 +22,6 @@ and ``rigs/quanser_2dof.toml`` is an example to copy.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import json
 import math
 import re
@@ -31,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from ..cli.io import atomic_write_bytes, load_config_file, one_line
+from ..cli.io import atomic_write_bytes, did_you_mean, load_config_file, one_line
 from .params import PlantParams, numeric, show
 from ..sim.config import SimConfig
 
@@ -265,8 +264,7 @@ class Rig:
             raise fail(f"must be a table of rig fields, got {show(d)}")
         unknown = [k for k in d if k not in _FILE_KEYS]
         if unknown:
-            near = difflib.get_close_matches(str(unknown[0]), _FILE_KEYS, n=1)
-            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            hint = did_you_mean(unknown[0], _FILE_KEYS)
             raise fail(f"unknown field {unknown[0]!r}{hint}; the fields are "
                        f"{', '.join(_FILE_KEYS)}")
         missing = [k for k in ("name", "source", "units") if k not in d]
@@ -288,8 +286,7 @@ class Rig:
             raise fail(f"params must be a table of PlantParams fields, got {show(table)}")
         for k, v in table.items():
             if k not in PlantParams._fields:
-                near = difflib.get_close_matches(str(k), PlantParams._fields, n=1)
-                hint = f" (did you mean {near[0]!r}?)" if near else ""
+                hint = did_you_mean(k, PlantParams._fields)
                 raise fail(f"unknown field params.{k}{hint}; the fields are "
                            f"{', '.join(PlantParams._fields)}")
             if not _number(v):
