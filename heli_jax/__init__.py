@@ -30,7 +30,8 @@ _EXPORTS = {
     ".model.rig": ("RIGS", "Rig", "get_rig", "load_rig", "save_rig"),
     ".sim": ("disturbances", "integrators", "references", "sensors"),
     ".sim.config": ("SimConfig",),
-    ".sim.rollout": ("Metrics", "Trajectory", "rollout", "simulate", "simulate_batch"),
+    ".sim.batch": ("rollout_batch", "simulate_batch"),
+    ".sim.rollout": ("Metrics", "Trajectory", "rollout", "simulate"),
     ".studies": ("monte_carlo",),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
@@ -39,7 +40,7 @@ __all__ = [
     "Gains", "PlantParams", "SimConfig", "make_gains", "paper_gains", "PAPER_X0",
     "plant_vf", "control", "synergetic_control", "terminal_law", "linear_law", "sat",
     "settling_time_bound", "observer_rhs", "NSO", "Plant", "Model",
-    "simulate", "simulate_batch", "rollout", "Trajectory", "Metrics",
+    "simulate", "simulate_batch", "rollout", "rollout_batch", "Trajectory", "Metrics",
     "references", "disturbances", "integrators", "baselines", "lqr_i", "metrics", "cost",
     "monte_carlo", "scenarios", "sensors", "io", "trig",
     "Rig", "RIGS", "get_rig", "load_rig", "save_rig",

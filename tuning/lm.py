@@ -81,7 +81,7 @@ def residual_config(problem: Problem):
 
 def costs_and_residuals(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: cost.CostRefs,
                         weights: cost.CostWeights, problem: Problem):
-    """Per-sample costs ``(B,)``, residuals ``(n_saved, 4, B)``, budget residuals ``(3, B)``
+    """Per-sample costs ``(B,)``, residuals ``(B, n_saved, 4)``, budget residuals ``(3, B)``
     and the mean squared slew per channel ``(2, B)``.
 
     The gains are ``v`` with ``v[idx] = v_sub``; the budget residuals are the
@@ -91,18 +91,18 @@ def costs_and_residuals(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: c
     config = residual_config(problem)
     b = batch.x0.shape[0]
     full = v.at[idx].set(v_sub)
-    tr = tpop.rollout_columns(tpop.unflatten(jnp.broadcast_to(full[:, None], (10, b)), axis=0),
-                              batch.x0, batch.keys, problem, config, batch.params)
+    tr = tpop.rollout_rows(tpop.unflatten(jnp.broadcast_to(full, (b, 10))),
+                           batch.x0, batch.keys, problem, config, batch.params)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
                          config.metric_start)
     dts = config.dt * config.save_every
-    on = (tr.t >= config.metric_start - 0.5 * config.dt).astype(c.dtype)[:, None, None]
-    e = (tr.x[:, (0, 2)] - tr.ref) * on * jnp.sqrt(dts / refs.ise)
+    on = (tr.t >= config.metric_start - 0.5 * config.dt).astype(c.dtype)[..., None]
+    e = (tr.x[..., (0, 2)] - tr.ref) * on * jnp.sqrt(dts / refs.ise)
     u = tr.V * jnp.sqrt(weights.rho * dts / (config.t_final * refs.msv))
     rb = np.sqrt(cost.W_BUDGET) * cost.budget_excess(tr.metrics, refs, weights, config.t_final)
     rc = np.sqrt(cost.W_CHATTER) * cost.chatter_excess(tr.metrics, weights,
                                                        config.t_final - config.metric_start)
-    return (c, jnp.concatenate([e, u], axis=1), jnp.concatenate([rb[None], rc], axis=0),
+    return (c, jnp.concatenate([e, u], axis=-1), jnp.concatenate([rb[None], rc], axis=0),
             cost.mean_square_slew(tr.metrics, config.t_final - config.metric_start))
 
 
@@ -138,7 +138,9 @@ def gauss_newton(v_sub: Any, v: Any, idx: np.ndarray, batch: Any, refs: cost.Cos
     ok = jnp.isfinite(c) & jnp.all(jnp.isfinite(jc), axis=1)
     n_ok = jnp.sum(ok)
     g = jnp.sum(jnp.where(ok[:, None], jc, 0.0), axis=0) / jnp.maximum(n_ok, 1)
-    jr = jnp.where(ok[None, None, :, None], jr, 0.0).reshape(-1, idx.size)
+    # Rows time-major, (n_saved, 4, B): the summation order of J_r^T J_r, which the
+    # LM's accept/reject decisions are sensitive to, so part of a reproducible tune.
+    jr = jnp.moveaxis(jnp.where(ok[:, None, None, None], jr, 0.0), 0, 2).reshape(-1, idx.size)
     jb = jnp.where(ok[None, :, None], jb, 0.0).reshape(-1, idx.size)
     # Without a budget jb is exactly 0 and H the same bits as without the term.
     H = (2.0 / jnp.maximum(n_ok, 1)) * (jr.T @ jr + jb.T @ jb)

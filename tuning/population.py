@@ -6,8 +6,8 @@ The derivative-free and second-order tuners work on ``v``, the log-gains of
 tuned ones are :func:`tuned_index` (8, or 10 with ``--tune-D``).
 
 :func:`population_costs` evaluates ``K`` such vectors on the same batch of
-``B`` samples (common random numbers) in ONE batch-last rollout of ``K B``
-columns, the fast layout on CPU; shapes are fixed by ``(K, B)``, so new values
+``B`` samples (common random numbers) in ONE batched rollout of ``K B``
+samples (batch-last inside, the fast layout on CPU); shapes are fixed by ``(K, B)``, so new values
 never recompile.
 """
 from __future__ import annotations
@@ -47,19 +47,18 @@ def log_bounds(problem: Any) -> tuple[np.ndarray, np.ndarray]:
     return flat(lo), flat(hi)
 
 
-def rollout_columns(theta_cols: hj.Gains, x0: Any, keys: Any, problem: Any, config: Any,
-                    params: Any = None):
-    """One batch-last rollout: column ``j`` runs log-gains ``theta_cols[:, j]`` on sample ``j``.
+def rollout_rows(theta_rows: hj.Gains, x0: Any, keys: Any, problem: Any, config: Any,
+                 params: Any = None):
+    """One batched rollout: sample ``j`` runs log-gains ``theta_rows[j]``.
 
-    ``theta_cols`` leaves are ``(n_i, N)``, ``x0`` is ``(N, 4)`` and ``keys`` ``(N,)``;
+    ``theta_rows`` leaves are ``(N, n_i)``, ``x0`` is ``(N, 4)`` and ``keys`` ``(N,)``;
     ``params`` the samples' plants (fields ``(N,)``, the model nominal) or ``None``.
     """
-    x_hat0 = problem.scenario.observer_start(x0, config).T
-    dist = hj.disturbances.BatchedDisturbance(
-        hj.disturbances.bounded_random(keys, problem.dist_bound))
-    return hj.rollout(cost.from_log(theta_cols), hj.scenarios.reference(problem.case), x0.T,
-                      x_hat0, dist, problem.params if params is None else params, config,
-                      model_params=None if params is None else problem.params)
+    dist = hj.disturbances.bounded_random(keys, problem.dist_bound)
+    return hj.rollout_batch(cost.from_log(theta_rows), hj.scenarios.reference(problem.case),
+                            x0, problem.scenario.observer_start(x0, config), dist,
+                            problem.params if params is None else params, config,
+                            model_params=None if params is None else problem.params)
 
 
 def population_costs(vs: Any, batch: Any, refs: cost.CostRefs, weights: cost.CostWeights,
@@ -70,13 +69,13 @@ def population_costs(vs: Any, batch: Any, refs: cost.CostRefs, weights: cost.Cos
     sample cost scores ``inf`` (a failed run is never a good one). Returns ``(K,)``.
     """
     k, b = vs.shape[0], batch.x0.shape[0]
-    cols = jnp.repeat(vs, b, axis=0).T                                   # (10, K B)
+    rows = jnp.repeat(vs, b, axis=0)                                     # (K B, 10)
     x0 = jnp.tile(batch.x0, (k, 1))
     keys = jnp.tile(batch.keys, (k,))
     params = (None if batch.params is None else jax.tree_util.tree_map(
         lambda v: jnp.tile(v, (k,)) if jnp.ndim(v) else v, batch.params))
     config = problem.train_config
-    tr = rollout_columns(unflatten(cols, axis=0), x0, keys, problem, config, params)
+    tr = rollout_rows(unflatten(rows), x0, keys, problem, config, params)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
                          config.metric_start).reshape(k, b)
     return jnp.where(jnp.all(jnp.isfinite(c), axis=1), jnp.mean(c, axis=1), jnp.inf)

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from typing import Any, NamedTuple
 
 import jax
@@ -282,15 +281,13 @@ def learning_rate(opt_state: Any) -> float:
 
 
 def _batch_costs(theta_b, batch, refs, weights, problem):
-    """Per-sample costs (B,) of one batch-last rollout; ``theta_b`` leaves are (n_i, B)."""
+    """Per-sample costs (B,) of one batched rollout; ``theta_b`` leaves are (B, n_i)."""
     config = problem.train_config
-    x0 = batch.x0.T                                                   # (4, B)
-    x_hat0 = problem.scenario.observer_start(batch.x0, config).T
-    dist = hj.disturbances.BatchedDisturbance(
-        hj.disturbances.bounded_random(batch.keys, problem.dist_bound))
+    dist = hj.disturbances.bounded_random(batch.keys, problem.dist_bound)
     plant, model = plants(batch, problem)
-    tr = hj.rollout(cost.from_log(theta_b), reference(problem.case), x0, x_hat0,
-                    dist, plant, config, model_params=model)
+    tr = hj.rollout_batch(cost.from_log(theta_b), reference(problem.case), batch.x0,
+                          problem.scenario.observer_start(batch.x0, config), dist, plant,
+                          config, model_params=model)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
                          config.metric_start)
     return jnp.sum(c), (c, mean_slew(tr.metrics, config, jnp.isfinite(c)))
@@ -299,17 +296,16 @@ def _batch_costs(theta_b, batch, refs, weights, problem):
 def _per_sample_grads(theta, batch, refs, weights, problem):
     """Per-sample costs and gradients, ``((vals (B,), mean slew (2,)), grads, leaves (B, n_i))``.
 
-    One batch-last rollout (the fast layout on CPU) with each sample's own copy
-    of the gains: sample ``i``'s cost depends only on column ``i``, so the
-    gradient of the summed cost with respect to the copies is the per-sample
-    gradient, the same numbers ``vmap(grad)`` gives (up to rounding).
+    One batched rollout (batch-last inside, the fast layout on CPU) with each
+    sample's own copy of the gains: sample ``i``'s cost depends only on copy
+    ``i``, so the gradient of the summed cost with respect to the copies is the
+    per-sample gradient, the same numbers ``vmap(grad)`` gives (up to rounding).
     """
     n = batch.x0.shape[0]
-    theta_b = jax.tree_util.tree_map(lambda t: jnp.broadcast_to(t[:, None], t.shape + (n,)),
-                                     theta)
+    theta_b = jax.tree_util.tree_map(lambda t: jnp.broadcast_to(t, (n,) + t.shape), theta)
     (_, aux), grads = jax.value_and_grad(_batch_costs, has_aux=True)(
         theta_b, batch, refs, weights, problem)
-    return aux, jax.tree_util.tree_map(lambda g, m: g.T * m, grads, problem.mask)
+    return aux, jax.tree_util.tree_map(lambda g, m: g * m, grads, problem.mask)
 
 
 @functools.lru_cache(maxsize=None)

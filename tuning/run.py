@@ -38,7 +38,6 @@ import numpy as np
 from heli_jax.cli.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
 
 from . import constraints, methods
-from .methods import schedule  # noqa: F401  (tuning.run.schedule: the race's workers use it)
 from .options import TuneOptions, UsageError, flag
 from .reporting import print_summary
 

@@ -26,7 +26,7 @@ The two tuners' programs on the problem's cost (:func:`heli_jax.evaluation.cost.
 the training sampler :func:`tuning.problem.sample_batch`):
 
 * :func:`make_population_cost` -- ``P`` flat vectors on one batch of ``B``
-  samples (common random numbers), one batch-last rollout of ``P B`` columns:
+  samples (common random numbers), one batched rollout of ``P B`` samples:
   what CMA-ES scores a generation with;
 * :func:`make_adam_step` -- the race's Adam step (:data:`tuning.problem.OPTIMIZER`,
   median-clipped per-sample reverse-mode gradient, box projection) on a fresh
@@ -176,15 +176,17 @@ def project(theta: Theta, problem: tp.Problem) -> Theta:
 def law_and_gains(theta: Theta, problem: tp.Problem) -> tuple[ScheduledTSC, hj.Gains]:
     """The law of ``theta`` and the :class:`heli_jax.Gains` it runs with (the paper's D).
 
-    Leaves may carry trailing batch axes (``log_T`` ``(K, 4, N)``, ``log_kappa`` ``(2, N)``).
+    Leaves may carry trailing batch axes (``log_T`` ``(K, 4, N)``, ``log_kappa`` ``(2, N)``):
+    the law keeps them there, as the loop reads a law's own arrays, and the gains
+    come batch first (``kappa`` ``(N, 2)``), as :func:`heli_jax.rollout_batch` takes them.
     ``Gains.T`` is the first knot's (the law replaces it; only the observer reads the gains).
     """
     lo, hi = pitch_span(problem.case, problem.horizon)
-    paper = hj.paper_gains()
     batch = jnp.shape(theta.log_kappa)[1:]
-    D = jnp.broadcast_to(jnp.reshape(paper.D, (2,) + (1,) * len(batch)), (2,) + batch)
-    gains = hj.Gains(T=jnp.exp(theta.log_T[0]), kappa=jnp.exp(theta.log_kappa),
-                     l=jnp.exp(theta.log_l), D=D)
+    first = (lambda v: jnp.moveaxis(v, -1, 0)) if batch else (lambda v: v)
+    D = jnp.broadcast_to(hj.paper_gains().D, batch + (2,))
+    gains = hj.Gains(T=first(jnp.exp(theta.log_T[0])), kappa=first(jnp.exp(theta.log_kappa)),
+                     l=first(jnp.exp(theta.log_l)), D=D)
     dtype = jnp.result_type(float)
     law = ScheduledTSC(theta.log_T, jnp.asarray(lo, dtype), jnp.asarray(hi, dtype))
     return law, gains
@@ -197,14 +199,13 @@ def train_config(problem: tp.Problem) -> hj.SimConfig:
 
 
 def _column_costs(theta_cols: Theta, x0: Any, keys: Any, refs, weights, problem: tp.Problem):
-    """Per-column costs ``(N,)`` of one batch-last rollout; column ``j`` runs ``theta_cols[..., j]``."""
+    """Per-sample costs ``(N,)`` of one batched rollout; sample ``j`` runs ``theta_cols[..., j]``."""
     config = train_config(problem)
     law, gains = law_and_gains(theta_cols, problem)
-    x_hat0 = problem.scenario.observer_start(x0, config).T
-    dist = hj.disturbances.BatchedDisturbance(
-        hj.disturbances.bounded_random(keys, problem.dist_bound))
-    tr = hj.rollout(gains, hj.scenarios.reference(problem.case), x0.T, x_hat0, dist,
-                    problem.params, config, law)
+    dist = hj.disturbances.bounded_random(keys, problem.dist_bound)
+    tr = hj.rollout_batch(gains, hj.scenarios.reference(problem.case), x0,
+                          problem.scenario.observer_start(x0, config), dist, problem.params,
+                          config, law)
     return cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
                             config.metric_start)
 

@@ -157,7 +157,7 @@ def _stepper(spec, law, seed, program, problem, opts, refs, weights):
     theta0 = law.theta0
     if method in methods.METHODS:
         m = methods.get(method)      # its state, schedule and batches; the step is the law's
-        from tuning.run import schedule
+        from tuning.methods import schedule
         sched = schedule(opts)
         state = {"theta": theta0, "opt": m.init_state(theta0, sched(0)), "it": 0}
         n = m.rollouts_per_step(b)

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 
 from heli_jax.evaluation.metrics import HIGH_BAND_HZ
 

@@ -262,9 +262,9 @@ def benchmark(rig, seed: int = 0, repeats: int = 3) -> dict:
     rows = {}
     for name, cfg in configs.items():
         x0, dist, xh0 = test_set("rig-tracking", BENCH_BATCH, seed, cfg)
-        args = (hj.paper_gains(), reference("rig-tracking"), x0.T, jnp.asarray(xh0).T,
-                hj.disturbances.BatchedDisturbance(dist), rig.params)
-        fn = lambda g, r, x, xh, d, p, cfg=cfg: hj.rollout(g, r, x, xh, d, p, cfg).metrics
+        args = (hj.paper_gains(), reference("rig-tracking"), x0, jnp.asarray(xh0), dist,
+                rig.params)
+        fn = lambda g, r, x, xh, d, p, cfg=cfg: hj.rollout_batch(g, r, x, xh, d, p, cfg).metrics
         compiled, c_s = compile_fn(fn, *args)
         wall = best_time(compiled, *args, repeats=repeats)
         rows[name] = dict(config=repr(cfg), compile_s=c_s, wall_s=wall,

@@ -4,10 +4,11 @@ Public entry points, one batch convention: a *leading* batch axis.
 
 * :func:`simulate` -- one trajectory, its inputs validated; users jit, vmap, grad
   and jacfwd it (``jax.vmap(simulate)``: a :class:`Trajectory` of shape (B, n, ...)).
-* :func:`simulate_batch` -- the same batch, ``x0`` of shape (B, n_state), the same
-  (B, n, ...) :class:`Trajectory`, computed by one batch-last rollout (faster
-  on CPU than ``vmap``, see ``docs/performance.md``).
-* :func:`rollout` -- the internal fast path behind both: unvalidated, jitted
+* :func:`heli_jax.sim.batch.simulate_batch` -- the same batch, ``x0`` of shape
+  (B, n_state), the same (B, n, ...) :class:`Trajectory`, computed by one
+  batch-last rollout (faster on CPU than ``vmap``, see ``docs/performance.md``);
+  :func:`heli_jax.sim.batch.rollout_batch` is its unvalidated core.
+* :func:`rollout` -- the internal fast path behind them: unvalidated, jitted
   with the config static, states component-first (``x`` of shape (n_state, ...))
   with *trailing* batch axes (``x0`` (4, B), gains ``T`` (4, B) and so on),
   so that every operation is a plain elementwise loop over the batch.
@@ -50,17 +51,17 @@ import jax.numpy as jnp
 
 from . import actuators, adjoint, integrators, sensors
 from .config import SimConfig
-from .disturbances import BatchedDisturbance, Disturbance, key_shape
+from .disturbances import Disturbance
 from .loop import ZeroOrderHold
-from .loop_inputs import (as_law, check_batch, check_law_for, check_noise_key, check_stable,
+from .loop_inputs import (as_law, check_law_for, check_noise_key, check_stable,
                           check_model, check_state, is_stateful, state_size,
                           validated)
 from ..laws.observer import NSO, as_observer
-from ..model.params import Gains, concrete, numeric
+from ..model.params import Gains
 from .trajectory import (Accumulators, Carry, LawState, Metrics, PlantState, Snapshot,
                          Trajectory)
 
-__all__ = ["simulate", "simulate_batch", "rollout", "Trajectory", "Metrics", "Carry"]
+__all__ = ["simulate", "rollout", "Trajectory", "Metrics", "Carry"]
 
 
 class _Loop(NamedTuple):
@@ -436,65 +437,3 @@ def simulate(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
     check_noise_key(noise_key, config, ())
     return rollout(gains, reference, x0, x_hat0, disturbance, params, config, law,
                    model_params, noise_key, obs)
-
-
-def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
-                   disturbance: Disturbance | None = None, params: Any = None,
-                   config: SimConfig | None = None, controller: Any = None,
-                   model_params: Any = None, noise_key: Any = None,
-                   observer: Any = None) -> Trajectory:
-    """A batch of closed-loop trajectories, leading batch axis in and out.
-
-    The same numbers as ``jax.vmap(simulate)`` (up to rounding), from one
-    batch-last :func:`rollout`, which XLA:CPU runs faster. Jit, grad and vmap
-    it like :func:`simulate`.
-
-    Args:
-      gains: :class:`Gains` shared by the batch (``T`` (4,)...) or one set per
-        sample (``T`` (B, 4), ``kappa`` (B, 2)...).
-      reference: one reference for the whole batch.
-      x0: initial plant states, shape (B, n_state).
-      x_hat0: initial observer states, (B, 4) or (4,); zeros by default.
-      disturbance: one disturbance for the whole batch, or a random one with
-        one key per sample (``bounded_random(jax.random.split(key, B))``).
-      params: :class:`PlantParams` with scalar fields or fields of shape (B,).
-      config, controller, model_params, observer: as :func:`simulate`.
-      noise_key: one key (shared) or B keys (one per sample, reproducible
-        sample by sample) for the measurement noise; as :func:`simulate`.
-
-    Returns:
-      A :class:`Trajectory` with leading batch axis: ``t`` (B, n), ``x`` (B, n, 4),
-      ``V`` (B, n, 2)..., ``metrics`` fields (B,), ``diverged_at`` (B,).
-    """
-    shape = x0.shape if isinstance(x0, jax.core.Tracer) else numeric("x0", x0).shape
-    size = state_size(params)
-    if len(shape) != 2 or shape[1] != size or shape[0] < 1:
-        raise ValueError(f"x0 must have shape (B, {size}) with B >= 1, got {shape}")
-    n = shape[0]
-    reference, disturbance, params, config = validated(gains, reference, disturbance, params,
-                                                        config, model_params, batch=(n,))
-    law, obs = as_law(controller), as_observer(observer)
-    check_model(params, model_params, controller, obs)
-    check_state("x0", x0, shape)
-    x0 = jnp.asarray(x0, jnp.result_type(float)) if concrete(x0) is not None else x0
-    if x_hat0 is None:
-        x_hat0 = jnp.zeros((n, 4), jnp.result_type(x0))
-    else:
-        check_batch("x_hat0", x_hat0, [(4,), (n, 4)])
-        x_hat0 = jnp.broadcast_to(x_hat0, (n, 4))
-    gains.validate(batch=n)
-    if isinstance(obs, NSO):
-        check_stable(gains, config)
-    g = Gains(*(jnp.asarray(v) for v in gains))
-    g = Gains(*(v.T if jnp.ndim(v) == 2 else v[:, None] for v in g))  # (k, B) or (k, 1)
-    if disturbance.key is not None and key_shape(disturbance.key) == (n,):
-        disturbance = BatchedDisturbance(disturbance)
-    check_law_for(law, g, params if model_params is None else model_params, config,
-                   jnp.result_type(x0, x_hat0, float), batch=(n,))
-    check_noise_key(noise_key, config, (n,))
-    tr = rollout(g, reference, x0.T, x_hat0.T, disturbance, params, config, law,
-                 model_params, noise_key, obs)
-    lead = lambda a: jnp.moveaxis(a, -1, 0)            # (n, c, B) -> (B, n, c)
-    return Trajectory(t=jnp.broadcast_to(tr.t, (n,) + tr.t.shape), x=lead(tr.x),
-                      x_hat=lead(tr.x_hat), V=lead(tr.V), ref=lead(tr.ref), psi=lead(tr.psi),
-                      d=lead(tr.d), metrics=tr.metrics, diverged_at=tr.diverged_at)
