@@ -62,7 +62,7 @@ def rk4_loop(vf, dt):
 
 variant, batch = sys.argv[1], int(sys.argv[2])
 if variant == "loop":
-    integrators._INTEGRATORS["rk4"] = rk4_loop
+    integrators.rk4 = rk4_loop          # what RK4() calls
 gains, ref, x0 = hj.paper_gains(), hj.scenarios.reference("tracking"), jnp.array(hj.PAPER_X0)
 out = {}
 

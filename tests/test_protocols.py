@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import io
 from typing import Any, NamedTuple
 
@@ -22,7 +23,7 @@ from scipy.integrate import solve_ivp
 
 import heli_jax as hj
 from heli_jax.model.protocol import Model, Plant
-from heli_jax.sim import loop
+from heli_jax.sim import actuators, integrators, loop, sensors
 
 from test_readme import README, expected_prints, extract_example
 
@@ -182,15 +183,32 @@ def test_a_plant_that_is_not_a_pytree_or_has_too_few_states_is_refused():
 
 
 def test_loop_options_are_objects_and_bad_ones_fail_at_construction():
-    c = hj.SimConfig(control=loop.Sampled(every=2, encoder_step=(1e-3, 1e-3)), t_final=0.2)
-    assert c.loop == loop.Sampled(2, (1e-3, 1e-3)) and c.control_every == 2 and c.sampled
+    enc = sensors.Encoders((1e-3, 1e-3))
+    c = hj.SimConfig(control=loop.Sampled(every=2, encoders=enc), t_final=0.2)
+    assert c.loop == loop.Sampled(2, enc) and c.control_every == 2 and c.sampled
+    assert c.encoder_step == (1e-3, 1e-3) and c.loop.noise is None
+    noisy = hj.SimConfig(control=loop.Sampled(noise=sensors.GaussianNoise((0.0, 1e-4))))
+    assert noisy.noise_std == (0.0, 1e-4) and noisy.loop.noise == sensors.GaussianNoise((0.0, 1e-4))
+    assert sensors.Encoders.from_counts(4096, 8192).step == (2 * math.pi / 4096, 2 * math.pi / 8192)
     assert hj.SimConfig(control="zoh").loop == loop.ZeroOrderHold()
     assert hj.SimConfig().loop == loop.Continuous() and not hj.SimConfig().sampled
     assert hj.SimConfig(integrator=hj.integrators.euler).integrator == "euler"
+    assert hj.SimConfig(integrator=integrators.Euler()).solver == integrators.Euler()
+    assert hj.SimConfig().solver == integrators.RK4() and integrators.RK4().order == 4
+    sat = hj.SimConfig(v_max=actuators.Saturation(24)).saturation
+    assert sat == actuators.Saturation((24.0, 24.0)) and hj.SimConfig().saturation is None
+    assert hj.SimConfig(v_max=(10.0, 12.0)).saturation.limits == (10.0, 12.0)
     for build, message in (
             (lambda: loop.Sampled(every=0), "control_every must be an integer >= 1"),
-            (lambda: loop.Sampled(noise_std=(-1.0, 0.0)), "noise_std must be None or a pair"),
-            (lambda: loop.Sampled(encoder_step=(0.0, 1.0)), "encoder_step must be None or a pair"),
+            (lambda: sensors.GaussianNoise((-1.0, 0.0)), "noise_std must be None or a pair"),
+            (lambda: sensors.Encoders((0.0, 1.0)), "encoder_step must be None or a pair"),
+            (lambda: sensors.Encoders.from_counts(0, 10), "pitch counts must be an integer"),
+            (lambda: loop.Sampled(encoders=(1e-3, 1e-3)), "Sampled.encoders must be None or"),
+            (lambda: loop.Sampled(noise=0.1), "Sampled.noise must be None or"),
+            (lambda: actuators.Saturation((24.0, -1.0)), "v_max must be None, a finite number"),
+            (lambda: actuators.Saturation(float("inf")), "v_max must be None, a finite number"),
+            (lambda: hj.SimConfig(integrator="rk45"), "integrator must be one of"),
+            (lambda: integrators.get("rk45"), "unknown integrator 'rk45'"),
             (lambda: hj.SimConfig(control=loop.Sampled(), control_every=2),
              "give control_every inside control=Sampled"),
             (lambda: hj.SimConfig(control="zoh", encoder_step=(1e-3, 1e-3)),
@@ -200,10 +218,25 @@ def test_loop_options_are_objects_and_bad_ones_fail_at_construction():
         assert "\n" not in str(err.value)
 
 
+def test_typed_options_give_the_same_loop_as_their_flat_fields():
+    """The objects are another spelling: the same trajectory, bit for bit."""
+    flat = hj.SimConfig(t_final=0.05, control="sampled", control_every=2, v_max=(5.0, 6.0),
+                        encoder_step=(1e-3, 2e-3), noise_std=(1e-4, 1e-4), integrator="euler")
+    typed = hj.SimConfig(t_final=0.05, integrator=integrators.Euler(),
+                         v_max=actuators.Saturation((5.0, 6.0)),
+                         control=loop.Sampled(2, sensors.Encoders((1e-3, 2e-3)),
+                                              sensors.GaussianNoise((1e-4, 1e-4))))
+    assert typed == flat
+    run = lambda cfg: hj.simulate(hj.paper_gains(), hj.references.sinusoid(), X0[:4],
+                                  config=cfg, noise_key=jax.random.key(3))
+    a, b = run(flat), run(typed)
+    assert np.array_equal(np.asarray(a.x), np.asarray(b.x)) and np.ptp(np.asarray(a.V)) > 0
+
+
 def test_a_rig_yields_its_plant_and_its_loop():
     rig = hj.get_rig("quanser_2dof")
     assert rig.plant() == rig.params
-    assert rig.loop() == loop.Sampled(1, rig.encoder_step)
+    assert rig.loop() == loop.Sampled(1, sensors.Encoders(rig.encoder_step))
     assert rig.loop(encoders=False) == loop.Sampled(1, None)
     assert hj.get_rig("paper").loop() == loop.Continuous()
 

@@ -178,7 +178,7 @@ class Rig:
 
     def loop(self, dt: float = SimConfig.dt, *, encoders: bool = True) -> Any:
         """The rig's control loop as a typed object (:mod:`heli_jax.sim.loop`) at step ``dt``:
-        ``Sampled(every, encoder_step)`` for a rig with a loop rate or encoders, else
+        ``Sampled(every, Encoders(step))`` for a rig with a loop rate or encoders, else
         ``Continuous()``. Its saturation and pitch range are in :meth:`config`."""
         return self.config(SimConfig(dt=dt), encoders=encoders).loop
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..model.params import show
-from . import integrators, loop
+from . import actuators, integrators, loop
 
 __all__ = ["SimConfig", "INTEGRATORS", "ANGLES", "CONTROL_MODES", "ADJOINTS"]
 
@@ -57,13 +57,15 @@ class SimConfig:
       eps_o: width of sat() replacing sgn() in the observer (eq. 25).
       dt: integration step [s].
       t_final: horizon [s]; must be a whole number of steps.
-      integrator: ``"rk4"`` or ``"euler"`` (or the transform
-        :func:`heli_jax.integrators.rk4` or ``euler`` itself).
+      integrator: ``"rk4"`` or ``"euler"``, or the object
+        :class:`heli_jax.sim.integrators.RK4` / ``Euler`` (or its transform
+        :func:`~heli_jax.sim.integrators.rk4`); stored by name, ``config.solver``
+        gives the object.
       save_every: keep every n-th step in the :class:`~heli_jax.Trajectory`.
       angles: ``"measured"`` (controller uses the measured angles, default) or
         ``"estimated"`` (uses the observer's angles, as eq. 32 literally writes).
       control: a loop of :mod:`heli_jax.sim.loop` (``Continuous()``,
-        ``ZeroOrderHold()``, ``Sampled(every, encoder_step, noise_std)``) or its name:
+        ``ZeroOrderHold()``, ``Sampled(every, encoders, noise)``) or its name:
         ``"continuous"`` (control law evaluated at every RK4 stage),
         ``"zoh"`` (evaluated once per step and held: sampled-data at rate 1/dt)
         or ``"sampled"``: the digital loop of a real rig. Every
@@ -74,7 +76,9 @@ class SimConfig:
       control_every: the control period in integration steps (``"sampled"``
         only; 1 elsewhere).
       v_max: actuator saturation [V]: ``None`` (off), one number for both
-        channels, or ``(v_p, v_y)`` per channel.
+        channels, ``(v_p, v_y)`` per channel, or a
+        :class:`heli_jax.sim.actuators.Saturation` (stored as its limits;
+        ``config.saturation`` gives the object).
       encoder_step: ``None`` or the angle of one encoder count ``(pitch, yaw)``
         [rad]; the law and the observer see ``round(angle / step) * step``
         (``"sampled"`` only).
@@ -197,16 +201,27 @@ class SimConfig:
                 set_("control_every", obj.every)
                 set_("encoder_step", obj.encoder_step)
                 set_("noise_std", obj.noise_std)
-        name = ({integrators.rk4: "rk4", integrators.euler: "euler"}.get(self.integrator)
-                if callable(self.integrator) else None)
-        if name is not None:
-            object.__setattr__(self, "integrator", name)
+        if isinstance(self.v_max, actuators.Saturation):
+            object.__setattr__(self, "v_max", self.v_max.limits)
+        if isinstance(self.integrator, (integrators.RK4, integrators.Euler)) or callable(
+                self.integrator):
+            object.__setattr__(self, "integrator", integrators.get(self.integrator).name)
 
     @property
     def loop(self) -> "loop.Loop":
         """The control loop as a typed object (:mod:`heli_jax.sim.loop`)."""
         return loop.from_name(self.control, self.control_every, self.encoder_step,
                               self.noise_std)
+
+    @property
+    def saturation(self) -> "actuators.Saturation | None":
+        """The amplifiers as a typed object (:class:`heli_jax.sim.actuators.Saturation`), or ``None``."""
+        return None if self.v_max is None else actuators.Saturation(self.v_max)
+
+    @property
+    def solver(self) -> "integrators.Solver":
+        """The integrator as a typed object (:class:`heli_jax.sim.integrators.RK4` or ``Euler``)."""
+        return integrators.get(self.integrator)
 
     @property
     def sampled(self) -> bool:

@@ -10,8 +10,9 @@ gives it back as an object, which the rollout dispatches on
   integrator stage, with the exact angles.
 * :class:`ZeroOrderHold` -- the law once per integration step ``dt``, held over it.
 * :class:`Sampled` -- a rig's digital loop: every ``every`` steps the angles are
-  read through the encoders and the noise, the law runs, its voltages are held,
-  and the observer takes one step of the control period.
+  read through its sensors (:class:`~heli_jax.sim.sensors.Encoders`,
+  :class:`~heli_jax.sim.sensors.GaussianNoise`), the law runs, its voltages are
+  held, and the observer takes one step of the control period.
 
 With ``every=1`` the sampled loop is the held one for a law that does not read
 the observer, step for step; with the TSC the two differ only in the observer's
@@ -25,28 +26,15 @@ loop cannot be written (it has no field there).
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
+
+from .sensors import Encoders, GaussianNoise
 
 __all__ = ["Continuous", "ZeroOrderHold", "Sampled", "Loop", "from_name", "NAMES"]
 
 
 def _show(v: Any) -> str:
     return repr(v) if len(repr(v)) <= 60 else repr(v)[:57] + "..."
-
-
-def _pair(name: str, v: Any, *, zero_ok: bool) -> None:
-    ok = (isinstance(v, tuple) and len(v) == 2
-          and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v))
-    if ok:
-        try:
-            ok = all(math.isfinite(x) and (x >= 0 if zero_ok else x > 0) for x in v)
-        except OverflowError:
-            ok = False
-    if not ok:
-        bound = ">= 0" if zero_ok else "> 0"
-        raise ValueError(f"{name} must be None or a pair (pitch, yaw) of finite numbers "
-                         f"{bound} [rad], got {_show(v)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,16 +57,16 @@ class Sampled:
 
     Attributes:
       every: the control period in integration steps (an int >= 1).
-      encoder_step: ``None`` or the angle of one encoder count ``(pitch, yaw)``
-        [rad]: the law and the observer see ``round(angle / step) * step``.
-      noise_std: ``None`` or the standard deviation of Gaussian noise added to
-        each reading before quantisation ``(pitch, yaw)`` [rad] (the draws need
-        ``noise_key=`` in :func:`heli_jax.simulate`).
+      encoders: ``None`` or :class:`~heli_jax.sim.sensors.Encoders`: the law and
+        the observer see ``round(angle / step) * step``.
+      noise: ``None`` or :class:`~heli_jax.sim.sensors.GaussianNoise` added to each
+        reading before quantisation (the draws need ``noise_key=`` in
+        :func:`heli_jax.simulate`).
     """
 
     every: int = 1
-    encoder_step: tuple | None = None
-    noise_std: tuple | None = None
+    encoders: Encoders | None = None
+    noise: GaussianNoise | None = None
     name = "sampled"
 
     def __post_init__(self) -> None:
@@ -86,10 +74,21 @@ class Sampled:
                 and self.every >= 1):
             raise ValueError(f"SimConfig.control_every must be an integer >= 1, "
                              f"got {_show(self.every)}")
-        if self.encoder_step is not None:
-            _pair("SimConfig.encoder_step", self.encoder_step, zero_ok=False)
-        if self.noise_std is not None:
-            _pair("SimConfig.noise_std", self.noise_std, zero_ok=True)
+        for field, kind in (("encoders", Encoders), ("noise", GaussianNoise)):
+            v = getattr(self, field)
+            if v is not None and not isinstance(v, kind):
+                raise ValueError(f"Sampled.{field} must be None or a heli_jax.sim.sensors."
+                                 f"{kind.__name__}, got {_show(v)}")
+
+    @property
+    def encoder_step(self) -> tuple | None:
+        """The encoders' step ``(pitch, yaw)`` [rad], or ``None``."""
+        return None if self.encoders is None else self.encoders.step
+
+    @property
+    def noise_std(self) -> tuple | None:
+        """The noise's standard deviation ``(pitch, yaw)`` [rad], or ``None``."""
+        return None if self.noise is None else self.noise.std
 
 
 Loop = Continuous | ZeroOrderHold | Sampled
@@ -99,7 +98,8 @@ NAMES = ("continuous", "zoh", "sampled")
 def from_name(name: str, every: int = 1, encoder_step: Any = None, noise_std: Any = None) -> Loop:
     """The loop called ``name``, with the sampled loop's settings (refused elsewhere)."""
     if name == "sampled":
-        return Sampled(every, encoder_step, noise_std)
+        return Sampled(every, None if encoder_step is None else Encoders(encoder_step),
+                       None if noise_std is None else GaussianNoise(noise_std))
     used = {"control_every": every != 1, "encoder_step": encoder_step is not None,
             "noise_std": noise_std is not None}
     for field, on in used.items():

@@ -49,7 +49,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import actuators, adjoint, integrators, sensors
+from . import actuators, adjoint, sensors
 from .config import SimConfig
 from .disturbances import Disturbance
 from .loop import ZeroOrderHold
@@ -85,7 +85,7 @@ class _Loop(NamedTuple):
         return _as_dtype(self.reference(t), self.dtype)     # a closure may hold float64
 
     def integrator(self, vf, h):
-        return integrators.get(self.config.integrator)(vf, h)
+        return self.config.solver(vf, h)
 
 
 def _outside(theta: Any, config: SimConfig) -> Any:
@@ -170,7 +170,7 @@ def _continuous_step(lp: _Loop, c: Carry):
 
 def _noise(lp: _Loop, j: Any):
     """Standard normal draws (2, *batch) for control instant ``j``, or ``None``."""
-    if lp.config.noise_std is None:
+    if lp.config.loop.noise is None:
         return None
     return sensors.noise_at(lp.noise_key, j, lp.batch, lp.dtype)
 
@@ -197,7 +197,7 @@ def _control_instant(lp: _Loop, k: Any, x: Any, x_hat: Any, law_state: Any):
 
 def _sampled_step(lp: _Loop, c: Carry):
     """The plant's step at ``dt`` under the held voltages (and a control instant every m)."""
-    m = lp.config.control_every
+    m = lp.config.loop.every
     if m == 1:
         law, xh_new = _control_instant(lp, c.k, c.plant.x, c.observer, c.law.state)
     else:
