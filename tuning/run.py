@@ -296,8 +296,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
     if opts.fd_check == "both" and not interrupted:
         state.diagnostics["end"] = _gradient_check(ctx, state.theta)
     test = tp.sample_batch(ctx.keys["test"], opts.test, problem)
-    test_refs = (_refs_of(ctx, test) if problem.on_rig
-                 else tp.calibrate(test, problem, problem.eval_config))
+    test_refs = _refs_of(ctx, test)           # the compiled evaluation: no program of its own
     test_weights = constraints.set_weights(ctx, test, "test")
     test_paper, _ = ctx.heldout(ctx.theta0, test, test_refs, test_weights)
     test_tuned, _ = ctx.heldout(best_theta, test, test_refs, test_weights)
