@@ -13,6 +13,8 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from ..model.params import show
+
 __all__ = ["Saturation", "limits", "saturate", "excess"]
 
 
@@ -41,7 +43,7 @@ class Saturation:
         pair = (v, v) if _positive(v) else v
         if not (isinstance(pair, tuple) and len(pair) == 2 and all(map(_positive, pair))):
             raise ValueError(f"SimConfig.v_max must be None, a finite number > 0 or a pair "
-                             f"(v_p, v_y) of them, got {v!r}")
+                             f"(v_p, v_y) of them, got {show(v)}")
         object.__setattr__(self, "limits", tuple(float(x) for x in pair))
 
     def column(self, like: Any) -> Any:

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..model.params import show
-from . import actuators, integrators, loop
+from . import actuators, integrators, loop, sensors
 
 __all__ = ["SimConfig", "INTEGRATORS", "ANGLES", "CONTROL_MODES", "ADJOINTS"]
 
@@ -29,12 +29,6 @@ MAX_STEPS = 2 ** 31 - 1   # the step counter of the time loop is int32
 
 def _is_int(v: Any) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
-
-
-def _pair(v: Any, low: float | None) -> bool:
-    """A tuple of two finite numbers, each ``> low`` (``>= 0`` when ``low`` is ``None``)."""
-    return (isinstance(v, tuple) and len(v) == 2 and all(_is_finite_number(x) for x in v)
-            and all((x > low) if low is not None else (x >= 0) for x in v))
 
 
 def _is_finite_number(v: Any) -> bool:
@@ -152,10 +146,8 @@ class SimConfig:
         if self.n_steps % self.save_every:
             raise ValueError(f"SimConfig.save_every={self.save_every} must divide the number "
                              f"of steps {self.n_steps}")
-        if self.v_max is not None and not (
-                (_is_finite_number(self.v_max) and self.v_max > 0) or _pair(self.v_max, 0.0)):
-            raise ValueError(f"SimConfig.v_max must be None, a finite number > 0 or a pair "
-                             f"(v_p, v_y) of them, got {show(self.v_max)}")
+        if self.v_max is not None:
+            actuators.Saturation(self.v_max)        # validates the limits
         if not _is_int(self.control_every) or self.control_every < 1:
             raise ValueError(f"SimConfig.control_every must be an integer >= 1, "
                              f"got {show(self.control_every)}")
@@ -169,12 +161,10 @@ class SimConfig:
         if self.n_steps % self.control_every:
             raise ValueError(f"SimConfig.control_every={self.control_every} must divide the "
                              f"number of steps {self.n_steps}")
-        if self.encoder_step is not None and not _pair(self.encoder_step, 0.0):
-            raise ValueError(f"SimConfig.encoder_step must be None or a pair (pitch, yaw) of "
-                             f"finite numbers > 0 [rad], got {show(self.encoder_step)}")
-        if self.noise_std is not None and not _pair(self.noise_std, None):
-            raise ValueError(f"SimConfig.noise_std must be None or a pair (pitch, yaw) of "
-                             f"finite numbers >= 0 [rad], got {show(self.noise_std)}")
+        if self.encoder_step is not None:
+            sensors.Encoders(self.encoder_step)     # validates the step
+        if self.noise_std is not None:
+            sensors.GaussianNoise(self.noise_std)
         pr = self.pitch_range
         if pr is not None and not (isinstance(pr, tuple) and len(pr) == 2
                                    and all(_is_finite_number(v) for v in pr) and pr[0] < pr[1]):

@@ -28,13 +28,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from ..model.params import show
 from .sensors import Encoders, GaussianNoise
 
 __all__ = ["Continuous", "ZeroOrderHold", "Sampled", "Loop", "from_name", "NAMES"]
-
-
-def _show(v: Any) -> str:
-    return repr(v) if len(repr(v)) <= 60 else repr(v)[:57] + "..."
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,12 +70,12 @@ class Sampled:
         if not (isinstance(self.every, int) and not isinstance(self.every, bool)
                 and self.every >= 1):
             raise ValueError(f"SimConfig.control_every must be an integer >= 1, "
-                             f"got {_show(self.every)}")
+                             f"got {show(self.every)}")
         for field, kind in (("encoders", Encoders), ("noise", GaussianNoise)):
             v = getattr(self, field)
             if v is not None and not isinstance(v, kind):
                 raise ValueError(f"Sampled.{field} must be None or a heli_jax.sim.sensors."
-                                 f"{kind.__name__}, got {_show(v)}")
+                                 f"{kind.__name__}, got {show(v)}")
 
     @property
     def encoder_step(self) -> tuple | None:

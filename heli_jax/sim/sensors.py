@@ -26,13 +26,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ..model.params import show
 from .disturbances import key_shape
 
 __all__ = ["Encoders", "GaussianNoise", "quantise", "measure", "noise_draw", "noise_at"]
-
-
-def _show(v: Any) -> str:
-    return repr(v) if len(repr(v)) <= 60 else repr(v)[:57] + "..."
 
 
 def check_pair(name: str, v: Any, *, zero_ok: bool) -> tuple:
@@ -47,7 +44,7 @@ def check_pair(name: str, v: Any, *, zero_ok: bool) -> tuple:
     if not ok:
         bound = ">= 0" if zero_ok else "> 0"
         raise ValueError(f"{name} must be None or a pair (pitch, yaw) of finite numbers "
-                         f"{bound} [rad], got {_show(v)}")
+                         f"{bound} [rad], got {show(v)}")
     return v
 
 
@@ -70,7 +67,7 @@ class Encoders:
         for name, n in (("pitch", pitch), ("yaw", yaw)):
             if isinstance(n, bool) or not isinstance(n, int) or n < 1:
                 raise ValueError(f"Encoders.from_counts: {name} counts must be an integer "
-                                 f">= 1, got {_show(n)}")
+                                 f">= 1, got {show(n)}")
         return cls((2.0 * math.pi / pitch, 2.0 * math.pi / yaw))
 
     def read(self, y: Any) -> jnp.ndarray:
