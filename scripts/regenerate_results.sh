@@ -42,7 +42,7 @@ if [ -z "${SKIP_IDENTIFY:-}" ]; then
 fi
 # The Quanser Aero plant fitted to the published logs (read from ../shared, never committed).
 if python -c "import sys; from heli_jax.identify import aero_data; sys.exit(aero_data.find() is None)"; then
-  run python scripts/aero_fit.py --write results/rig/quanser_aero/identified_plant.toml
+  run python -m tuning.identify_aero --out results/rig/quanser_aero
 else
   python -c "from heli_jax.identify import aero_data; print('skipping the Aero fit:', aero_data.where_to_get())" | tee -a "$log"
 fi

@@ -47,7 +47,8 @@ from .log_mapping import load_mapping
 from .log_sources import read_run
 
 __all__ = ["FIT_TERMS", "AeroRun", "load_runs", "plant_from", "predict", "nrmse_fit",
-           "lags_from_speeds", "fit", "identify", "FitResult"]
+           "validation", "prediction_table", "lags_from_speeds", "fit", "identify",
+           "FitResult"]
 
 # The structure chosen on held-out logs (docs/aero.md): the thrust map lowered the held-out
 # 2-s pitch fit on both splits, and the yaw's Stribeck excess went to 0 in both.
@@ -206,14 +207,21 @@ class FitResult(NamedTuple):
     status: int
     message: str
     converged: bool        # a tolerance was met (status > 0), not the evaluation budget
-    at_bounds: tuple       # bounded quantities within 1 % of their range of a bound
+    at_bounds: tuple       # within 1 % of their range of a bound, or a positive one at 0
     wall_s: float
+    std: dict = {}         # standard error of each fitted quantity (see :func:`fit`)
 
 
 def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: float = 2.0,
         hold: tuple = (), max_nfev: int = 120) -> FitResult:
     """Output error on ``runs`` over windows of ``window`` s; ``hold`` names quantities kept
-    at ``start``. Levenberg-Marquardt, forward-mode Jacobian."""
+    at ``start``. Levenberg-Marquardt, forward-mode Jacobian.
+
+    The standard errors (:attr:`FitResult.std`) are those of least squares with white
+    residuals, ``s^2 (J^T J)^-1`` with ``s^2 = |r|^2 / (m - n)`` at the solution, mapped to
+    physical units through the coordinates' derivative (delta method). Output-error
+    residuals are correlated in time, so they understate the spread; a quantity
+    at a bound of its range has none worth stating (:attr:`FitResult.at_bounds`)."""
     start = {**START, **(start or {})}
     names = tuple(n for n in free_names(terms) if n not in hold)
 
@@ -235,11 +243,57 @@ def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: fl
     res = least_squares(lambda z: np.asarray(f(z)), z0, jac=lambda z: np.asarray(J(z)),
                         method="lm", x_scale="jac", max_nfev=max_nfev)
     values = {k: float(v) for k, v in values_of(res.x).items()}
-    at_bounds = tuple(n for n in names if n in BOUNDED and min(
+    std = _standard_errors(res, names)
+    # A positive quantity driven to 0 through its logarithm is at its bound too.
+    at_bounds = tuple(n for n in names if (n in BOUNDED and min(
         values[n] - BOUNDED[n][0], BOUNDED[n][1] - values[n]) < 0.01 * np.ptp(BOUNDED[n]))
+        or (n in POSITIVE and values[n] < 1e-6))
     return FitResult(plant_from(values, terms), values, float(res.cost), int(res.nfev),
                      int(res.status), str(res.message), res.status > 0, at_bounds,
-                     time.perf_counter() - t0)
+                     time.perf_counter() - t0, std)
+
+
+def _standard_errors(res: Any, names: tuple) -> dict:
+    """Physical standard errors from SciPy's result (see :func:`fit`).
+
+    A quantity that the residuals do not move at the solution (a zero Jacobian column:
+    a damping driven to 0 through its logarithm, say) has an infinite one, and the
+    others are computed without it."""
+    J, r = np.asarray(res.jac, float), np.asarray(res.fun, float)
+    norms = np.linalg.norm(J, axis=0)
+    moved = norms > 1e-9 * max(float(norms.max()), 1e-300)
+    std = {n: float("inf") for n in names}
+    try:
+        Jm = J[:, moved]
+        cov = np.linalg.inv(Jm.T @ Jm) * float(r @ r) / max(J.shape[0] - Jm.shape[1], 1)
+    except np.linalg.LinAlgError:
+        return std
+    for i, j in enumerate(np.flatnonzero(moved)):
+        n = names[j]
+        slope = float(jax.grad(lambda z: _physical(n, z))(float(res.x[j])))
+        std[n] = float(abs(slope) * np.sqrt(max(cov[i, i], 0.0)))
+    return std
+
+
+def validation(plant: AeroPlant, runs: dict, horizons: Any = HORIZONS) -> list:
+    """One entry ``{"log", "horizon_s", "fit_theta", "fit_alpha"}`` per log and horizon [%],
+    plus the whole run (``horizon_s`` its length) for a log with rotor speeds (open loop)."""
+    rows = []
+    for name, run in runs.items():
+        hs = list(horizons) + ([(len(run.y) - 2) * run.dt] if run.speeds is not None else [])
+        for h in hs:
+            f = nrmse_fit(plant, run, h)
+            rows.append({"log": name, "horizon_s": float(h), "fit_theta": float(f[0]),
+                         "fit_alpha": float(f[1])})
+    return rows
+
+
+def prediction_table(plant: AeroPlant, run: AeroRun, H: float = 2.0) -> np.ndarray:
+    """Columns ``t, theta, alpha, theta_hat, alpha_hat`` (the windows of ``H`` s that the
+    fit measure uses): ``alpha`` is the yaw angle psi, as in the rest of the project."""
+    y_hat, idx = predict(plant, run, H)
+    idx = idx.reshape(-1)
+    return np.column_stack([idx * run.dt, run.y[idx], np.asarray(y_hat).reshape(-1, 2)])
 
 
 def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,

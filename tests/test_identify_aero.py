@@ -1,0 +1,97 @@
+"""The Aero identification's command line (tuning.identify_aero): its flags fail in one line
+before any work, its standard errors against the least-squares formula, and, with the
+published logs present (skipped otherwise, saying where they come from), files that let
+anyone recompute the fit."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import types
+
+import jax
+import numpy as np
+import pytest
+
+from heli_jax.identify import aero_data, aero_fit
+from tuning import identify_aero
+
+DATA = aero_data.find()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--data", "open_loops"], "--data 'open_loops' is not a log"),
+    (["--data", "open_loop", "--validate", "open_loop"], "also a training log"),
+    (["--terms", "lag,wings"], "--terms: unknown ['wings']"),
+    (["--terms", "reaction"], "reaction needs lag"),
+    (["--hold", "tau_q"], "--hold: tau_p, tau_y or ''"),
+    (["--max-nfev", "40"], "--max-nfev must be two integers"),
+    (["--window", "0"], "--window must be > 0"),
+])
+def test_bad_flags_are_one_line_before_any_work(argv, message, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert identify_aero.main(argv + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_standard_errors_are_those_of_least_squares():
+    """Linear least squares in the physical coordinates (names that are not mapped):
+    s^2 (J^T J)^-1 with s^2 = |r|^2 / (m - n), computed here with lstsq's residuals."""
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(50, 3))
+    y = J @ np.array([1.0, -2.0, 0.5]) + 0.1 * rng.normal(size=50)
+    x, *_ = np.linalg.lstsq(J, y, rcond=None)
+    r = J @ x - y
+    res = types.SimpleNamespace(jac=J, fun=r, x=x)
+    want = np.sqrt(np.diag(np.linalg.inv(J.T @ J)) * (r @ r) / 47)
+    got = aero_fit._standard_errors(res, ("K_pp", "K_py", "o_p"))
+    np.testing.assert_allclose([got[n] for n in ("K_pp", "K_py", "o_p")], want, rtol=1e-12)
+    # A log-mapped quantity (D_p = exp z): the delta method, |dD/dz| = D.
+    got = aero_fit._standard_errors(res, ("D_p", "K_py", "o_p"))
+    assert got["D_p"] == pytest.approx(np.exp(x[0]) * want[0], rel=1e-12)
+    # A quantity the residuals do not move has no finite error; the others keep theirs.
+    J0 = J.copy()
+    J0[:, 1] = 0.0
+    got = aero_fit._standard_errors(types.SimpleNamespace(jac=J0, fun=r, x=x),
+                                    ("K_pp", "K_py", "o_p"))
+    assert got["K_py"] == float("inf") and np.isfinite(got["K_pp"])
+
+
+def test_help_runs_without_the_logs():
+    out = subprocess.run([sys.executable, "-m", "tuning.identify_aero", "--help"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "--validate LOG" in out.stdout
+
+
+@pytest.mark.skipif(DATA is None, reason=aero_data.where_to_get())
+def test_outputs_let_anyone_recompute_the_fit(tmp_path):
+    """A short fit (one evaluation per stage): the files, the validation list, and the 2-s
+    entry recomputed from predictions/<log>.csv alone."""
+    out = tmp_path / "aero"
+    code = identify_aero.main(["--max-nfev", "1,1", "--out", str(out)])
+    assert code == identify_aero.EXIT_NOT_CONVERGED      # one evaluation cannot converge
+    report = json.loads((out / "identify.json").read_text())
+    assert not report["converged"]
+    logs = {r["log"] for r in report["validation"]}
+    assert logs == {"open_loop", "nominal_pd", "nominal_pid"}
+    assert {r["role"] for r in report["validation"] if r["log"] == "nominal_pid"} == {"held out"}
+    assert set(report["validation"][0]) == {"log", "horizon_s", "fit_theta", "fit_alpha", "role"}
+    assert all(q["std"] is None or q["std"] >= 0 for q in report["quantities"].values())
+    entry = next(r for r in report["validation"]
+                 if r["log"] == "nominal_pid" and r["horizon_s"] == 2.0)
+    with open(out / "predictions" / "nominal_pid.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["t", "theta", "alpha", "theta_hat", "alpha_hat"]
+    a = np.array([[float(r[k]) for k in rows[0]] for r in rows])
+    fit = 100 * (1 - np.linalg.norm(a[:, 1:3] - a[:, 3:5], axis=0)
+                 / np.linalg.norm(a[:, 1:3] - a[:, 1:3].mean(0), axis=0))
+    np.testing.assert_allclose(fit, [entry["fit_theta"], entry["fit_alpha"]], atol=1e-5)
+    assert (out / "predictions" / "nominal_pid.png").stat().st_size > 0
+    with jax.enable_x64(True):
+        from heli_jax.model import aero
+        plant = aero.load(out / "identified_plant.toml")
+    assert "lag" in plant.terms and "tuning.identify_aero" in (
+        out / "identified_plant.toml").read_text()
