@@ -29,7 +29,7 @@ ODD = rg.Rig(name="odd-rig.v2", source='a "quoted" \\ path\nsecond line\tand ÂµÂ
 
 
 def test_presets_and_get_rig():
-    assert set(rg.RIGS) == {"paper", "quanser_2dof"}
+    assert set(rg.RIGS) == {"paper", "quanser_2dof", "quanser_aero"}
     assert rg.get_rig("paper") is PAPER and rg.get_rig("quanser_2dof") is QUANSER
     assert PAPER.params == hj.PlantParams()
     assert (PAPER.v_max, PAPER.encoder_counts, PAPER.pitch_range, PAPER.control_rate) == (None,) * 4
@@ -41,7 +41,7 @@ def test_presets_and_get_rig():
                                             D_p=0.800, D_y=0.318, K_pp=0.204, K_py=0.0068,
                                             K_yp=0.0219, K_yy=0.072)
     assert "MOTOR volt" in QUANSER.units and "4.8" in QUANSER.units   # the convention, stated
-    with pytest.raises(ValueError, match=r"^unknown rig 'trms'; choose from paper, quanser_2dof$"):
+    with pytest.raises(ValueError, match=r"^unknown rig 'trms'; choose from paper, quanser_2dof, quanser_aero$"):
         rg.get_rig("trms")
     assert hj.get_rig is rg.get_rig and hj.Rig is rg.Rig
 
@@ -196,7 +196,7 @@ BAD_TOML = [
     ("control_rate = nan", r"control_rate must be a number > 0"),
     ("control_rate = inf", r"control_rate must be a number > 0"),
     ("control_rate = [1000]", r"control_rate must be a number > 0"),
-    ('base = "trms"', r"base must be one of 'paper', 'quanser_2dof', got 'trms'"),
+    ('base = "trms"', r"base must be one of 'paper', 'quanser_2dof', 'quanser_aero', got 'trms'"),
     ("v_maxx = [24, 15]", r"unknown field 'v_maxx' \(did you mean 'v_max'\?\)"),
     ("[params]\nJ_p = -0.1", r"params: PlantParams\.J_p must be > 0"),
     ("[params]\nD_y = -1", r"params: PlantParams\.D_y must be >= 0"),

@@ -36,7 +36,7 @@ from typing import Any, Mapping
 
 CASES = ("tracking", "regulation", "rig-tracking", "rig-regulation")  # heli_jax.evaluation.scenarios.CASES
 RIG_CASES = ("rig-tracking", "rig-regulation")                        # (checked by the tests)
-RIGS = ("paper", "quanser_2dof")     # heli_jax.model.rig.RIGS (checked by the tests)
+RIGS = ("paper", "quanser_2dof", "quanser_aero")  # heli_jax.model.rig.RIGS (checked by the tests)
 # The settings of a run of a rig case that a user does not give (docs/tuning.md,
 # "Tuning on a rig"): the cost's tracking term starts at 1 s, after the
 # voltage-limited climb from the stop (the targets are on the error
@@ -75,7 +75,7 @@ class TuneOptions:
                      "rig-tracking by default with a rig that has hardware",
                      choices=CASES, resume=True)
     rig: str | None = _opt(None, "rig preset (heli_jax.model.rig.RIGS): paper (Table 1, no hardware; "
-                           "the default) or quanser_2dof; its limits, encoders, pitch range "
+                           "the default), quanser_2dof or quanser_aero; its limits, encoders, pitch range "
                            "and loop rate set the loop", choices=RIGS, resume=True)
     rig_file: str | None = _opt(None, "rig file (TOML or JSON, see docs/rigs.md) instead of "
                                 "--rig", resume=True)

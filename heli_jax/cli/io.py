@@ -459,3 +459,25 @@ def load_gains(path: str | os.PathLike) -> Any:
         return Gains.from_dict(data)
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
+
+
+def toml_string(s: str) -> str:
+    """``s`` as a TOML basic string: quote, backslash and control characters escaped."""
+    out = []
+    for c in s:
+        if c in '"\\':
+            out.append("\\" + c)
+        elif ord(c) < 0x20 or ord(c) == 0x7F:
+            out.append(f"\\u{ord(c):04x}")
+        else:
+            out.append(c)
+    return '"' + "".join(out) + '"'
+
+
+def toml_value(v: Any) -> str:
+    """``v`` (a string, number or list of them) as a TOML value that reads back equal."""
+    if isinstance(v, str):
+        return toml_string(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    return repr(v)      # ints as ints, floats by repr: they read back bit-identical

@@ -10,12 +10,17 @@ A :class:`Rig` is what a user knows about the helicopter on their bench:
 * ``pitch_range`` -- the mechanical pitch range ``(low, high)`` [rad];
 * ``control_rate`` -- the digital loop's rate [Hz] (``None``: continuous control);
 * ``name``, ``source`` (where the values come from) and ``units`` (the volt
-  convention: what one "volt" of ``K_pp .. K_yy`` and ``v_max`` is).
+  convention: what one "volt" of ``K_pp .. K_yy`` and ``v_max`` is);
+* ``terms`` and ``coeffs`` -- the terms of the Aero plant family beyond eq. (1)
+  (:mod:`heli_jax.model.aero`) and their coefficients; none for an eq. (1) rig.
+  :meth:`Rig.plant` is then an :class:`~heli_jax.model.aero.AeroPlant` and
+  :meth:`Rig.model` its rigid-body model, which the TSC and the NSO use.
 
 :meth:`Rig.config` turns a rig into the :class:`~heli_jax.SimConfig` of its
 sampled-data loop. Two presets ship in :data:`RIGS`: ``paper`` (Table 1, no
 hardware: its config is the base config unchanged) and ``quanser_2dof`` (the
-Quanser 2-DOF Helicopter's published values). A user's rig is a TOML or JSON
+Quanser 2-DOF Helicopter's published values), and ``quanser_aero`` (the
+Quanser Aero's plant identified from its published logs). A user's rig is a TOML or JSON
 file (:func:`load_rig`, :func:`save_rig`); the format is in ``docs/rigs.md``
 and ``rigs/quanser_2dof.toml`` is an example to copy.
 """
@@ -30,7 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from ..cli.io import atomic_write_bytes, did_you_mean, load_config_file, one_line
+from ..cli.io import atomic_write_bytes, did_you_mean, load_config_file, one_line, toml_value
+from .aero import TERM_COEFFS, AeroCoeffs, AeroPlant
 from .params import PlantParams, numeric, show
 from ..sim.config import SimConfig
 
@@ -42,7 +48,7 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*\Z")  # it names a results folder
 MIN_ENCODER_COUNTS = 64
 _OPTIONAL = ("v_max", "encoder_counts", "pitch_range", "control_rate")
 _FIELDS = ("name", "source", "units", *_OPTIONAL, "params")
-_FILE_KEYS = ("base", *_FIELDS)
+_FILE_KEYS = ("base", *_FIELDS, "terms", "coeffs")
 _SUFFIXES = (".toml", ".json")
 
 
@@ -145,6 +151,10 @@ class Rig:
       encoder_counts: ``None`` (exact angles) or ``(pitch, yaw)`` [counts/rev].
       pitch_range: ``None`` or the pitch range ``(low, high)`` [rad].
       control_rate: ``None`` (continuous control) or the loop rate [Hz].
+      terms: the Aero plant terms beyond eq. (1), a sorted tuple of names of
+        :data:`heli_jax.model.aero.TERMS`; ``()`` for an eq. (1) rig.
+      coeffs: their coefficients, an :class:`~heli_jax.model.aero.AeroCoeffs` of
+        Python floats (its defaults for an eq. (1) rig).
     """
 
     name: str
@@ -155,6 +165,8 @@ class Rig:
     encoder_counts: tuple[int, int] | None = None
     pitch_range: tuple[float, float] | None = None
     control_rate: float | None = None
+    terms: tuple[str, ...] = ()
+    coeffs: AeroCoeffs = AeroCoeffs()
 
     def __post_init__(self) -> None:
         for field in _FIELDS:
@@ -164,6 +176,9 @@ class Rig:
             else:
                 value = _checked(f"Rig.{field}", field, value)
             object.__setattr__(self, field, value)  # frozen: the normalised value
+        terms, coeffs = _checked_terms("Rig", self.terms, self.coeffs, self.params)
+        object.__setattr__(self, "terms", terms)
+        object.__setattr__(self, "coeffs", coeffs)
 
     @property
     def encoder_step(self) -> tuple[float, float] | None:
@@ -172,9 +187,17 @@ class Rig:
             return None
         return tuple(2.0 * math.pi / n for n in self.encoder_counts)
 
-    def plant(self) -> PlantParams:
-        """The rig's plant: its eq. (1) parameters (a :class:`~heli_jax.model.protocol.Plant`)."""
-        return self.params
+    def plant(self) -> PlantParams | AeroPlant:
+        """The rig's plant (a :class:`~heli_jax.model.protocol.Plant`): its eq. (1)
+        parameters, or the :class:`~heli_jax.model.aero.AeroPlant` of its ``terms``."""
+        if not self.terms:
+            return self.params
+        return AeroPlant(self.params, self.coeffs, frozenset(self.terms))
+
+    def model(self) -> Any:
+        """The model inside the TSC and the NSO (:class:`~heli_jax.model.protocol.Model`):
+        the plant itself for eq. (1), :meth:`AeroPlant.rigid_model` otherwise."""
+        return self.params if not self.terms else self.plant().rigid_model()
 
     def loop(self, dt: float = SimConfig.dt, *, encoders: bool = True) -> Any:
         """The rig's control loop as a typed object (:mod:`heli_jax.sim.loop`) at step ``dt``:
@@ -242,6 +265,8 @@ class Rig:
             v = getattr(self, field)
             d[field] = list(v) if isinstance(v, tuple) else v
         d["params"] = dict(self.params._asdict())
+        if self.terms:
+            d.update(terms=list(self.terms), coeffs=_used_coeffs(self.terms, self.coeffs))
         return d
 
     @classmethod
@@ -252,6 +277,10 @@ class Rig:
         ``"paper"``) names the preset that every other field left out comes
         from, hardware included; ``None`` for a hardware field means "absent".
         ``params`` is a table of :class:`PlantParams` fields, each optional.
+        ``terms`` (a list of Aero term names) and ``coeffs`` (a table of their
+        coefficients, each optional over the base's) state an Aero plant; they
+        are validated by :meth:`heli_jax.model.aero.AeroPlant.from_dict`, which
+        refuses a coefficient of a term not named.
 
         Raises:
           ValueError: one line, ``"{context}: {field} must be ..., got ..."``,
@@ -295,7 +324,50 @@ class Rig:
             values["params"] = _checked_params("params", base.params._replace(**table))
         except ValueError as e:
             raise fail(e) from None
-        return cls(**values)
+        terms = d.get("terms", list(base.terms))
+        coeffs = d.get("coeffs", {})
+        if not isinstance(coeffs, dict):
+            raise fail(f"coeffs must be a table of Aero coefficients, got {show(coeffs)}")
+        for k, v in coeffs.items():
+            if k in AeroCoeffs._fields and not _number(v):
+                raise fail(f"coeffs.{k} must be a finite number, got {show(v)}")
+        inherited = _used_coeffs(base.terms, base.coeffs)
+        try:
+            used = {n for term in terms for n in TERM_COEFFS.get(term, ())} \
+                if isinstance(terms, (list, tuple)) else set()
+            plant = AeroPlant.from_dict({
+                "terms": terms, "params": values["params"]._asdict(),
+                "coeffs": {k: v for k, v in inherited.items() if k in used} | coeffs})
+        except ValueError as e:
+            raise fail(e) from None
+        return cls(**values, terms=tuple(sorted(plant.terms)), coeffs=plant.coeffs)
+
+
+def _used_coeffs(terms: tuple, coeffs: AeroCoeffs) -> dict:
+    """The coefficients that ``terms`` read, by name (what a rig file states)."""
+    used = sorted({n for term in terms for n in TERM_COEFFS[term]})
+    return {n: getattr(coeffs, n) for n in used}
+
+
+def _checked_terms(label: str, terms: Any, coeffs: Any, params: PlantParams):
+    """``(terms, coeffs)`` normalised: a sorted tuple of names, an AeroCoeffs of floats.
+
+    Raises:
+      ValueError: ``"{label}: ..."`` for an unknown term, a coefficient of no
+        named term, or an invalid coefficient (the checks of ``AeroPlant``).
+    """
+    if not isinstance(coeffs, AeroCoeffs):
+        raise ValueError(f"{label}.coeffs must be an AeroCoeffs, got {show(coeffs)}")
+    if not isinstance(terms, (tuple, list, frozenset, set)):
+        raise ValueError(f"{label}.terms must be a tuple of Aero term names, got {show(terms)}")
+    try:
+        values = tuple(float(numeric(f"AeroCoeffs.{n}", v)) for n, v in coeffs._asdict().items())
+        plant = AeroPlant(params, AeroCoeffs(*values), frozenset(terms)).validate(batch=())
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{label}: {e}") from None
+    if not terms and plant.coeffs != AeroCoeffs():
+        raise ValueError(f"{label}.coeffs are set but no Aero term is named (terms = [])")
+    return tuple(sorted(plant.terms)), plant.coeffs
 
 
 def _paper() -> Rig:
@@ -325,7 +397,41 @@ def _quanser_2dof() -> Rig:
         control_rate=1000.0)                    # the lab controllers' 1 kHz loop
 
 
-RIGS: dict[str, Rig] = {"paper": _paper(), "quanser_2dof": _quanser_2dof()}
+# The Aero plant of ``python scripts/aero_fit.py --write``: the default structure, fitted
+# per unit inertia (J_p = J_y = 1, m = 1, l_cm ~ 0: every torque is an acceleration).
+_AERO_PARAMS = PlantParams(
+    J_p=1.0, J_y=1.0, l_cm=0.0001, m=1.0, D_p=0.2916432045686903, D_y=0.0,
+    K_pp=0.046000872662635264, K_py=0.028202606786970407, K_yp=-0.02736206925026915,
+    K_yy=0.03555538078339192)
+_AERO_COEFFS = AeroCoeffs(
+    c_p=0.035035071735789985, c_y=0.2674575782092011, k_cos=2.1896084702918674,
+    k_sin=2.0801068172329873, o_p=2.1844928176654643, o_y=0.010579162819135212,
+    r_pp=0.006690173884285779, r_py=0.05759259456920425, r_yp=-0.029041198251154237,
+    r_yy=0.01380035834302144, tau_p=0.16407387949366153, tau_y=0.3369055672427744)
+
+
+def _quanser_aero() -> Rig:
+    return Rig(
+        name="quanser_aero",
+        source="Quanser Aero: plant identified by python scripts/aero_fit.py --train "
+               "open_loop,nominal_pd --validate nominal_pid --hold tau_p (output error on "
+               "the logs published with finnferdinand/orbital-stabilization-quanser-aero, "
+               "commit 3fd8f4c1ae29; converged, c_p flagged near its bound 0); "
+               "hardware from Quanser's Aero manual: +-24 V, encoders 2048 (pitch) and "
+               "4096 (yaw) counts/rev, 500 Hz lab loop; no source gives a pitch range",
+        units="per unit inertia (J_p = J_y = m = 1): torques, friction and gravity in "
+              "rad/s^2, K_pp..K_yy in rad/s^2 per volt; volts as the QUARC controller "
+              "commands them, the amplifier delivering clip(V, -24, 24)",
+        params=_AERO_PARAMS,
+        v_max=(24.0, 24.0),
+        encoder_counts=(2048, 4096),
+        control_rate=500.0,
+        terms=("coulomb", "gravity", "lag", "offsets", "reaction", "tilt"),
+        coeffs=_AERO_COEFFS)
+
+
+RIGS: dict[str, Rig] = {"paper": _paper(), "quanser_2dof": _quanser_2dof(),
+                        "quanser_aero": _quanser_aero()}
 
 
 def get_rig(name: str) -> Rig:
@@ -360,36 +466,19 @@ def load_rig(path: str | Path) -> Rig:
     return Rig.from_dict(data, context=f"rig file {p}")
 
 
-def _toml_string(s: str) -> str:
-    """``s`` as a TOML basic string: quote, backslash and control characters escaped."""
-    out = []
-    for c in s:
-        if c in '"\\':
-            out.append("\\" + c)
-        elif ord(c) < 0x20 or ord(c) == 0x7F:
-            out.append(f"\\u{ord(c):04x}")
-        else:
-            out.append(c)
-    return '"' + "".join(out) + '"'
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, str):
-        return _toml_string(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(v)      # ints as ints, floats by repr: they read back bit-identical
-
-
 def to_toml(rig: Rig) -> str:
     """``rig`` in the flat rig-file TOML format (absent hardware left out)."""
     lines = []
     for k, v in rig.to_dict().items():
-        if k != "params" and v is not None:
-            lines.append(f"{k} = {_toml_value(v)}")
+        if k not in ("params", "coeffs") and v is not None:
+            lines.append(f"{k} = {toml_value(v)}")
     lines.append("")
     lines.append("[params]")
-    lines += [f"{k} = {_toml_value(v)}" for k, v in rig.params._asdict().items()]
+    lines += [f"{k} = {toml_value(v)}" for k, v in rig.params._asdict().items()]
+    if rig.terms:
+        lines += ["", "[coeffs]"]
+        lines += [f"{k} = {toml_value(v)}" for k, v in _used_coeffs(rig.terms,
+                                                                     rig.coeffs).items()]
     return "\n".join(lines) + "\n"
 
 
