@@ -46,6 +46,10 @@ if python -c "import sys; from heli_jax.identify import aero_data; sys.exit(aero
 else
   python -c "from heli_jax.identify import aero_data; print('skipping the Aero fit:', aero_data.where_to_get())" | tee -a "$log"
 fi
+# Tuning for the identified Aero (rigs/quanser_aero.toml), then the three controllers beside
+# the rig's logged PD and PID runs (those rows need the logs; without them, a note).
+run python -m tuning.optimize --rig quanser_aero --case aero-step --no-progress
+run python -m experiments.rig.aero
 # The tuners against each other at equal compute: LM, Adam, CMA-ES, random search.
 if [ -z "${SKIP_RACE:-}" ]; then
   run python -m experiments.race --budget 30 --eval-interval 6

@@ -11,7 +11,8 @@ from heli_jax.evaluation import scenarios
 
 
 def test_the_papers_cases():
-    assert scenarios.CASES == ("tracking", "regulation", "rig-tracking", "rig-regulation")
+    assert scenarios.CASES == ("tracking", "regulation", "rig-tracking", "rig-regulation",
+                               "aero-step")
     assert scenarios.PAPER_CASES == ("tracking", "regulation")
     assert scenarios.RIG_CASES == ("rig-tracking", "rig-regulation")
     reg, trk = scenarios.get("regulation"), scenarios.get("tracking")
@@ -25,7 +26,7 @@ def test_the_papers_cases():
     assert reg.ic_high == tuple(v + reg.ic_spread for v in hj.PAPER_X0)
     assert reg.ic_box is None and not reg.rig and not trk.rig
     with pytest.raises(ValueError, match="unknown case 'case1'; choose from tracking, regulation, "
-                                         "rig-tracking, rig-regulation"):
+                                         "rig-tracking, rig-regulation, aero-step"):
         scenarios.get("case1")
 
 

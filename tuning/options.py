@@ -34,8 +34,10 @@ import math
 import types
 from typing import Any, Mapping
 
-CASES = ("tracking", "regulation", "rig-tracking", "rig-regulation")  # heli_jax.evaluation.scenarios.CASES
-RIG_CASES = ("rig-tracking", "rig-regulation")                        # (checked by the tests)
+CASES = ("tracking", "regulation", "rig-tracking", "rig-regulation",
+         "aero-step")                                   # heli_jax.evaluation.scenarios.CASES
+RIG_CASES = ("rig-tracking", "rig-regulation")          # (checked by the tests)
+AERO_CASES = ("aero-step",)
 RIGS = ("paper", "quanser_2dof", "quanser_aero")  # heli_jax.model.rig.RIGS (checked by the tests)
 # The settings of a run of a rig case that a user does not give (docs/tuning.md,
 # "Tuning on a rig"): the cost's tracking term starts at 1 s, after the
@@ -43,6 +45,12 @@ RIGS = ("paper", "quanser_2dof", "quanser_aero")  # heli_jax.model.rig.RIGS (che
 # after it); training sees [0, 3 s], 40 steps, and no finite-difference check
 # (a second gradient compile): about 3 minutes on two cores, mostly compiling.
 RIG_DEFAULTS = {"horizon": 3.0, "metric_start": 1.0, "iterations": 40, "fd_check": "none"}
+# The Aero's step (aero-step): its case's 12-s horizon for the held-out and test sets,
+# training on [0, 4 s], the rise and the settling behind the rotor lag, from t = 0
+# (there is no stop to climb from), and smaller held-out and test sets (each of their
+# evaluations is a 12-s rollout): a few minutes on two cores.
+AERO_DEFAULTS = {"horizon": 4.0, "metric_start": 0.0, "eval_horizon": 12.0, "iterations": 20,
+                 "heldout": 32, "test": 32, "fd_check": "none"}
 METHODS = ("lm", "adam")           # tuning.methods.METHODS (checked by the tests)
 # The field defaults are those of the default method, Levenberg-Marquardt: it
 # converges in tens of steps on its fixed batch, so few held-out evaluations
@@ -71,8 +79,9 @@ class TuneOptions:
                        choices=METHODS, resume=True)
     case: str = _opt("tracking", "case: tracking (the paper's Case 2, sin t / cos t), regulation "
                      "(Case 1, set-point (1, 2)), rig-tracking (0.35 sin t / cos t from the "
-                     "lower stop) or rig-regulation (set-point (0.3, 1) from the stop); "
-                     "rig-tracking by default with a rig that has hardware",
+                     "lower stop), rig-regulation (set-point (0.3, 1) from the stop) or aero-step "
+                     "(the Quanser Aero's step from rest to (0.524, 0.785)); rig-tracking by "
+                     "default with a rig that has hardware, aero-step with quanser_aero",
                      choices=CASES, resume=True)
     rig: str | None = _opt(None, "rig preset (heli_jax.model.rig.RIGS): paper (Table 1, no hardware; "
                            "the default), quanser_2dof or quanser_aero; its limits, encoders, pitch range "
@@ -163,10 +172,12 @@ class TuneOptions:
         rig = values.get("rig")
         if "case" not in values and (values.get("rig_file") is not None
                                      or rig not in (None, "paper")):
-            values["case"] = "rig-tracking"
+            values["case"] = "aero-step" if rig == "quanser_aero" else "rig-tracking"
         values = {**METHOD_DEFAULTS.get(values.get("method", "lm"), {}), **values}
         if values.get("case") in RIG_CASES:
             values = {**RIG_DEFAULTS, **values}
+        if values.get("case") in AERO_CASES:
+            values = {**AERO_DEFAULTS, **values}
         return cls(**values)
 
     @property
@@ -352,6 +363,9 @@ def _check_rig(o: TuneOptions) -> None:
             raise UsageError(f"--case {o.case} starts with pitch in [{lo:g}, {hi:g}] rad, outside "
                              f"rig {rig.name}'s pitch range [{low:g}, {high:g}]; choose one of "
                              f"the rig cases {', '.join(scenarios.RIG_CASES)}")
+    if rig.terms and o.param_spread:
+        raise UsageError(f"--param-spread perturbs eq. (1)'s constants; rig {rig.name}'s plant "
+                         f"has Aero terms ({', '.join(rig.terms)}) that it would leave out")
     if sc.ic_box is not None and o.ic_spread != 0.5:
         raise UsageError(f"--ic-spread applies to the paper's cases; --case {o.case} draws "
                          f"x(0) from its own box {sc.ic_low} .. {sc.ic_high}")

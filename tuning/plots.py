@@ -15,14 +15,15 @@ from heli_jax.cli.io import save_figure  # noqa: E402
 
 
 def trajectories(path: Path, paper: Any, tuned: Any, case: str, sample: int = 0,
-                 lab: Any = None) -> None:
+                 lab: Any = None, start_label: str = "paper gains") -> None:
     """Pitch, yaw, tracking errors and voltages of one held-out sample, paper vs tuned.
 
-    ``lab``: the lab's LQR+I on the same sample (a rig run), drawn as a third line.
+    ``paper``: the run's start (``start_label``, the paper gains by default); ``lab``:
+    the lab's LQR+I on the same sample (a rig run), drawn as a third line.
     """
     fig, ax = plt.subplots(2, 2, figsize=(12, 7), sharex=True)
     t = np.asarray(paper.t[sample])
-    runs = [("paper gains", paper, "C0"), ("tuned gains", tuned, "C3")]
+    runs = [(start_label, paper, "C0"), ("tuned gains", tuned, "C3")]
     if lab is not None:
         runs.append(("LQR+I (lab)", lab, "C2"))
     for name, tr, style in runs:

@@ -34,6 +34,7 @@ import optax
 import heli_jax as hj
 from heli_jax.evaluation import cost
 from heli_jax.evaluation import metrics as hm
+from heli_jax.model.rigid import designable
 
 from .options import TuneOptions
 from .samples import Batch, plants, sample_batch
@@ -80,7 +81,7 @@ class Problem:
 
     @property
     def params(self) -> hj.PlantParams:
-        """The simulated plant (and the controller's model): the rig's eq. (1) constants."""
+        """The rig's eq. (1) constants (the simulated plant and the model of an eq. (1) rig)."""
         return self.rig_spec.params
 
     @property
@@ -191,13 +192,13 @@ def batch_metrics(gains: hj.Gains, batch: Batch, problem: Problem, config: hj.Si
 
 
 def lab_controller(problem: Problem):
-    """The lab's LQR+I for the problem's rig (:func:`heli_jax.laws.lqr_i.lqr_i`), or ``None``.
-
-    It runs only in the sampled loop, so only on a rig with a loop rate or encoders.
-    """
+    """The lab's LQR+I for the problem's rig (:func:`heli_jax.laws.lqr_i.lqr_i`), or ``None``:
+    sampled loop only (a rig with a loop rate or encoders). Designed on the TSC's 4-state
+    model (:meth:`heli_jax.Rig.model`: no rotor lag) about the case's ``design_pitch``."""
     if problem.eval_config.control != "sampled":
         return None
-    return hj.lqr_i.lqr_i(problem.params)
+    model = designable(problem.rig_spec.model())
+    return hj.lqr_i.lqr_i(model, theta=problem.scenario.design_pitch)
 
 
 def refs_from_metrics(m: Any, config: hj.SimConfig) -> cost.CostRefs:

@@ -65,7 +65,8 @@ def _rows(s: dict) -> list[tuple[str, Any]]:
                         f"{fmt(d['ss_error_counts'], '{:.2f}')} "
                         f"({fmt(d['ss_error_counts_worst'], '{:.2f}')})")
     return [
-        ("cost (paper gains = 1 + ρ + sat.)", lambda d: fmt(d["cost"], "{:.4g}")),
+        (f"cost ({s.get('start', 'paper gains')} = 1 + ρ + sat.)",
+         lambda d: fmt(d["cost"], "{:.4g}")),
         ("ISE, whole horizon [rad² s]", lambda d: fmt(d["ise_whole"], "{:.4g}")),
         ("ISE from the cost's start [rad² s]", lambda d: fmt(d["ise"], "{:.4g}")),
         ("RMS error from 2 s, θ [mrad]", ch("rms_error_2s", 0, ms)),
@@ -90,7 +91,7 @@ def _rows(s: dict) -> list[tuple[str, Any]]:
 
 def table_lines(s: dict) -> list[str]:
     """The markdown table of a rig run's ``summary.json`` ``s``, and the target lines."""
-    head = ["| metric |"] + [f" {sl} {cl} |" for sk, sl in SETS for _, cl in CONTROLLERS]
+    head = ["| metric |"] + [f" {sl} {cl} |" for sk, sl in SETS for _, cl in _controllers(s)]
     lines = ["".join(head), "|---|" + "---:|" * (len(SETS) * len(CONTROLLERS))]
     for label, fmt in _rows(s):
         cells = [fmt(s[sk][ck]) for sk, _ in SETS for ck, _ in CONTROLLERS]
@@ -103,7 +104,7 @@ def table_lines(s: dict) -> list[str]:
         "Quantisation floor (step/√12): " + (
             "none (no encoders)" if floor is None else
             f"θ {1e3 * floor[0]:.3g} mrad, α {1e3 * floor[1]:.3g} mrad") + ".",
-        _test_line(t),
+        _test_line(t, s.get("start", "paper gains")),
     ]
     if "at_bounds" in s:                         # a run's summary (the notes need its cost)
         from .constraints import constraint_notes
@@ -111,18 +112,25 @@ def table_lines(s: dict) -> list[str]:
     return lines
 
 
-def _test_line(t: dict) -> str:
+def _controllers(s: dict) -> tuple:
+    """:data:`CONTROLLERS` with the start's label of ``s`` (the paper gains by default)."""
+    start = s.get("start", "paper gains")
+    return tuple((k, start if k == "paper" else label) for k, label in CONTROLLERS)
+
+
+def _test_line(t: dict, start: str = "paper gains") -> str:
     """The test set's comparison, or which runs failed where that leaves it undefined."""
-    failed = failed_note(((label, t[key]) for key, label in CONTROLLERS))
+    failed = failed_note(((label, t[key]) for key, label in
+                          _controllers({"start": start})))
     if failed:
         return (f"Test set: {failed}; the ratios between the controllers are undefined "
-                f"(cost {fmt(t['tuned']['cost'], '{:.4g}')} against the paper gains' "
+                f"(cost {fmt(t['tuned']['cost'], '{:.4g}')} against the {start}' "
                 f"{fmt(t['paper']['cost'], '{:.4g}')}, failed runs included).")
     return (f"Test set: ISE {fmt(t['ise_reduction_vs_lqr_i'], '{:.2f}')}x below LQR+I's at "
             f"{_pair(t['rms_voltage_channels_ratio_vs_lqr_i'])}x its RMS voltage per channel; "
-            f"RMS error from 2 s {_pair(t['rms_error_2s_reduction'])}x below the paper gains' "
+            f"RMS error from 2 s {_pair(t['rms_error_2s_reduction'])}x below the {start}' "
             f"at {_pair(t['rms_voltage_channels_ratio'])}x their RMS voltage per channel; "
-            f"cost {fmt(t['tuned']['cost'], '{:.4g}')} against the paper gains' "
+            f"cost {fmt(t['tuned']['cost'], '{:.4g}')} against the {start}' "
             f"{fmt(t['paper']['cost'], '{:.4g}')}.")
 
 
@@ -146,7 +154,8 @@ def _loop_phrase(loop: dict) -> str:
 
 def write_table(path: Path, s: dict) -> None:
     """``table.md``: the side-by-side table of a rig run (atomically written)."""
-    text = "\n".join([f"# {s['case']} on {s['rig']['name']}: paper gains, tuned gains, LQR+I",
+    start = s.get("start", "paper gains")
+    text = "\n".join([f"# {s['case']} on {s['rig']['name']}: {start}, tuned gains, LQR+I",
                       ""] + table_lines(s)) + "\n"
     atomic_write_bytes(path, text.encode("utf-8"))
 

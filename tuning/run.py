@@ -83,7 +83,7 @@ class Context:
     method: Any                 # tuning.methods.from_options(opts): optimiser, batch, schedule
     step: Any
     evaluate: Any
-    theta0: Any                 # the paper's gains, in log space
+    theta0: Any                 # the case's start (the paper's gains, or its hand gains), log
     t_start: float
     held: Any = None            # held-out batch and its normalisation
     held_refs: Any = None
@@ -163,7 +163,7 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
 
     problem = tp.Problem.from_options(opts)
     method = methods.from_options(opts)
-    theta0 = cost.to_log(hj.paper_gains(), problem.box)
+    theta0 = cost.to_log(problem.scenario.start(), problem.box)
     state = State(theta=theta0, opt_state=method.init_state(theta0), best_theta=theta0)
     ckpt = out / "checkpoint.npz"
     if opts.resume:
@@ -318,7 +318,8 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
         "wall_time_s": time.time() - ctx.t_start,
         "rollouts": state.iteration * ctx.method.rollouts_per_step(),
         "device": f"{dev[0].platform}:{dev[0].device_kind} x{len(dev)}",
-        "gains": {"paper": hj.paper_gains().to_dict(),
+        "start": problem.scenario.start_label,
+        "gains": {"paper": cost.from_log(ctx.theta0).to_dict(),
                   "tuned": cost.from_log(best_theta).to_dict()},
         "heldout": _compare(paper_summary, tuned_summary, lab_held),
         "test": _compare(test_paper, test_tuned, lab_test),
@@ -344,7 +345,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
         summary["loop"] = rig_report.loop_settings(problem)
     write_json(ctx.out / "summary.json", summary)
     plots.trajectories(ctx.out / "trajectories.png", paper_traj, tuned_traj, problem.case,
-                       lab=lab_traj)
+                       lab=lab_traj, start_label=problem.scenario.start_label)
     plots.cost_history(ctx.out / "cost.png", state.history)
     if problem.on_rig:
         rig_report.write_table(ctx.out / "table.md", summary)
@@ -355,10 +356,11 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
 
 
 def _refs_of(ctx: Context, batch: Any):
-    """The paper gains' normalisation on ``batch``, from the compiled evaluation."""
-    import heli_jax as hj
+    """The start gains' normalisation on ``batch`` (the paper gains', or the case's hand
+    gains'), from the compiled evaluation."""
+    from heli_jax.evaluation import cost
     from . import problem as tp
-    traj = ctx.evaluate(hj.paper_gains(), batch)
+    traj = ctx.evaluate(cost.from_log(ctx.theta0), batch)
     return tp.refs_from_metrics(traj.metrics, ctx.problem.eval_config)
 
 

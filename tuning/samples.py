@@ -23,16 +23,24 @@ from heli_jax.studies.mc_spec import perturbed_params
 class Batch(NamedTuple):
     """A batch of closed-loop samples around the paper's setup."""
 
-    x0: Any     # (B, 4) initial plant states
+    x0: Any     # (B, n_state) initial plant states (an Aero's rotor states at 0 V)
     keys: Any   # (B,) disturbance keys
     params: Any = None  # PlantParams with (B,) fields with a parameter spread; None: nominal
 
 
+def nominal(problem: Any) -> tuple:
+    """``(plant, model)`` of the problem's rig (:meth:`heli_jax.Rig.plant`, an Aero's lag
+    states included; :meth:`heli_jax.Rig.model`, ``None`` for eq. (1): its own model)."""
+    rig = problem.rig_spec
+    return rig.plant(), (rig.model() if rig.terms else None)
+
+
 def plants(batch: Batch, problem: Any) -> tuple:
     """``(params, model_params)`` of a batch's rollout: its own plants with the problem's
-    nominal model in the law and the observer, or the nominal plant alone."""
+    nominal model in the law and the observer, or the nominal plant (with its model,
+    ``None`` for eq. (1), whose plant is its own model)."""
     if batch.params is None:
-        return problem.params, None
+        return nominal(problem)
     return batch.params, problem.params
 
 
@@ -49,10 +57,13 @@ def sample_batch(key: Any, n: int, problem: Any) -> Batch:
     params = (None if not problem.param_spread else
               perturbed_params(k_par, problem.params, problem.param_spread))
     if sc.ic_box is not None:
-        return Batch(x0=hj.scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high), keys=k_dist,
-                     params=params)
-    lo = jnp.asarray(sc.x0) - problem.ic_spread
-    x0 = hj.scenarios.initial_states(k_ic, lo, lo + 2 * problem.ic_spread)
+        x0 = hj.scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high)
+    else:
+        lo = jnp.asarray(sc.x0) - problem.ic_spread
+        x0 = hj.scenarios.initial_states(k_ic, lo, lo + 2 * problem.ic_spread)
+    extra = nominal(problem)[0].n_state - 4      # a plant's own states start at rest (0 V)
+    if extra:
+        x0 = jnp.concatenate([x0, jnp.zeros((n, extra), x0.dtype)], axis=1)
     return Batch(x0=x0, keys=k_dist, params=params)
 
 

@@ -47,6 +47,7 @@ import heli_jax as hj
 from heli_jax.evaluation import cost
 
 from . import problem as tp
+from .samples import nominal
 
 
 class ScheduledTSC(NamedTuple):
@@ -203,8 +204,9 @@ def _column_costs(theta_cols: Theta, x0: Any, keys: Any, refs, weights, problem:
     x_hat0 = problem.scenario.observer_start(x0, config).T
     dist = hj.disturbances.BatchedDisturbance(
         hj.disturbances.bounded_random(keys, problem.dist_bound))
+    plant, model = nominal(problem)
     tr = hj.rollout(gains, hj.scenarios.reference(problem.case), x0.T, x_hat0, dist,
-                    problem.params, config, law)
+                    plant, config, law, model)
     return cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
                             config.metric_start)
 

@@ -16,7 +16,15 @@ rest on its lower pitch stop, x(0) = :data:`RIG_X0` = (-0.7, 0, 0, 0), and a
 rig's observer cannot start from the true state: it starts from the first
 encoder reading with zero rates (:func:`initial_estimates`;
 :meth:`Scenario.observer_start` gives every tool the right start per case).
-The random initial states fill :data:`RIG_IC_BOX`: pitch within 0.1 rad above
+``"aero-step"`` is the Quanser Aero's task, the reference of the thesis whose
+logs identified it: from rest at (0, 0) -- the Aero has no pitch stop, and its
+restoring gravity holds it level -- a step to :data:`AERO_TARGET` = (0.524,
+0.785) rad (30 deg, 45 deg), over 12 s: long enough to settle behind rotors
+that lag the voltage by 0.16-0.34 s. Its disturbance bound, 0.1 rad/s^2, is about a tenth
+of the Aero's control authority (24 V on both rotors: about 1.1 rad/s^2 on
+pitch and 0.9 on yaw per unit inertia), where the 2-DOF cases' 2 rad/s^2 would
+exceed it; its LQR+I is designed about the target pitch (``design_pitch``).
+The random initial states of the 2-DOF rig cases fill :data:`RIG_IC_BOX`: pitch within 0.1 rad above
 the stop, yaw within +-0.3 rad, yaw rate within +-0.1 rad/s, and a pitch rate
 in [0, 0.1] rad/s -- never downwards, because a beam resting on its stop cannot
 be moving into it, and a downward start would leave the pitch range (a failure
@@ -41,13 +49,24 @@ import jax.numpy as jnp
 from ..sim import references, sensors
 
 __all__ = ["Scenario", "SCENARIOS", "CASES", "PAPER_CASES", "RIG_CASES", "PAPER_X0", "RIG_X0",
-           "RIG_IC_BOX", "SEED_LIMIT", "get", "reference", "check_seed", "sample_keys",
+           "RIG_IC_BOX", "AERO_CASES", "AERO_TARGET", "AERO_IC_BOX", "SEED_LIMIT", "get", "reference", "check_seed", "sample_keys",
            "uniform", "initial_states", "initial_estimates"]
 
 PAPER_X0 = (2.0, 2.0, 3.0, 3.0)  # Section 4's x(0) = (theta, theta_dot, alpha, alpha_dot)
 RIG_X0 = (-0.7, 0.0, 0.0, 0.0)   # at rest on the lower pitch stop [rad, rad/s, rad, rad/s]
 # (low, high) of the rig cases' random x(0): inside the stops, never moving into the lower one.
 RIG_IC_BOX = ((-0.70, 0.0, -0.3, -0.1), (-0.60, 0.1, 0.3, 0.1))
+AERO_TARGET = (0.524, 0.785)     # the thesis's step [rad]: (30, 45) deg
+# The Aero's hand gains (T, kappa, l, D) of the TSC + NSO. T an order above the paper's
+# 0.08 s, about four times the main rotor's 0.16-s lag, so that the terminal-sliding
+# transient is slower than the rotors; kappa the paper's 2; l = 10, a quarter of the
+# paper's 40, so that the observer feeds less encoder noise into the voltages; D = 0.5
+# rad/s^2, above the identified Coulomb friction (0.27 on yaw, 0.035 on pitch). The
+# paper's gains chatter against both +-24 V limits on this rig, where a tuner's
+# Jacobian is noise; a tuner starts here instead (Scenario.start).
+AERO_HAND_GAINS = (0.6, 2.0, 10.0, 0.5)
+# At rest near level: within 0.01 rad (about 3 pitch counts) and 0.1 rad of yaw.
+AERO_IC_BOX = ((-0.01, -0.01, -0.1, -0.01), (0.01, 0.01, 0.1, 0.01))
 SEED_LIMIT = 2 ** 32             # a seed is an integer in [0, 2^32): what jax.random.key takes
 
 
@@ -70,6 +89,11 @@ class Scenario:
       paper_case: the paper's case number, or ``None`` for a scenario of ours.
       rig: a rig case: the observer starts from the first encoder reading
         (:meth:`observer_start`), and the task fits a real rig's stops.
+      horizon: the case's evaluation horizon [s], or ``None`` (the tool's default).
+      design_pitch: the pitch [rad] about which a linear design (the lab's
+        LQR+I) is linearised for this case.
+      start_gains: ``None`` (the paper's gains of Section 4) or the case's hand
+        gains ``(T, kappa, l, D)``, scalars: where a tuner starts (:meth:`start`).
     """
 
     name: str
@@ -83,6 +107,20 @@ class Scenario:
     paper_case: int | None = None
     ic_box: tuple | None = None
     rig: bool = False
+    horizon: float | None = None
+    design_pitch: float = 0.0
+    start_gains: tuple | None = None
+
+    def start(self, dtype: Any = None):
+        """The case's starting gains (:class:`~heli_jax.Gains`): the paper's, or its hand gains."""
+        from ..model.params import make_gains, paper_gains
+        return (paper_gains(dtype) if self.start_gains is None
+                else make_gains(*self.start_gains, dtype=dtype))
+
+    @property
+    def start_label(self) -> str:
+        """What :meth:`start` is, for tables: ``"paper gains"`` or ``"hand gains"``."""
+        return "paper gains" if self.start_gains is None else "hand gains"
 
     def reference(self):
         """A fresh reference object (a pytree of arrays, so it can be traced)."""
@@ -126,10 +164,16 @@ SCENARIOS = {
     "rig-regulation": Scenario("rig-regulation",
                                "Rig: regulation to (θ, α) = (0.3, 1) rad from the stop",
                                "setpoint", (0.3, 1.0), x0=RIG_X0, ic_box=RIG_IC_BOX, rig=True),
+    "aero-step": Scenario("aero-step", "Aero: step from rest to (θ, α) = (0.524, 0.785) rad",
+                          "setpoint", AERO_TARGET, x0=(0.0, 0.0, 0.0, 0.0), ic_box=AERO_IC_BOX,
+                          dist_bound=0.1, rig=True, horizon=12.0, design_pitch=AERO_TARGET[0],
+                          start_gains=AERO_HAND_GAINS),
 }
 CASES = tuple(SCENARIOS)
 PAPER_CASES = tuple(n for n, sc in SCENARIOS.items() if sc.paper_case is not None)
-RIG_CASES = tuple(n for n, sc in SCENARIOS.items() if sc.rig)
+# The Aero's cases; RIG_CASES are the 2-DOF Helicopter's (its rig study runs them all).
+AERO_CASES = ("aero-step",)
+RIG_CASES = tuple(n for n, sc in SCENARIOS.items() if sc.rig and n not in AERO_CASES)
 
 
 def get(name: str) -> Scenario:
