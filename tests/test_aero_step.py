@@ -1,0 +1,115 @@
+"""The Aero's step: the aero-step case, the tuner on the quanser_aero rig, and the comparison
+of experiments.rig.aero (measured rows only with the published logs, else skipped)."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import heli_jax as hj
+from heli_jax.evaluation import metrics as hm
+from heli_jax.evaluation import scenarios
+from heli_jax.identify import aero_data
+from heli_jax.model.rigid import RigidVectorField, designable
+from tuning import optimize, options
+from tuning import problem as tp
+from tuning.samples import sample_batch
+
+from experiments.rig import aero as ex
+
+AERO = hj.get_rig("quanser_aero")
+DATA = aero_data.find()
+
+
+def test_the_aero_step_case():
+    sc = scenarios.get("aero-step")
+    assert sc.rig and sc.kind == "setpoint" and sc.ref_args == (0.524, 0.785)
+    assert sc.x0 == (0.0, 0.0, 0.0, 0.0) and 10.0 <= sc.horizon <= 15.0
+    assert sc.design_pitch == 0.524
+    assert all(lo <= v <= hi for lo, v, hi in zip(sc.ic_low, sc.x0, sc.ic_high))
+    np.testing.assert_allclose(np.asarray(sc.reference()(3.0)[0]), [0.524, 0.785], rtol=1e-6)
+    same = lambda a, b: all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(a, b))
+    assert same(sc.start(), hj.make_gains(T=0.6, kappa=2.0, l=10.0, D=0.5))
+    assert sc.start_label == "hand gains"
+    assert same(scenarios.get("tracking").start(), hj.paper_gains())
+    # The 2-DOF Helicopter's rig cases stay what its rig study runs.
+    assert "aero-step" in scenarios.CASES and "aero-step" not in scenarios.RIG_CASES
+    assert options.AERO_CASES == scenarios.AERO_CASES
+
+
+def test_tuner_options_on_the_aero():
+    o = optimize.resolve_options(["--rig", "quanser_aero"])
+    assert o.case == "aero-step" and o.rig_spec is AERO
+    assert o.out_dir == "results/rig/quanser_aero/aero-step"
+    assert o.eval_horizon == scenarios.get("aero-step").horizon
+    for k, v in options.AERO_DEFAULTS.items():
+        assert getattr(o, k) == v
+    with pytest.raises(options.UsageError, match=r"^--param-spread perturbs eq\. \(1\)'s "):
+        optimize.resolve_options(["--rig", "quanser_aero", "--param-spread", "0.1"])
+
+
+def test_samples_carry_the_rotor_states_and_the_rigid_model():
+    problem = tp.Problem(case="aero-step", rig=AERO, horizon=0.1, eval_horizon=0.1)
+    import jax
+    b = sample_batch(jax.random.key(0), 3, problem)
+    assert b.x0.shape == (3, 6) and np.all(np.asarray(b.x0[:, 4:]) == 0.0)
+    sc = problem.scenario
+    assert np.all((np.asarray(b.x0[:, :4]) >= np.asarray(sc.ic_low) - 1e-7)
+                  & (np.asarray(b.x0[:, :4]) <= np.asarray(sc.ic_high) + 1e-7))
+    m = tp.batch_metrics(hj.paper_gains(), b, problem, problem.eval_config)
+    assert np.all(np.isfinite(np.asarray(m.ise)))
+
+
+def test_lqr_i_is_designed_on_the_rigid_model_about_the_target():
+    problem = tp.Problem(case="aero-step", rig=AERO)
+    law = tp.lab_controller(problem)
+    want = hj.lqr_i.lqr_i(RigidVectorField(AERO.model()), theta=0.524)
+    np.testing.assert_array_equal(np.asarray(law.K), np.asarray(want.K))
+    assert designable(AERO.params) is AERO.params          # eq. (1): its own vector field
+    # The wrapper's vector field is eq. (4) of the model: the plant's with no other term.
+    rigid = hj.model.aero.AeroPlant(AERO.params, AERO.coeffs, AERO.model().terms)
+    x, V, d = np.array([0.3, 0.1, 0.2, -0.1]), np.array([5.0, 3.0]), np.array([0.01, 0.0])
+    np.testing.assert_allclose(np.asarray(RigidVectorField(AERO.model()).vector_field(x, V, d)),
+                               np.asarray(rigid.vector_field(x, V, d)), rtol=1e-6)
+
+
+def test_metrics_of_a_known_signal():
+    t = np.arange(0.0, 4.0 + 1e-9, 0.002)
+    e = np.stack([np.where(t < 1.0, 0.1, 0.0), np.zeros_like(t)], axis=1)
+    V = np.stack([np.where(np.arange(t.size) % 2, 1.0, -1.0), np.full(t.size, 3.0)], axis=1)
+    r = ex.metrics(t, e, V, e[:, 0])
+    assert r["settling_time"][0] == pytest.approx(1.0, abs=0.003) and r["settling_time"][1] == 0.0
+    assert r["holds"] and r["ise"] == pytest.approx(0.01, rel=0.01)
+    assert r["rms_voltage"] == pytest.approx([1.0, 3.0])
+    assert r["chattering"][0] == pytest.approx(1000.0, rel=0.01)   # 2 V every 2 ms
+    assert r["chattering"][1] == 0.0
+    late = ex.metrics(t, e[::-1], V, e[:, 0])
+    assert late["settling_time"][0] == math.inf and not late["holds"]
+
+
+def test_the_comparison_command_on_a_short_horizon(tmp_path, capsys):
+    code = ex.cli(["--out", str(tmp_path), "--t-final", "2.5", "--no-plots", "--no-data"])
+    assert code == 0
+    res = json.loads((tmp_path / "comparison.json").read_text())
+    assert set(res["rows"]) == {"hand", "lqr_i"}                 # no tuned gains there
+    assert any("no tuned gains" in n for n in res["notes"])
+    assert any("measured rows left out" in n for n in res["notes"])
+    assert all(r["kind"] == "simulated" for r in res["rows"].values())
+    assert "| hand TSC + NSO | simulated |" in capsys.readouterr().out
+    assert (tmp_path / "comparison.md").is_file()
+    assert ex.cli(["--rig", "paper", "--out", str(tmp_path / "p")]) == 2
+
+
+@pytest.mark.skipif(DATA is None, reason=aero_data.where_to_get())
+def test_measured_rows_from_the_logs():
+    for run in ex.LOGGED:
+        (t, e, V, theta), step = ex.measured(DATA, run, AERO.v_max, 3.0)
+        assert step["at_s"] == 5.0
+        np.testing.assert_allclose(step["to"], [math.pi / 6, math.pi / 4])
+        assert t[0] == 0.0 and t[-1] == pytest.approx(3.0) and e.shape == V.shape == (t.size, 2)
+        assert np.max(np.abs(V)) <= 24.0
+        np.testing.assert_allclose(e[0], -np.asarray(step["to"]), atol=0.01)  # from rest at 0
+        r = ex.metrics(t, e, V, theta)
+        assert r["ise"] == pytest.approx(float(np.sum(hm.ise(t, e))))
