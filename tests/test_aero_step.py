@@ -44,6 +44,7 @@ def test_tuner_options_on_the_aero():
     assert o.case == "aero-step" and o.rig_spec is AERO
     assert o.out_dir == "results/rig/quanser_aero/aero-step"
     assert o.eval_horizon == scenarios.get("aero-step").horizon
+    assert o.dist_bound == scenarios.get("aero-step").dist_bound
     for k, v in options.AERO_DEFAULTS.items():
         assert getattr(o, k) == v
     with pytest.raises(options.UsageError, match=r"^--param-spread perturbs eq\. \(1\)'s "):
@@ -100,6 +101,10 @@ def test_the_comparison_command_on_a_short_horizon(tmp_path, capsys):
     assert "| hand TSC + NSO | simulated |" in capsys.readouterr().out
     assert (tmp_path / "comparison.md").is_file()
     assert ex.cli(["--rig", "paper", "--out", str(tmp_path / "p")]) == 2
+    # The 2-DOF rig study simulates eq. (1): it refuses a rig with Aero terms.
+    from experiments.rig import study
+    assert study.cli(["--rig", "quanser_aero", "--out", str(tmp_path / "s")]) == 2
+    assert "Aero plant terms" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(DATA is None, reason=aero_data.where_to_get())

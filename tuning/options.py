@@ -48,9 +48,10 @@ RIG_DEFAULTS = {"horizon": 3.0, "metric_start": 1.0, "iterations": 40, "fd_check
 # The Aero's step (aero-step): its case's 12-s horizon for the held-out and test sets,
 # training on [0, 4 s], the rise and the settling behind the rotor lag, from t = 0
 # (there is no stop to climb from), and smaller held-out and test sets (each of their
-# evaluations is a 12-s rollout): a few minutes on two cores.
+# evaluations is a 12-s rollout), and the case's disturbance bound: under a minute on two
+# cores. (heli_jax.evaluation.scenarios' aero-step: its horizon and bound, checked by the tests.)
 AERO_DEFAULTS = {"horizon": 4.0, "metric_start": 0.0, "eval_horizon": 12.0, "iterations": 20,
-                 "heldout": 32, "test": 32, "fd_check": "none"}
+                 "heldout": 32, "test": 32, "fd_check": "none", "dist_bound": 0.04}
 METHODS = ("lm", "adam")           # tuning.methods.METHODS (checked by the tests)
 # The field defaults are those of the default method, Levenberg-Marquardt: it
 # converges in tens of steps on its fixed batch, so few held-out evaluations

@@ -289,6 +289,8 @@ def cli(argv=None) -> int:
         if hj.scenarios.get(args.case).rig is not True:
             raise ValueError(f"--case must be a rig case ({', '.join(hj.scenarios.RIG_CASES)}),"
                              f" got {args.case!r}")
+        if rig.terms:       # the study simulates rig.params, eq. (1)
+            raise ValueError(f"rig {rig.name} has Aero plant terms that this study leaves out")
         if rig.v_max is None or rig.pitch_range is None:
             raise ValueError(f"rig {rig.name} has no voltage limits or pitch range")
         hj.scenarios.check_seed(args.seed, "--seed")

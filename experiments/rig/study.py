@@ -407,6 +407,9 @@ def cli(argv=None) -> int:
         if args.n_test < 1 or args.mc_n < 0:
             raise ValueError(f"--n-test must be >= 1 and --mc-n >= 0, got {args.n_test}, "
                              f"{args.mc_n}")
+        if rig.terms:       # the study simulates rig.params, eq. (1)
+            raise ValueError(f"rig {rig.name} has Aero plant terms that this study leaves "
+                             "out; its comparison is python -m experiments.rig.aero")
         if rig.v_max is None or rig.pitch_range is None:
             raise ValueError(f"rig {rig.name} has no voltage limits or pitch range: the rig "
                              "study needs both")

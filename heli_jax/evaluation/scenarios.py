@@ -17,13 +17,14 @@ rig's observer cannot start from the true state: it starts from the first
 encoder reading with zero rates (:func:`initial_estimates`;
 :meth:`Scenario.observer_start` gives every tool the right start per case).
 ``"aero-step"`` is the Quanser Aero's task, the reference of the thesis whose
-logs identified it: from rest at (0, 0) -- the Aero has no pitch stop, and its
-restoring gravity holds it level -- a step to :data:`AERO_TARGET` = (0.524,
+logs identified it: from rest at (0, 0) -- no source states a pitch range, and the
+restoring gravity holds the beam level -- a step to :data:`AERO_TARGET` = (0.524,
 0.785) rad (30 deg, 45 deg), over 12 s: long enough to settle behind rotors
-that lag the voltage by 0.16-0.34 s. Its disturbance bound, 0.1 rad/s^2, is about a tenth
-of the Aero's control authority (24 V on both rotors: about 1.1 rad/s^2 on
-pitch and 0.9 on yaw per unit inertia), where the 2-DOF cases' 2 rad/s^2 would
-exceed it; its LQR+I is designed about the target pitch (``design_pitch``).
+that lag the voltage by 0.16-0.34 s. Its disturbance bound, 0.04 rad/s^2, is the
+share of the pitch authority that the 2-DOF cases' 2 rad/s^2 is on the Quanser 2-DOF
+Helicopter (3.5 % of 24 V K_pp / (J_p + m l_cm^2) = 57 rad/s^2); the Aero's main rotor
+gives 24 V K_pp = 1.1 rad/s^2 per unit inertia, where 2 rad/s^2 would exceed it. Its
+LQR+I is designed about the target pitch (``design_pitch``).
 The random initial states of the 2-DOF rig cases fill :data:`RIG_IC_BOX`: pitch within 0.1 rad above
 the stop, yaw within +-0.3 rad, yaw rate within +-0.1 rad/s, and a pitch rate
 in [0, 0.1] rad/s -- never downwards, because a beam resting on its stop cannot
@@ -166,7 +167,8 @@ SCENARIOS = {
                                "setpoint", (0.3, 1.0), x0=RIG_X0, ic_box=RIG_IC_BOX, rig=True),
     "aero-step": Scenario("aero-step", "Aero: step from rest to (θ, α) = (0.524, 0.785) rad",
                           "setpoint", AERO_TARGET, x0=(0.0, 0.0, 0.0, 0.0), ic_box=AERO_IC_BOX,
-                          dist_bound=0.1, rig=True, horizon=12.0, design_pitch=AERO_TARGET[0],
+                          dist_bound=0.04, rig=True, horizon=12.0,
+                          design_pitch=AERO_TARGET[0],
                           start_gains=AERO_HAND_GAINS),
 }
 CASES = tuple(SCENARIOS)

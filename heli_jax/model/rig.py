@@ -333,8 +333,8 @@ class Rig:
                 raise fail(f"coeffs.{k} must be a finite number, got {show(v)}")
         inherited = _used_coeffs(base.terms, base.coeffs)
         try:
-            used = {n for term in terms for n in TERM_COEFFS.get(term, ())} \
-                if isinstance(terms, (list, tuple)) else set()
+            used = {n for term in terms if isinstance(term, str)
+                    for n in TERM_COEFFS.get(term, ())} if isinstance(terms, list) else set()
             plant = AeroPlant.from_dict({
                 "terms": terms, "params": values["params"]._asdict(),
                 "coeffs": {k: v for k, v in inherited.items() if k in used} | coeffs})
@@ -353,8 +353,9 @@ def _checked_terms(label: str, terms: Any, coeffs: Any, params: PlantParams):
     """``(terms, coeffs)`` normalised: a sorted tuple of names, an AeroCoeffs of floats.
 
     Raises:
-      ValueError: ``"{label}: ..."`` for an unknown term, a coefficient of no
-        named term, or an invalid coefficient (the checks of ``AeroPlant``).
+      ValueError: ``"{label}..."`` for an unknown term, ``reaction`` without ``lag``,
+        an invalid coefficient of a named term (the checks of ``AeroPlant``), or
+        coefficients set with no term named.
     """
     if not isinstance(coeffs, AeroCoeffs):
         raise ValueError(f"{label}.coeffs must be an AeroCoeffs, got {show(coeffs)}")
