@@ -89,6 +89,9 @@ class TuneOptions:
                            "and loop rate set the loop", choices=RIGS, resume=True)
     rig_file: str | None = _opt(None, "rig file (TOML or JSON, see docs/rigs.md) instead of "
                                 "--rig", resume=True)
+    start: str = _opt("case", "the gains the run starts from: the case's (the paper's, or "
+                      "aero-step's hand gains) or the paper's (Section 4)",
+                      choices=("case", "paper"), resume=True)
     iterations: int = _opt(20, "number of optimiser steps (the schedule spans them; 120 by "
                            "default with --method adam)",
                            resume=True)

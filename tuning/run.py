@@ -163,7 +163,7 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
 
     problem = tp.Problem.from_options(opts)
     method = methods.from_options(opts)
-    theta0 = cost.to_log(problem.scenario.start(), problem.box)
+    theta0 = cost.to_log(start_gains(opts, problem)[0], problem.box)
     state = State(theta=theta0, opt_state=method.init_state(theta0), best_theta=theta0)
     ckpt = out / "checkpoint.npz"
     if opts.resume:
@@ -318,7 +318,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
         "wall_time_s": time.time() - ctx.t_start,
         "rollouts": state.iteration * ctx.method.rollouts_per_step(),
         "device": f"{dev[0].platform}:{dev[0].device_kind} x{len(dev)}",
-        "start": problem.scenario.start_label,
+        "start": start_gains(opts, problem)[1],
         "gains": {"paper": cost.from_log(ctx.theta0).to_dict(),
                   "tuned": cost.from_log(best_theta).to_dict()},
         "heldout": _compare(paper_summary, tuned_summary, lab_held),
@@ -345,7 +345,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
         summary["loop"] = rig_report.loop_settings(problem)
     write_json(ctx.out / "summary.json", summary)
     plots.trajectories(ctx.out / "trajectories.png", paper_traj, tuned_traj, problem.case,
-                       lab=lab_traj, start_label=problem.scenario.start_label)
+                       lab=lab_traj, start_label=start_gains(opts, problem)[1])
     plots.cost_history(ctx.out / "cost.png", state.history)
     if problem.on_rig:
         rig_report.write_table(ctx.out / "table.md", summary)
@@ -353,6 +353,15 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
     else:
         print_summary(summary, ctx.out)
     return summary
+
+
+def start_gains(opts: Any, problem: Any) -> tuple:
+    """``(gains, label)`` where the run starts: ``--start case`` the case's own
+    (:meth:`heli_jax.evaluation.scenarios.Scenario.start`), ``--start paper`` the paper's."""
+    import heli_jax as hj
+    if opts.start == "paper":
+        return hj.paper_gains(), "paper gains"
+    return problem.scenario.start(), problem.scenario.start_label
 
 
 def _refs_of(ctx: Context, batch: Any):
