@@ -81,7 +81,10 @@ def controllers(rig, tuned_dir: Path, notes: list) -> dict:
                      f"tuning.optimize --rig {rig.name} --case {CASE})")
     out["hand"] = (hj.scenarios.get(CASE).start(), None)
     law = tp.lab_controller(tp.Problem(case=CASE, rig=rig))
-    out["lqr_i"] = (hj.paper_gains(), law)      # the lab's law ignores the TSC gains
+    if law is None:
+        notes.append(f"rig {rig.name} has no sampled loop: the LQR+I row is left out")
+    else:
+        out["lqr_i"] = (hj.paper_gains(), law)  # the lab's law ignores the TSC gains
     return out
 
 
@@ -114,7 +117,10 @@ def measured(root: Path, run: str, v_max, t_final: float | None = None):
     y = load_matrix(root / run / "measurements.mat")
     cmd = load_matrix(root / run / "real_control.mat")
     t = ref[0]
-    k = int(np.flatnonzero(np.any(np.diff(ref[1:3], axis=1) != 0, axis=0))[0]) + 1
+    steps = np.flatnonzero(np.any(np.diff(ref[1:3], axis=1) != 0, axis=0))
+    if steps.size == 0:
+        raise ValueError(f"{root / run / 'reference.mat'}: the logged reference never steps")
+    k = int(steps[0]) + 1
     end = k + int(round((t_final or horizon()) / (t[1] - t[0]))) + 1
     sl = slice(k, min(end, t.size))
     e = (y[1:3, sl] - ref[1:3, sl]).T
