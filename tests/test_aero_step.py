@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from tuning.samples import sample_batch
 from experiments.rig import aero as ex
 
 AERO = hj.get_rig("quanser_aero")
+RIGS_DIR = pathlib.Path(__file__).resolve().parents[1] / "rigs"
 DATA = aero_data.find()
 
 
@@ -42,6 +44,10 @@ def test_the_aero_step_case():
 def test_tuner_options_on_the_aero():
     o = optimize.resolve_options(["--rig", "quanser_aero"])
     assert o.case == "aero-step" and o.rig_spec is AERO
+    f = optimize.resolve_options(["--rig-file", str(RIGS_DIR / "quanser_aero.toml")])
+    assert f.case == "aero-step" and f.rig_spec == AERO
+    assert optimize.resolve_options(["--rig-file", str(RIGS_DIR / "quanser_2dof.toml")]).case == \
+        "rig-tracking"
     assert o.out_dir == "results/rig/quanser_aero/aero-step"
     assert o.eval_horizon == scenarios.get("aero-step").horizon
     assert o.dist_bound == scenarios.get("aero-step").dist_bound

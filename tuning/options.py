@@ -168,7 +168,7 @@ class TuneOptions:
         """Options from typed ``values``, with the rig defaults filled in.
 
         With a rig other than ``paper`` and no ``case``, the case is
-        ``rig-tracking``; a run of a rig case takes :data:`RIG_DEFAULTS` for the
+        ``rig-tracking`` (``aero-step`` for a rig with Aero plant terms); a run of a rig case takes :data:`RIG_DEFAULTS` for the
         settings missing from ``values``, and a run of a method its
         :data:`METHOD_DEFAULTS` (below the rig's). Otherwise the field defaults apply.
         """
@@ -176,7 +176,8 @@ class TuneOptions:
         rig = values.get("rig")
         if "case" not in values and (values.get("rig_file") is not None
                                      or rig not in (None, "paper")):
-            values["case"] = "aero-step" if rig == "quanser_aero" else "rig-tracking"
+            aero = resolve_rig(rig, values.get("rig_file")).terms     # an Aero plant
+            values["case"] = "aero-step" if aero else "rig-tracking"
         values = {**METHOD_DEFAULTS.get(values.get("method", "lm"), {}), **values}
         if values.get("case") in RIG_CASES:
             values = {**RIG_DEFAULTS, **values}
