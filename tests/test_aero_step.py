@@ -16,7 +16,7 @@ from heli_jax.identify import aero_data
 from heli_jax.model.rigid import RigidVectorField, designable
 from tuning import optimize, options
 from tuning import problem as tp
-from tuning.samples import sample_batch
+from tuning.samples import sample_batch, start_state
 
 from experiments.rig import aero as ex
 
@@ -61,7 +61,10 @@ def test_samples_carry_the_rotor_states_and_the_rigid_model():
     problem = tp.Problem(case="aero-step", rig=AERO, horizon=0.1, eval_horizon=0.1)
     import jax
     b = sample_batch(jax.random.key(0), 3, problem)
-    assert b.x0.shape == (3, 6) and np.all(np.asarray(b.x0[:, 4:]) == 0.0)
+    assert b.x0.shape == (3, 4)
+    x = np.asarray(start_state(b.x0, AERO.plant()))
+    assert x.shape == (3, 6) and np.all(x[:, 4:] == 0.0) and np.all(x[:, :4] == b.x0)
+    assert start_state(b.x0, AERO.params) is b.x0
     sc = problem.scenario
     assert np.all((np.asarray(b.x0[:, :4]) >= np.asarray(sc.ic_low) - 1e-7)
                   & (np.asarray(b.x0[:, :4]) <= np.asarray(sc.ic_high) + 1e-7))

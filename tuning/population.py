@@ -21,7 +21,7 @@ import numpy as np
 import heli_jax as hj
 from heli_jax.evaluation import cost
 
-from .samples import Batch, plants
+from .samples import Batch, plants, start_state
 
 SIZES = (4, 2, 2, 2)   # T, kappa, l, D
 
@@ -53,15 +53,15 @@ def rollout_columns(theta_cols: hj.Gains, x0: Any, keys: Any, problem: Any, conf
                     params: Any = None):
     """One batch-last rollout: column ``j`` runs log-gains ``theta_cols[:, j]`` on sample ``j``.
 
-    ``theta_cols`` leaves are ``(n_i, N)``, ``x0`` is ``(N, n_state)`` and ``keys`` ``(N,)``;
+    ``theta_cols`` leaves are ``(n_i, N)``, ``x0`` is ``(N, 4)`` and ``keys`` ``(N,)``;
     ``params`` the samples' plants (fields ``(N,)``, the model nominal) or ``None``.
     """
     x_hat0 = problem.scenario.observer_start(x0, config).T
     dist = hj.disturbances.BatchedDisturbance(
         hj.disturbances.bounded_random(keys, problem.dist_bound))
     plant, model = plants(Batch(x0, keys, params), problem)
-    return hj.rollout(cost.from_log(theta_cols), hj.scenarios.reference(problem.case), x0.T,
-                      x_hat0, dist, plant, config, model_params=model)
+    return hj.rollout(cost.from_log(theta_cols), hj.scenarios.reference(problem.case),
+                      start_state(x0, plant).T, x_hat0, dist, plant, config, model_params=model)
 
 
 def population_costs(vs: Any, batch: Any, refs: cost.CostRefs, weights: cost.CostWeights,

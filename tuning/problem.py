@@ -37,7 +37,7 @@ from heli_jax.evaluation import metrics as hm
 from heli_jax.model.rigid import designable
 
 from .options import TuneOptions
-from .samples import Batch, plants, sample_batch
+from .samples import Batch, plants, sample_batch, start_state
 
 CASES = hj.scenarios.CASES
 SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 1 rad step)
@@ -170,7 +170,7 @@ def cost_weights(opts: TuneOptions, dtype: Any = None,
 def _rollout(gains, x0, key, params, problem: Problem, config: hj.SimConfig, controller=None):
     dist = hj.disturbances.bounded_random(key, problem.dist_bound)
     plant, model = plants(Batch(x0, key, params), problem)
-    return hj.rollout(gains, reference(problem.case), x0,
+    return hj.rollout(gains, reference(problem.case), start_state(x0, plant),
                       problem.scenario.observer_start(x0, config), dist, plant,
                       config, controller, model)
 
@@ -285,11 +285,11 @@ def learning_rate(opt_state: Any) -> float:
 def _batch_costs(theta_b, batch, refs, weights, problem):
     """Per-sample costs (B,) of one batch-last rollout; ``theta_b`` leaves are (n_i, B)."""
     config = problem.train_config
-    x0 = batch.x0.T                                                   # (4, B)
+    plant, model = plants(batch, problem)
+    x0 = start_state(batch.x0, plant).T                               # (n_state, B)
     x_hat0 = problem.scenario.observer_start(batch.x0, config).T
     dist = hj.disturbances.BatchedDisturbance(
         hj.disturbances.bounded_random(batch.keys, problem.dist_bound))
-    plant, model = plants(batch, problem)
     tr = hj.rollout(cost.from_log(theta_b), reference(problem.case), x0, x_hat0,
                     dist, plant, config, model_params=model)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,

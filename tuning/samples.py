@@ -23,7 +23,7 @@ from heli_jax.studies.mc_spec import perturbed_params
 class Batch(NamedTuple):
     """A batch of closed-loop samples around the paper's setup."""
 
-    x0: Any     # (B, n_state) initial plant states (an Aero's rotor states at 0 V)
+    x0: Any     # (B, 4) initial mechanical states (start_state extends them to the plant's)
     keys: Any   # (B,) disturbance keys
     params: Any = None  # PlantParams with (B,) fields with a parameter spread; None: nominal
 
@@ -33,6 +33,15 @@ def nominal(problem: Any) -> tuple:
     states included; :meth:`heli_jax.Rig.model`, ``None`` for eq. (1): its own model)."""
     rig = problem.rig_spec
     return rig.plant(), (rig.model() if rig.terms else None)
+
+
+def start_state(x0: Any, plant: Any) -> Any:
+    """``x0`` (..., 4) extended to ``plant``'s state (``n_state``; eq. (1): ``x0`` itself):
+    the plant's own states start at rest (an Aero's rotors at 0 V, the rig switched on)."""
+    n = getattr(plant, "n_state", 4)
+    if n == 4:
+        return x0
+    return jnp.concatenate([x0, jnp.zeros(x0.shape[:-1] + (n - 4,), x0.dtype)], axis=-1)
 
 
 def plants(batch: Batch, problem: Any) -> tuple:
@@ -57,13 +66,10 @@ def sample_batch(key: Any, n: int, problem: Any) -> Batch:
     params = (None if not problem.param_spread else
               perturbed_params(k_par, problem.params, problem.param_spread))
     if sc.ic_box is not None:
-        x0 = hj.scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high)
-    else:
-        lo = jnp.asarray(sc.x0) - problem.ic_spread
-        x0 = hj.scenarios.initial_states(k_ic, lo, lo + 2 * problem.ic_spread)
-    extra = nominal(problem)[0].n_state - 4      # a plant's own states start at rest (0 V)
-    if extra:
-        x0 = jnp.concatenate([x0, jnp.zeros((n, extra), x0.dtype)], axis=1)
+        return Batch(x0=hj.scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high), keys=k_dist,
+                     params=params)
+    lo = jnp.asarray(sc.x0) - problem.ic_spread
+    x0 = hj.scenarios.initial_states(k_ic, lo, lo + 2 * problem.ic_spread)
     return Batch(x0=x0, keys=k_dist, params=params)
 
 

@@ -47,7 +47,7 @@ import heli_jax as hj
 from heli_jax.evaluation import cost
 
 from . import problem as tp
-from .samples import nominal
+from .samples import nominal, start_state
 
 
 class ScheduledTSC(NamedTuple):
@@ -205,8 +205,8 @@ def _column_costs(theta_cols: Theta, x0: Any, keys: Any, refs, weights, problem:
     dist = hj.disturbances.BatchedDisturbance(
         hj.disturbances.bounded_random(keys, problem.dist_bound))
     plant, model = nominal(problem)
-    tr = hj.rollout(gains, hj.scenarios.reference(problem.case), x0.T, x_hat0, dist,
-                    plant, config, law, model)
+    tr = hj.rollout(gains, hj.scenarios.reference(problem.case), start_state(x0, plant).T,
+                    x_hat0, dist, plant, config, law, model)
     return cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
                             config.metric_start)
 
