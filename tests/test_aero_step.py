@@ -110,10 +110,17 @@ def test_the_comparison_command_on_a_short_horizon(tmp_path, capsys):
     assert "| hand TSC + NSO | simulated |" in capsys.readouterr().out
     assert (tmp_path / "comparison.md").is_file()
     assert ex.cli(["--rig", "paper", "--out", str(tmp_path / "p")]) == 2
-    # The 2-DOF rig study simulates eq. (1): it refuses a rig with Aero terms.
+    # The 2-DOF rig study and the eq. (1) identification refuse a rig with Aero terms.
     from experiments.rig import study
     assert study.cli(["--rig", "quanser_aero", "--out", str(tmp_path / "s")]) == 2
     assert "Aero plant terms" in capsys.readouterr().err
+    from tuning import identify
+    log = tmp_path / "log.csv"
+    hj.io.write_csv(log, [{"t": 0.002 * i, "V_p": 0.0, "V_y": 0.0, "theta": 0.0, "alpha": 0.0}
+                          for i in range(20)], ["t", "V_p", "V_y", "theta", "alpha"])
+    assert identify.main(["--data", str(log), "--rig", "quanser_aero",
+                          "--out", str(tmp_path / "i")]) == 2
+    assert "scripts/aero_fit.py" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(DATA is None, reason=aero_data.where_to_get())
