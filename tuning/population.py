@@ -21,6 +21,8 @@ import numpy as np
 import heli_jax as hj
 from heli_jax.evaluation import cost
 
+from .samples import Batch, plants, start_state
+
 SIZES = (4, 2, 2, 2)   # T, kappa, l, D
 
 
@@ -55,10 +57,10 @@ def rollout_rows(theta_rows: hj.Gains, x0: Any, keys: Any, problem: Any, config:
     ``params`` the samples' plants (fields ``(N,)``, the model nominal) or ``None``.
     """
     dist = hj.disturbances.bounded_random(keys, problem.dist_bound)
+    plant, model = plants(Batch(x0, keys, params), problem)
     return hj.rollout_batch(cost.from_log(theta_rows), hj.scenarios.reference(problem.case),
-                            x0, problem.scenario.observer_start(x0, config), dist,
-                            problem.params if params is None else params, config,
-                            model_params=None if params is None else problem.params)
+                            start_state(x0, plant), problem.scenario.observer_start(x0, config),
+                            dist, plant, config, model_params=model)
 
 
 def population_costs(vs: Any, batch: Any, refs: cost.CostRefs, weights: cost.CostWeights,

@@ -33,9 +33,10 @@ import optax
 import heli_jax as hj
 from heli_jax.evaluation import cost
 from heli_jax.evaluation import metrics as hm
+from heli_jax.model.rigid import designable
 
 from .options import TuneOptions
-from .samples import Batch, plants, sample_batch
+from .samples import Batch, plants, sample_batch, start_state
 
 CASES = hj.scenarios.CASES
 SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 1 rad step)
@@ -79,7 +80,7 @@ class Problem:
 
     @property
     def params(self) -> hj.PlantParams:
-        """The simulated plant (and the controller's model): the rig's eq. (1) constants."""
+        """The rig's eq. (1) constants (the simulated plant and the model of an eq. (1) rig)."""
         return self.rig_spec.params
 
     @property
@@ -168,7 +169,7 @@ def cost_weights(opts: TuneOptions, dtype: Any = None,
 def _rollout(gains, x0, key, params, problem: Problem, config: hj.SimConfig, controller=None):
     dist = hj.disturbances.bounded_random(key, problem.dist_bound)
     plant, model = plants(Batch(x0, key, params), problem)
-    return hj.rollout(gains, reference(problem.case), x0,
+    return hj.rollout(gains, reference(problem.case), start_state(x0, plant),
                       problem.scenario.observer_start(x0, config), dist, plant,
                       config, controller, model)
 
@@ -190,13 +191,13 @@ def batch_metrics(gains: hj.Gains, batch: Batch, problem: Problem, config: hj.Si
 
 
 def lab_controller(problem: Problem):
-    """The lab's LQR+I for the problem's rig (:func:`heli_jax.laws.lqr_i.lqr_i`), or ``None``.
-
-    It runs only in the sampled loop, so only on a rig with a loop rate or encoders.
-    """
+    """The lab's LQR+I for the problem's rig (:func:`heli_jax.laws.lqr_i.lqr_i`), or ``None``:
+    sampled loop only (a rig with a loop rate or encoders). Designed on the TSC's 4-state
+    model (:meth:`heli_jax.Rig.model`: no rotor lag) about the case's ``design_pitch``."""
     if problem.eval_config.control != "sampled":
         return None
-    return hj.lqr_i.lqr_i(problem.params)
+    model = designable(problem.rig_spec.model())
+    return hj.lqr_i.lqr_i(model, theta=problem.scenario.design_pitch)
 
 
 def refs_from_metrics(m: Any, config: hj.SimConfig) -> cost.CostRefs:
@@ -285,7 +286,8 @@ def _batch_costs(theta_b, batch, refs, weights, problem):
     config = problem.train_config
     dist = hj.disturbances.bounded_random(batch.keys, problem.dist_bound)
     plant, model = plants(batch, problem)
-    tr = hj.rollout_batch(cost.from_log(theta_b), reference(problem.case), batch.x0,
+    tr = hj.rollout_batch(cost.from_log(theta_b), reference(problem.case),
+                          start_state(batch.x0, plant),
                           problem.scenario.observer_start(batch.x0, config), dist, plant,
                           config, model_params=model)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,

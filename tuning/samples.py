@@ -23,16 +23,33 @@ from heli_jax.studies.mc_spec import perturbed_params
 class Batch(NamedTuple):
     """A batch of closed-loop samples around the paper's setup."""
 
-    x0: Any     # (B, 4) initial plant states
+    x0: Any     # (B, 4) initial mechanical states (start_state extends them to the plant's)
     keys: Any   # (B,) disturbance keys
     params: Any = None  # PlantParams with (B,) fields with a parameter spread; None: nominal
 
 
+def nominal(problem: Any) -> tuple:
+    """``(plant, model)`` of the problem's rig (:meth:`heli_jax.Rig.plant`, an Aero's lag
+    states included; :meth:`heli_jax.Rig.model`, ``None`` for eq. (1): its own model)."""
+    rig = problem.rig_spec
+    return rig.plant(), (rig.model() if rig.terms else None)
+
+
+def start_state(x0: Any, plant: Any) -> Any:
+    """``x0`` (..., 4) extended to ``plant``'s state (``n_state``; eq. (1): ``x0`` itself):
+    the plant's own states start at rest (an Aero's rotors at 0 V, the rig switched on)."""
+    n = getattr(plant, "n_state", 4)
+    if n == 4:
+        return x0
+    return jnp.concatenate([x0, jnp.zeros(x0.shape[:-1] + (n - 4,), x0.dtype)], axis=-1)
+
+
 def plants(batch: Batch, problem: Any) -> tuple:
     """``(params, model_params)`` of a batch's rollout: its own plants with the problem's
-    nominal model in the law and the observer, or the nominal plant alone."""
+    nominal model in the law and the observer, or the nominal plant (with its model,
+    ``None`` for eq. (1), whose plant is its own model)."""
     if batch.params is None:
-        return problem.params, None
+        return nominal(problem)
     return batch.params, problem.params
 
 

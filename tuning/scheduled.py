@@ -47,6 +47,7 @@ import heli_jax as hj
 from heli_jax.evaluation import cost
 
 from . import problem as tp
+from .samples import nominal, start_state
 
 
 class ScheduledTSC(NamedTuple):
@@ -203,9 +204,10 @@ def _column_costs(theta_cols: Theta, x0: Any, keys: Any, refs, weights, problem:
     config = train_config(problem)
     law, gains = law_and_gains(theta_cols, problem)
     dist = hj.disturbances.bounded_random(keys, problem.dist_bound)
-    tr = hj.rollout_batch(gains, hj.scenarios.reference(problem.case), x0,
-                          problem.scenario.observer_start(x0, config), dist, problem.params,
-                          config, law)
+    plant, model = nominal(problem)
+    tr = hj.rollout_batch(gains, hj.scenarios.reference(problem.case), start_state(x0, plant),
+                          problem.scenario.observer_start(x0, config), dist, plant,
+                          config, law, model)
     return cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,
                             config.metric_start)
 
