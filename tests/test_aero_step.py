@@ -120,7 +120,7 @@ def test_the_comparison_command_on_a_short_horizon(tmp_path, capsys):
                           for i in range(20)], ["t", "V_p", "V_y", "theta", "alpha"])
     assert identify.main(["--data", str(log), "--rig", "quanser_aero",
                           "--out", str(tmp_path / "i")]) == 2
-    assert "scripts/aero_fit.py" in capsys.readouterr().err
+    assert "tuning.identify_aero" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(DATA is None, reason=aero_data.where_to_get())

@@ -21,7 +21,7 @@ def test_preset_hardware_and_plant():
     assert AERO.encoder_counts == (2048, 4096)
     assert AERO.control_rate == 500.0
     assert AERO.pitch_range is None                     # no source gives one
-    assert "aero_fit.py" in AERO.source and "orbital-stabilization-quanser-aero" in AERO.source
+    assert "tuning.identify_aero" in AERO.source and "orbital-stabilization-quanser-aero" in AERO.source
     plant = AERO.plant()
     assert isinstance(plant, aero.AeroPlant) and plant.n_state == 6
     assert plant.terms == frozenset(AERO.terms)

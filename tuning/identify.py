@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         if rig.terms:       # this fit is of eq. (1)'s constants alone
             raise ValueError(f"rig {rig.name} has Aero plant terms ({', '.join(rig.terms)}) "
                              "that this eq. (1) fit leaves out; an Aero's plant is fitted by "
-                             "python scripts/aero_fit.py (docs/aero.md)")
+                             "python -m tuning.identify_aero (docs/aero.md)")
         options = idf.IdentifyOptions(window=args.window, holdout_every=args.holdout_every,
                                       max_iter=args.max_iter, rel_std_limit=args.rel_std_limit,
                                       reweight=not args.no_reweight)

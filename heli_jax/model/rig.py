@@ -398,7 +398,7 @@ def _quanser_2dof() -> Rig:
         control_rate=1000.0)                    # the lab controllers' 1 kHz loop
 
 
-# The Aero plant of ``python scripts/aero_fit.py --write``: the default structure, fitted
+# The Aero plant of ``python -m tuning.identify_aero``: the default structure, fitted
 # per unit inertia (J_p = J_y = 1, m = 1, l_cm ~ 0: every torque is an acceleration).
 _AERO_PARAMS = PlantParams(
     J_p=1.0, J_y=1.0, l_cm=0.0001, m=1.0, D_p=0.2916432045686903, D_y=0.0,
@@ -414,10 +414,10 @@ _AERO_COEFFS = AeroCoeffs(
 def _quanser_aero() -> Rig:
     return Rig(
         name="quanser_aero",
-        source="Quanser Aero: plant identified by python scripts/aero_fit.py --train "
-               "open_loop,nominal_pd --validate nominal_pid --hold tau_p (output error on "
+        source="Quanser Aero: plant identified by python -m tuning.identify_aero --data "
+               "open_loop --data nominal_pd --validate nominal_pid --hold tau_p (output error on "
                "the logs published with finnferdinand/orbital-stabilization-quanser-aero, "
-               "commit 3fd8f4c1ae29; converged, c_p flagged near its bound 0); "
+               "commit 3fd8f4c1ae29; converged, c_p near its bound 0 and D_y at 0 flagged); "
                "hardware from Quanser's Aero manual: +-24 V, encoders 2048 (pitch) and "
                "4096 (yaw) counts/rev, 500 Hz lab loop; no source gives a pitch range",
         units="per unit inertia (J_p = J_y = m = 1): torques, friction and gravity in "
