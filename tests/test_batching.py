@@ -165,3 +165,22 @@ def test_rollout_runs_in_the_state_dtype_whatever_the_other_inputs():
     # tracing the gradient is where mixed dtypes used to fail (scan carry types)
     grads = jax.eval_shape(jax.grad(lambda g: run(g, ref64).metrics.ise), g64)
     assert all(leaf.dtype == wide for leaf in jax.tree.leaves(grads))
+
+
+def test_rollout_batch_takes_and_gives_batches_first_and_equals_vmap(tol):
+    """rollout_batch: gains (B, k), x0 (B, 4), one disturbance key per sample, in and out
+    batch first, the numbers of vmap(simulate) (and of simulate_batch, bit for bit)."""
+    keys, x0s, t_scale, masses = _inputs()
+    gains = hj.paper_gains()
+    t_rows = jnp.asarray(t_scale, jnp.float32)[:, None] * gains.T[None, :]     # (B, 4)
+    m_b = jnp.asarray(masses, jnp.float32)
+    args = (gains._replace(T=t_rows), hj.references.sinusoid(), x0s)
+    dist = hj.disturbances.bounded_random(keys, 2.0)
+    got = hj.rollout_batch(*args, jnp.zeros((B, 4), jnp.float32), dist, hj.PlantParams(m=m_b),
+                           CONFIG)
+    mapped = _batched(keys, x0s, jnp.asarray(t_scale, jnp.float32), m_b)
+    _assert_trajectories_close(got, mapped, tol, "rollout_batch")
+    checked = hj.simulate_batch(*args, disturbance=dist, params=hj.PlantParams(m=m_b),
+                                config=CONFIG)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(checked)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
