@@ -54,6 +54,11 @@ def test_chatter_budget_option():
     for off in ("off", "none", "OFF"):
         assert options.TuneOptions.create(rig="quanser_2dof",
                                           chatter_budget=off).chatter_setting == "off"
+    assert options.TuneOptions.create(rig="quanser_2dof",
+                                      chatter_budget="0.5x").chatter_setting == 0.5
+    for bad in ("0x", "-1x", "nanx", "x", "ax"):
+        with pytest.raises(options.UsageError, match="Kx needs a number K > 0"):
+            options.TuneOptions.create(rig="quanser_2dof", chatter_budget=bad)
     for bad in ("-1", "0", "nan", "inf", "abc", "1,2,3", ""):
         with pytest.raises(options.UsageError, match="--chatter-budget must be a number > 0"):
             options.TuneOptions.create(rig="quanser_2dof", chatter_budget=bad)
@@ -93,3 +98,18 @@ def test_box_edges_flag_gains_at_a_bound():
     # Tuned D: flagged too.
     assert ("D_1", "upper") in [(e["gain"], e["bound"])
                                 for e in constraints.box_edges(at, tp.Problem(tune_D=True))]
+
+
+def test_relative_chatter_budget_is_k_times_the_paper_level(monkeypatch):
+    """``Kx``: K times the paper gains' training slew, for training and for each set."""
+    from types import SimpleNamespace
+    monkeypatch.setattr(constraints, "train_slew", lambda ctx, theta, opt_state: [200.0, 350.0])
+    ctx = SimpleNamespace(problem=tp.Problem(case="rig-tracking", rig=hj.get_rig("quanser_2dof")),
+                          theta0=None)
+    b = constraints.chatter_budget(0.5, ctx, SimpleNamespace(opt_state=None))
+    assert b["budget"] == [100.0, 175.0] and b["paper_train"] == [200.0, 350.0]
+    assert b["scale"] == 0.5 and b["source"].startswith("0.5x the paper gains' level")
+    default = constraints.chatter_budget(None, ctx, SimpleNamespace(opt_state=None))
+    assert default["scale"] == 1.0 and default["budget"] == [200.0, 350.0]
+    fixed = constraints.chatter_budget((300.0, 400.0), ctx, SimpleNamespace(opt_state=None))
+    assert "scale" not in fixed and fixed["budget"] == [300.0, 400.0]

@@ -65,8 +65,10 @@ def chatter_budget(setting: tuple | str | None, ctx: Any, state: Any) -> dict:
 
     Default: in a sampled-data loop (a rig), the paper gains' RMS dV/dt per
     channel on the first training batch (the batch LM trains on); off in the
-    continuous loop, where the held-voltage slew is 0. Returns ``{"source",
-    "budget": [p, y] or None, "paper_train": [p, y] or None}``.
+    continuous loop, where the held-voltage slew is 0. A float ``K`` (``Kx``) is K
+    times that level (the sampled loop checked by the options). Returns ``{"source",
+    "budget": [p, y] or None, "paper_train": [p, y] or None}``, and ``"scale"`` for a
+    budget relative to the paper gains' level.
     """
     problem = ctx.problem
     sampled = problem.train_config.control == "sampled"   # the loop whose slew the cost sees
@@ -75,7 +77,10 @@ def chatter_budget(setting: tuple | str | None, ctx: Any, state: Any) -> dict:
         return {"source": "off", "budget": None, "paper_train": paper}
     if setting is None:
         return {"source": "the paper gains' level on the training batch", "budget": paper,
-                "paper_train": paper}
+                "paper_train": paper, "scale": 1.0}
+    if isinstance(setting, float):
+        return {"source": f"{setting:g}x the paper gains' level on the training batch",
+                "budget": [setting * v for v in paper], "paper_train": paper, "scale": setting}
     return {"source": "--chatter-budget", "budget": list(setting), "paper_train": paper}
 
 
@@ -83,13 +88,13 @@ def set_weights(ctx: Any, batch: Any, name: str) -> Any:
     """The cost weights of an evaluation set (held-out, test).
 
     With the default budget, the set's own: the paper gains' RMS dV/dt per channel
-    on that set over its window, as the set's normalisation is the paper gains' on
+    on that set over its window (times ``K`` for a budget ``Kx``), as the set's normalisation is the paper gains' on
     it (so they score ``1 + rho`` there, and the budget binds where the training
     budget does); the run's weights otherwise. Records the value under ``name``
     in ``ctx.chatter``.
     """
     from heli_jax.evaluation import cost
-    if not ctx.chatter["source"].startswith("the paper gains'"):
+    if "scale" not in ctx.chatter:
         return ctx.weights
     cfg = ctx.problem.eval_config
     m = ctx.evaluate(hj.paper_gains(), batch).metrics
@@ -97,7 +102,7 @@ def set_weights(ctx: Any, batch: Any, name: str) -> Any:
     level = np.sqrt(np.mean(np.asarray(cost.mean_square_slew(m, cfg.t_final - cfg.metric_start),
                                        float)[:, ok], axis=1))
     ctx.chatter[name] = level.tolist()
-    return with_chatter_budget(ctx.weights, level)
+    return with_chatter_budget(ctx.weights, ctx.chatter["scale"] * level)
 
 
 def with_chatter_budget(weights: Any, budget: Any) -> Any:

@@ -124,7 +124,8 @@ class TuneOptions:
                                   "default; see heli_jax.evaluation.cost)", resume=True)
     chatter_budget: str | None = _opt(
         None, "chattering budget: RMS dV/dt of the held voltages per channel over the cost's "
-        "window [V/s], one number or 'P,Y'; off or none: no budget. By default the paper "
+        "window [V/s], one number or 'P,Y', or a multiple 'Kx' of the paper gains' level "
+        "(0.5x: half of it, per channel); off or none: no budget. By default the paper "
         "gains' level on the training batch in a sampled-data loop (a rig), off otherwise "
         "(see heli_jax.evaluation.cost)", resume=True)
     tune_D: bool = _opt(False, "also tune the robust gains D_2, D_4", resume=True)
@@ -137,6 +138,15 @@ class TuneOptions:
                                "scaled by 1 + s U(-1, 1) (0.1: +-10 %), drawn from the sample's "
                                "key; the law and the observer keep the nominal model",
                                resume=True)
+    lag_range: str | None = _opt(None, "robust training: each sample's plant adds a "
+                                 "first-order lag of each rotor, tau ~ U(LO, HI) [s] ('LO,HI', "
+                                 "e.g. 0,0.1; floored at 1 ms), unseen by the law and the "
+                                 "observer; the rotors start at the voltages that hold x(0) "
+                                 "(tuning.samples)", resume=True)
+    coulomb: str | None = _opt(None, "robust training: each sample's plant adds Coulomb "
+                               "friction c tanh(v / 0.01) with c ~ U(0, C) per axis: 'CP,CY' "
+                               "[N m], or 'aero' for the Quanser Aero fit's levels per unit "
+                               "inertia times this rig's inertias (tuning.samples)", resume=True)
     ic_spread: float = _opt(0.5, "initial states: paper x(0) + U(-s, s) per component (the "
                             "paper's cases; a rig case draws from its own box)", resume=True)
     dist_bound: float = _opt(2.0, "bound of the piecewise-constant random disturbance "
@@ -191,9 +201,26 @@ class TuneOptions:
         return self._rig
 
     @property
-    def chatter_setting(self) -> tuple | str | None:
-        """``--chatter-budget`` parsed: ``None`` (the default), ``"off"`` or ``(p, y)`` [V/s]."""
+    def chatter_setting(self) -> tuple | str | float | None:
+        """``--chatter-budget`` parsed: ``None`` (the default), ``"off"``, ``(p, y)`` [V/s] or
+        the multiple ``K`` of the paper gains' level (``Kx``)."""
         return _chatter_setting(self.chatter_budget)
+
+    @property
+    def lag_bounds(self) -> tuple | None:
+        """``--lag-range`` parsed: ``(lo, hi)`` [s], or ``None``."""
+        return _pair(self.lag_range, "--lag-range", "LO,HI with 0 <= LO <= HI < 1 [s]",
+                     lambda v: 0 <= v[0] <= v[1] < 1)
+
+    @property
+    def coulomb_torques(self) -> tuple | None:
+        """``--coulomb`` resolved: ``(c_p, c_y)`` [N m] (``aero``: :func:`tuning.samples.
+        aero_coulomb` of the rig's constants), or ``None``."""
+        if self.coulomb is not None and self.coulomb.strip().lower() == "aero":
+            from .samples import aero_coulomb
+            return aero_coulomb(self.rig_spec.params)
+        return _pair(self.coulomb, "--coulomb", "CP,CY >= 0 [N m] or aero",
+                     lambda v: min(v) >= 0)
 
     @property
     def rig_name(self) -> str:
@@ -336,21 +363,43 @@ def resolve_rig(rig: str | None, rig_file: str | None, default: str = "paper"):
         return hr.get_rig(default if rig is None else rig)
 
 
-def _chatter_setting(text: str | None) -> tuple | str | None:
-    """``--chatter-budget`` parsed: ``None``, ``"off"`` or a pair of budgets > 0 [V/s]."""
+def _chatter_setting(text: str | None) -> tuple | str | float | None:
+    """``--chatter-budget`` parsed: ``None``, ``"off"``, a pair of budgets > 0 [V/s], or a
+    float ``K`` > 0 for ``Kx``, K times the paper gains' level."""
     if text is None:
         return None
     if text.strip().lower() in ("off", "none"):
         return "off"
+    if text.strip().lower().endswith("x"):
+        try:
+            k = float(text.strip()[:-1])
+        except ValueError:
+            k = math.nan
+        if not (math.isfinite(k) and k > 0):
+            raise UsageError(f"--chatter-budget Kx needs a number K > 0, got {text!r}")
+        return k
     parts = text.split(",")
     try:
         values = tuple(float(p) for p in parts)
     except ValueError:
         values = ()
     if len(values) not in (1, 2) or not all(math.isfinite(v) and v > 0 for v in values):
-        raise UsageError(f"--chatter-budget must be a number > 0, a pair 'P,Y' of them, or "
-                         f"off/none, got {text!r}")
+        raise UsageError(f"--chatter-budget must be a number > 0, a pair 'P,Y' of them, a "
+                         f"multiple 'Kx' of the paper gains' level, or off/none, got {text!r}")
     return values * 2 if len(values) == 1 else values
+
+
+def _pair(text: str | None, name: str, what: str, ok: Any) -> tuple | None:
+    """``text`` ``'A,B'`` as two finite floats that satisfy ``ok``, or ``None``."""
+    if text is None:
+        return None
+    try:
+        v = tuple(float(p) for p in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 2 or not all(math.isfinite(x) for x in v) or not ok(v):
+        raise UsageError(f"{name} must be {what}, got {text!r}")
+    return v
 
 
 def _check_rig(o: TuneOptions) -> None:
@@ -390,8 +439,9 @@ def _check_ranges(o: TuneOptions) -> None:
     for k in ("v_max", "v_budget"):
         if getattr(o, k) is not None:
             check_bound(flag(k), getattr(o, k), 0)
+    o.lag_bounds, o.coulomb_torques           # parsed once here: a bad value is refused now
     chatter = _chatter_setting(o.chatter_budget)
-    if isinstance(chatter, tuple) and o.rig_spec.control_rate is None \
+    if isinstance(chatter, (tuple, float)) and o.rig_spec.control_rate is None \
             and o.rig_spec.encoder_counts is None:
         raise UsageError(f"--chatter-budget needs a sampled-data loop (a rig with a loop rate "
                          f"or encoders); rig {o.rig_name} runs the continuous loop, whose "
