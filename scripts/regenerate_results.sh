@@ -36,6 +36,10 @@ run python -m tuning.optimize --rig quanser_2dof --case rig-regulation --no-prog
 run python -m experiments.rig --no-progress
 run python -m experiments.rig --benchmark
 run python -m experiments.rig.energy --out results/rig/quanser_2dof --no-progress
+# The tuned rig gains over the chattering budget (five tuner runs), and every controller in
+# plants with a rotor lag and Coulomb friction that the model leaves out.
+run python -m experiments.rig.pareto
+run python -m experiments.rig.offmodel
 # Identify a rig from closed-loop logs, tune on it, validate on the true rig.
 if [ -z "${SKIP_IDENTIFY:-}" ]; then
   run python -m experiments.identify

@@ -439,7 +439,9 @@ def _check_ranges(o: TuneOptions) -> None:
     for k in ("v_max", "v_budget"):
         if getattr(o, k) is not None:
             check_bound(flag(k), getattr(o, k), 0)
-    o.lag_bounds, o.coulomb_torques           # parsed once here: a bad value is refused now
+    if (o.lag_bounds, o.coulomb_torques) != (None, None) and o.rig_spec.terms:
+        raise UsageError(f"--lag-range and --coulomb add terms to an eq. (1) rig; rig "
+                         f"{o.rig_name} has its own ({', '.join(o.rig_spec.terms)})")
     chatter = _chatter_setting(o.chatter_budget)
     if isinstance(chatter, (tuple, float)) and o.rig_spec.control_rate is None \
             and o.rig_spec.encoder_counts is None:

@@ -43,8 +43,6 @@ SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 
 SS_WINDOW = 2.0     # [s] steady-state error: mean |e| over the last 2 s, worse channel
 RMS_START = 2.0     # [s] the rig's RMS tracking error is taken from here on (after the transient)
 CHATTER_START = RMS_START  # [s] the chattering family of the summaries, from here on
-
-
 reference = hj.scenarios.reference
 
 
@@ -66,6 +64,8 @@ class Problem:
     metric_start: float = 0.0     # the cost's tracking ISE starts here [s]
     param_spread: float = 0.0     # each sample's plant: p (1 + s U(-1, 1)), the model nominal
     rig: Any = None               # a heli_jax.Rig (hashable); None: the paper rig
+    lag_bounds: tuple | None = None       # each sample's rotor lags ~ U(lo, hi) [s]
+    coulomb_torques: tuple | None = None  # each sample's Coulomb torques ~ U(0, c) [N m]
 
     @property
     def rig_spec(self) -> hj.Rig:
@@ -117,7 +117,7 @@ class Problem:
 
     @classmethod
     def from_options(cls, opts: TuneOptions) -> "Problem":
-        """The problem ``opts`` describes: its fields of the same names, and the rig."""
+        """The problem ``opts`` describes: its fields or properties of the same names, the rig."""
         values = {f.name: getattr(opts, f.name) for f in dataclasses.fields(cls)
                   if f.name not in ("remat", "rig")}
         rig = opts.rig_spec
@@ -169,7 +169,8 @@ def cost_weights(opts: TuneOptions, dtype: Any = None,
 def _rollout(gains, x0, key, params, problem: Problem, config: hj.SimConfig, controller=None):
     dist = hj.disturbances.bounded_random(key, problem.dist_bound)
     plant, model = plants(Batch(x0, key, params), problem)
-    return hj.rollout(gains, reference(problem.case), start_state(x0, plant),
+    return hj.rollout(gains, reference(problem.case),
+                      start_state(x0, plant, problem.lag_bounds is not None),
                       problem.scenario.observer_start(x0, config), dist, plant,
                       config, controller, model)
 
@@ -178,7 +179,7 @@ def _vmap_samples(f, batch: Batch):
     """``f(x0, key, params)`` over the samples of ``batch`` (params ``None`` when nominal)."""
     if batch.params is None:
         return jax.vmap(lambda x0, k: f(x0, k, None))(batch.x0, batch.keys)
-    axes = hj.PlantParams(*(0 if jnp.ndim(v) else None for v in batch.params))
+    axes = jax.tree_util.tree_map(lambda v: 0 if jnp.ndim(v) else None, batch.params)
     return jax.vmap(f, in_axes=(0, 0, axes))(batch.x0, batch.keys, batch.params)
 
 
@@ -287,7 +288,7 @@ def _batch_costs(theta_b, batch, refs, weights, problem):
     dist = hj.disturbances.bounded_random(batch.keys, problem.dist_bound)
     plant, model = plants(batch, problem)
     tr = hj.rollout_batch(cost.from_log(theta_b), reference(problem.case),
-                          start_state(batch.x0, plant),
+                          start_state(batch.x0, plant, problem.lag_bounds is not None),
                           problem.scenario.observer_start(batch.x0, config), dist, plant,
                           config, model_params=model)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,

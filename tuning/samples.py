@@ -8,6 +8,14 @@ training) each sample also draws its own plant from its third subkey, the
 Monte Carlo study's ``p (1 + s U(-1, 1))`` (:func:`heli_jax.studies.mc_spec.perturbed_params`),
 while the law and the observer keep the nominal model: the training, held-out
 and test sets, drawn from separate keys, hold separately drawn plants.
+
+With a lag range or Coulomb levels (:attr:`tuning.problem.Problem.lag_bounds`,
+``coulomb_torques``) each sample's plant is also an :class:`heli_jax.model.aero.AeroPlant`
+of that base: a first-order lag ``tau w' = V - w`` of each rotor with
+``tau ~ U(lo, hi)`` per rotor (floored at :data:`LAG_FLOOR`), and Coulomb friction
+``c tanh(v / eps)`` with ``c ~ U(0, c_max)`` per axis, drawn from a key folded off
+the sample's third subkey. The terms are fixed by the problem and the numbers are
+arrays, so every batch of a problem has one layout: new draws compile nothing.
 """
 from __future__ import annotations
 
@@ -20,12 +28,27 @@ import heli_jax as hj
 from heli_jax.studies.mc_spec import perturbed_params
 
 
+LAG_FLOOR = 1e-3   # [s] the least lag drawn: one control period of a 1 kHz rig (and > 0)
+# [rad/s^2] Coulomb friction per unit inertia (pitch, yaw) of the Quanser Aero's identified
+# plant (results/rig/quanser_aero/identified_plant.toml: c_p, c_y, fitted per unit inertia).
+AERO_COULOMB_ACCEL = (0.035, 0.267)
+
+
+def aero_coulomb(params: Any) -> tuple[float, float]:
+    """``(c_p, c_y)`` [N m]: :data:`AERO_COULOMB_ACCEL` times the pitch and yaw inertias of
+    ``params``, ``a1 = J_p + m l_cm^2`` and ``b1(0) = J_y + m l_cm^2`` (eq. (2)): the 2-DOF
+    rig has no published friction identification, so it takes the Aero's per inertia."""
+    ml2 = float(params.m) * float(params.l_cm) ** 2
+    return (AERO_COULOMB_ACCEL[0] * (float(params.J_p) + ml2),
+            AERO_COULOMB_ACCEL[1] * (float(params.J_y) + ml2))
+
+
 class Batch(NamedTuple):
     """A batch of closed-loop samples around the paper's setup."""
 
     x0: Any     # (B, 4) initial mechanical states (start_state extends them to the plant's)
     keys: Any   # (B,) disturbance keys
-    params: Any = None  # PlantParams with (B,) fields with a parameter spread; None: nominal
+    params: Any = None  # the samples' plants, (B,) fields (PlantParams or AeroPlant); None: nominal
 
 
 def nominal(problem: Any) -> tuple:
@@ -33,15 +56,6 @@ def nominal(problem: Any) -> tuple:
     states included; :meth:`heli_jax.Rig.model`, ``None`` for eq. (1): its own model)."""
     rig = problem.rig_spec
     return rig.plant(), (rig.model() if rig.terms else None)
-
-
-def start_state(x0: Any, plant: Any) -> Any:
-    """``x0`` (..., 4) extended to ``plant``'s state (``n_state``; eq. (1): ``x0`` itself):
-    the plant's own states start at rest (an Aero's rotors at 0 V, the rig switched on)."""
-    n = getattr(plant, "n_state", 4)
-    if n == 4:
-        return x0
-    return jnp.concatenate([x0, jnp.zeros(x0.shape[:-1] + (n - 4,), x0.dtype)], axis=-1)
 
 
 def plants(batch: Batch, problem: Any) -> tuple:
@@ -53,8 +67,52 @@ def plants(batch: Batch, problem: Any) -> tuple:
     return batch.params, problem.params
 
 
+def start_state(x0: Any, plant: Any, hold: bool = False) -> Any:
+    """``x0`` (..., 4) extended to ``plant``'s state (``n_state``; eq. (1): ``x0`` itself).
+
+    The plant's own states start at rest (an Aero's rotors at 0 V, the rig switched
+    on); with ``hold`` (the lagged plants of a lag range, :func:`unmodelled`) the
+    rotors start at the voltages of eq. (23)/(32) that hold ``x0`` with zero
+    acceleration in the plant's eq. (1) constants, the rig started with its rotors
+    spun up to hold the beam: with rotors at rest, a beam that starts 0.01 rad
+    above its stop falls onto it within about 40 ms, before any thrust arrives
+    (tau = 0.1 s), whatever the law.
+    """
+    from heli_jax.model import plant as hp
+    n = getattr(plant, "n_state", 4)
+    if n == 4:
+        return x0
+    if not hold:
+        return jnp.concatenate([x0, jnp.zeros(x0.shape[:-1] + (n - 4,), x0.dtype)], axis=-1)
+    base = plant.base
+    f2, f4, b1 = hp.drift(jnp.sin(x0[..., 0]), jnp.cos(x0[..., 0]), x0[..., 1], x0[..., 3],
+                          base)
+    V = hp.solve_voltages(-f2, -f4, b1, base)                       # (2, ...)
+    return jnp.concatenate([x0, jnp.moveaxis(V, 0, -1).astype(x0.dtype)], axis=-1)
+
+
+def unmodelled(k_par: Any, base: Any, problem: Any) -> Any:
+    """The samples' :class:`~heli_jax.model.aero.AeroPlant` of ``base`` with the problem's
+    lag and Coulomb draws (module docstring), or ``base`` when it asks for neither."""
+    from heli_jax.model.aero import AeroCoeffs, AeroPlant
+    lag, c_max = problem.lag_bounds, problem.coulomb_torques
+    if lag is None and c_max is None:
+        return base
+    u = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 1), (4,)))(k_par)  # (B, 4)
+    coeffs, terms = {}, []
+    if lag is not None:
+        tau = jnp.maximum(lag[0] + (lag[1] - lag[0]) * u[:, :2], LAG_FLOOR)
+        coeffs.update(tau_p=tau[:, 0], tau_y=tau[:, 1])
+        terms.append("lag")
+    if c_max is not None:
+        coeffs.update(c_p=c_max[0] * u[:, 2], c_y=c_max[1] * u[:, 3])
+        terms.append("coulomb")
+    return AeroPlant(base, AeroCoeffs(**coeffs), frozenset(terms))
+
+
 def sample_batch(key: Any, n: int, problem: Any) -> Batch:
-    """``n`` samples: perturbed initial states, disturbance keys and (with a spread) plants.
+    """``n`` samples: perturbed initial states, disturbance keys and (with a spread, a lag
+    range or Coulomb levels) plants.
 
     Drawn by :mod:`heli_jax.evaluation.scenarios` (sample ``j`` from ``fold_in(key, j)``),
     the same sampler the Monte Carlo engine uses; x(0) is the case's nominal
@@ -65,6 +123,8 @@ def sample_batch(key: Any, n: int, problem: Any) -> Batch:
     k_dist, k_ic, k_par = hj.scenarios.sample_keys(key, jnp.arange(n))
     params = (None if not problem.param_spread else
               perturbed_params(k_par, problem.params, problem.param_spread))
+    if problem.lag_bounds is not None or problem.coulomb_torques is not None:
+        params = unmodelled(k_par, problem.params if params is None else params, problem)
     if sc.ic_box is not None:
         return Batch(x0=hj.scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high), keys=k_dist,
                      params=params)
