@@ -24,3 +24,24 @@ def test_offmodel_plants_and_summaries():
     assert lag["ise"] != pytest.approx(nom["ise"])    # the lag changes the closed loop
     lines = offmodel.table(res, {"paper": "paper gains"})
     assert len(lines) == 2 + 2 and lines[2].startswith("| nominal | paper gains |")
+
+
+def test_cli_writes_its_files_and_refuses_bad_input(tmp_path, capsys):
+    assert offmodel.cli(["--n-test", "2", "--t-final", "2.5", "--lags", "0.05", "--mc-n", "0",
+                         "--tuned-dir", str(tmp_path / "none"), "--out", str(tmp_path)]) == 0
+    md = (tmp_path / "offmodel.md").read_text()
+    assert "| lag 0.05 s + Coulomb | paper gains (TSC + NSO) |" in md
+    assert "no tuned gains at" in md                      # the missing tuned column is said
+    assert (tmp_path / "offmodel.json").is_file()
+    capsys.readouterr()
+    for bad in (["--lags", "0,0.1"], ["--gains", "nopath"], ["--mc-n", "-1"]):
+        assert offmodel.cli(bad + ["--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error:") and err.count("\n") == 1
+
+
+def test_monte_carlo_rows_in_mrad():
+    row = dict(controller="paper", n=8, failed=0, ise_mean=0.27, ise_p95=0.4,
+               ss_error_mean=0.0102, ss_error_p95=0.0347, rms_voltage=9.96)
+    lines = offmodel.mc_table([row], {"paper": "paper gains"})
+    assert lines[2] == "| paper gains | 8 | 0 | 0.2700 | 0.4000 | 10.20 | 34.70 | 9.96 |"

@@ -125,8 +125,29 @@ def _parser():
     p.add_argument("--n-test", type=int, default=128, help="test samples (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="test-set seed (default %(default)s)")
     p.add_argument("--t-final", type=float, default=10.0, help="horizon [s] (default 10)")
+    p.add_argument("--mc-n", type=int, default=500,
+                   help="samples of the rig study's +-10 %% Monte Carlo per controller, on the "
+                        "nominal plant's family (experiments.rig.study.monte_carlo); 0 skips "
+                        "it (default %(default)s)")
     p.add_argument("--out", default=None, help="output folder (default results/rig/<rig>)")
     return p
+
+
+MC_COLUMNS = ("controller", "n", "failed", "ise_mean", "ise_p95", "ss_error_mean",
+              "ss_error_p95", "rms_voltage")
+
+
+def mc_table(rows: list, labels: dict) -> list[str]:
+    """Markdown lines of the Monte Carlo rows (steady-state errors in mrad)."""
+    lines = ["| controller | N | fail | ISE mean | ISE P95 | ss mean [mrad] | ss P95 [mrad] | "
+             "RMS \\|V\\| [V] |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {labels.get(r['controller'], r['controller'])} | {r['n']} | "
+                     f"{r['failed']} | {_num(r['ise_mean'], '.4f')} | {_num(r['ise_p95'], '.4f')} | "
+                     f"{_num(r['ss_error_mean'] and 1e3 * r['ss_error_mean'], '.2f')} | "
+                     f"{_num(r['ss_error_p95'] and 1e3 * r['ss_error_p95'], '.2f')} | "
+                     f"{_num(r['rms_voltage'], '.2f')} |")
+    return lines
 
 
 def cli(argv=None) -> int:
@@ -139,8 +160,8 @@ def cli(argv=None) -> int:
     try:
         rig = hj.get_rig(args.rig)
         lags = tuple(float(v) for v in args.lags.split(","))
-        if args.n_test < 1 or not all(v > 0 for v in lags):
-            raise ValueError("--n-test must be >= 1 and every lag > 0")
+        if args.n_test < 1 or args.mc_n < 0 or not all(v > 0 for v in lags):
+            raise ValueError("--n-test must be >= 1, --mc-n >= 0 and every lag > 0")
         extra = {}
         for item in args.gains:
             name, sep, path = item.partition("=")
@@ -159,6 +180,12 @@ def cli(argv=None) -> int:
     laws.update(extra)
     t0 = time.perf_counter()
     res = evaluate(laws, args.case, rig, args.n_test, args.seed, args.t_final, lags)
+    mc_rows = []
+    if args.mc_n:
+        from .study import monte_carlo
+        cfg = rig.config(hj.SimConfig(t_final=args.t_final, save_every=1), encoders=True)
+        mc_rows = [monte_carlo(args.case, n, g, law, args.mc_n, args.seed, rig, cfg)
+                   for n, (g, law) in laws.items()]
     wall = time.perf_counter() - t0
     import os
     command = " ".join(["python -m experiments.rig.offmodel", *(argv if argv is not None
@@ -174,11 +201,14 @@ def cli(argv=None) -> int:
             *[f"Note: {n}" for n in notes], ""]
     hj.io.write_json(out / "offmodel.json", {"results": res, "ratios_paper_over": {
         n: ratios(res, "paper", n) for n in laws if n != "paper"}, "lags": lags,
-        "coulomb": [c_p, c_y], "command": command, "wall_s": wall,
+        "coulomb": [c_p, c_y], "monte_carlo": mc_rows, "command": command, "wall_s": wall,
         "load_average": os.getloadavg()})
-    hj.io.atomic_write_bytes(out / "offmodel.md", "\n".join(
-        head + table(res, LABELS) + [""]).encode())
-    print("\n".join(table(res, LABELS)))
+    mc = ([f"Monte Carlo: ±10 % on every rig parameter but g, {args.mc_n} samples, the "
+           "controllers on the nominal model (`experiments.rig.study.monte_carlo`):", "",
+           *mc_table(mc_rows, LABELS), ""] if mc_rows else [])
+    lines = head + table(res, LABELS) + [""] + mc
+    hj.io.atomic_write_bytes(out / "offmodel.md", "\n".join(lines).encode())
+    print("\n".join(table(res, LABELS) + [""] + mc))
     return 0
 
 
