@@ -1,1 +1,3 @@
-"""The real-rig studies: ``python -m experiments.rig`` and ``python -m experiments.rig.energy``."""
+"""The real-rig studies: ``python -m experiments.rig``, ``python -m experiments.rig.energy``,
+``python -m experiments.rig.pareto`` (the chattering front) and ``python -m
+experiments.rig.offmodel`` (plants with a rotor lag and Coulomb friction)."""
