@@ -37,9 +37,22 @@ run python -m experiments.rig --no-progress
 run python -m experiments.rig --benchmark
 run python -m experiments.rig.energy --out results/rig/quanser_2dof --no-progress
 # The tuned rig gains over the chattering budget (five tuner runs), and every controller in
-# plants with a rotor lag and Coulomb friction that the model leaves out.
+# plants with a rotor lag and Coulomb friction that the model leaves out, beside the gains
+# of robust and D-tuned runs (docs/rigs.md, "Off the model").
 run python -m experiments.rig.pareto
-run python -m experiments.rig.offmodel
+R=results/rig/quanser_2dof
+offmodel_gains=()
+for spec in "robust:--lag-range 0,0.1 --coulomb aero --param-spread 0.1" "tune_D:--tune-D" \
+    "robust_D:--tune-D --lag-range 0,0.1 --coulomb aero" \
+    "robust_spread_D:--tune-D --lag-range 0,0.1 --coulomb aero --param-spread 0.1" \
+    "tune_D_ms05:--tune-D --metric-start 0.5"; do
+  name=${spec%%:*}
+  # shellcheck disable=SC2086  # the flags are words
+  run python -m tuning.optimize --rig quanser_2dof --case rig-tracking ${spec#*:} \
+    --out "$R/$name/rig-tracking" --no-progress
+  offmodel_gains+=(--gains "$name=$R/$name/rig-tracking/gains.json")
+done
+run python -m experiments.rig.offmodel "${offmodel_gains[@]}"
 # Identify a rig from closed-loop logs, tune on it, validate on the true rig.
 if [ -z "${SKIP_IDENTIFY:-}" ]; then
   run python -m experiments.identify
