@@ -120,6 +120,9 @@ def test_lag_and_coulomb_options():
                        ("lag_range", "0,1.5"), ("coulomb", "-1,0"), ("coulomb", "nan,1")):
         with pytest.raises(options.UsageError, match=f"--{flag_.replace('_', '-')} must be"):
             options.TuneOptions.create(rig="quanser_2dof", **{flag_: bad})
+    # A rig with its own plant terms (the Aero: lag, Coulomb...) takes none added.
+    with pytest.raises(options.UsageError, match="has its own"):
+        options.TuneOptions.create(rig="quanser_aero", case="aero-step", lag_range="0,0.1")
 
 
 def test_rig_lm_step_on_lagged_plants_compiles_once():
