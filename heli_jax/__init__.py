@@ -19,7 +19,7 @@ _EXPORTS = {
     ".cli": ("io",),
     ".evaluation": ("cost", "metrics", "scenarios"),
     ".evaluation.scenarios": ("PAPER_X0",),
-    ".laws": ("baselines", "lqr_i"),
+    ".laws": ("baselines", "lqr_i", "lag"),
     ".laws.controller": ("control", "linear_law", "sat", "settling_time_bound",
                          "synergetic_control", "terminal_law"),
     ".laws.observer": ("observer_rhs", "NSO"),
@@ -40,7 +40,7 @@ __all__ = [
     "plant_vf", "control", "synergetic_control", "terminal_law", "linear_law", "sat",
     "settling_time_bound", "observer_rhs", "NSO", "Plant", "Model",
     "simulate", "simulate_batch", "rollout", "Trajectory", "Metrics",
-    "references", "disturbances", "integrators", "baselines", "lqr_i", "metrics", "cost",
+    "references", "disturbances", "integrators", "baselines", "lqr_i", "lag", "metrics", "cost",
     "monte_carlo", "scenarios", "sensors", "io", "trig",
     "Rig", "RIGS", "get_rig", "load_rig", "save_rig",
 ]

@@ -26,7 +26,7 @@ def aero_like() -> AeroPlant:
     base = hj.PlantParams.create(J_p=1.0, J_y=1.0, l_cm=1e-4, m=1.0, D_p=0.3, D_y=0.05,
                                  K_pp=0.046, K_py=0.028, K_yp=-0.027, K_yy=0.036)
     return AeroPlant.create(["gravity", "offsets", "coulomb", "lag", "reaction", "tilt"],
-                            base=base, k_sin=2.1, k_cos=2.2, o_p=2.2, c_p=0.03, c_y=0.2,
+                            base=base, k_sin=2.1, k_cos=2.2, o_p=2.2, o_y=0.01, c_p=0.03, c_y=0.2,
                             tau_p=TAU[0], tau_y=TAU[1], r_pp=0.007, r_py=0.05, r_yp=-0.03,
                             r_yy=0.014)
 
@@ -65,9 +65,9 @@ def test_rotor_follows_the_low_pass_of_the_command_exactly(tau_f):
         ref = hj.references.sinusoid(amplitude=(1.0, 0.7), omega=(6.0, 11.0))
         g = hj.make_gains(**GAINS, dtype=jnp.float64)
         law = lag_compensated(TAU, tau_f, law=_toy_law)
-        on = hj.simulate(g, ref, jnp.zeros(6), params=plant, model_params=plant.rigid_model(), config=cfg, controller=law)
-        off = hj.simulate(g, ref, jnp.zeros(6), params=plant, model_params=plant.rigid_model(), config=cfg,
-                           controller=_toy_law)
+        kw = dict(params=plant, model_params=plant.rigid_model(), config=cfg)
+        on = hj.simulate(g, ref, jnp.zeros(6), controller=law, **kw)
+        off = hj.simulate(g, ref, jnp.zeros(6), controller=_toy_law, **kw)
         period = cfg.control_period
         t_k = np.arange(round(cfg.t_final / period)) * period
         w_des = np.stack([np.asarray(_toy_law(None, None, ref(t), None, None, None)[0])
@@ -82,7 +82,8 @@ def test_rotor_follows_the_low_pass_of_the_command_exactly(tau_f):
 
 
 def test_rotor_model_follows_the_delivered_voltage_under_saturation():
-    """``w_hat`` is the exact discretised lag of the clipped voltage (NumPy, written here)."""
+    """``w_hat`` is the exact discretised lag of the clipped voltage (NumPy, written here),
+    and a clipped period restarts the low-pass from it (anti-windup)."""
     cfg = hj.SimConfig(control=Sampled(2), v_max=3.0, t_final=0.1)
     law = lag_compensated(TAU, 0.02, law=_toy_law)
     ref = hj.references.sinusoid(amplitude=(1.0, 0.7), omega=(6.0, 11.0))
@@ -93,9 +94,12 @@ def test_rotor_model_follows_the_delivered_voltage_under_saturation():
     for k in range(20):
         V, _, state = law.step(state, jnp.zeros(2), jnp.zeros(4), ref(k * cfg.control_period),
                                None, None, cfg)
-        saturated |= bool(np.any(np.abs(np.asarray(V)) > 3.0))
+        clipped = np.abs(np.asarray(V)) > 3.0
+        saturated |= bool(np.any(clipped))
         w_ref = a * w_ref + (1 - a) * np.clip(np.asarray(V), -3.0, 3.0)
         np.testing.assert_allclose(np.asarray(state.w_hat), w_ref, rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(state.z)[clipped],
+                                      np.asarray(state.w_hat)[clipped])
     assert saturated
 
 
@@ -151,3 +155,31 @@ def test_invalid_settings_are_refused():
         hj.simulate(hj.make_gains(**GAINS), REF, [0.0] * 6, params=aero_like(),
                     model_params=aero_like().rigid_model(), controller=lag_compensated(0.1))
     assert LagState._fields == ("z", "w_hat")
+
+
+def test_monte_carlo_plants_scale_every_identified_quantity_within_the_spread():
+    """The Aero study's sampler (experiments.rig.aero_lag): each fitted quantity times its own
+    factor in 1 +- spread, each lag in its range, the rest as identified."""
+    from experiments.rig.aero_lag import perturbed
+    plant = aero_like()
+    n, spread, lags = 200, 0.2, (0.1, 0.25)
+    p = perturbed(plant, jax.random.key(3), n, spread, lags)
+    fitted_base = ("D_p", "D_y", "K_pp", "K_py", "K_yp", "K_yy")
+    fitted = ("k_sin", "k_cos", "o_p", "o_y", "c_p", "c_y", "r_pp", "r_py", "r_yp", "r_yy")
+    for group, names, nominal in ((p.base, fitted_base, plant.base),
+                                  (p.coeffs, fitted, plant.coeffs)):
+        for name in names:
+            f = np.asarray(getattr(group, name)) / float(getattr(nominal, name))
+            assert f.shape == (n,) and np.all(np.abs(f - 1) <= spread + 1e-6), name
+            assert np.std(f) > 0.05, name                      # drawn, not copied
+    for name in ("tau_p", "tau_y"):
+        v = np.asarray(getattr(p.coeffs, name))
+        assert np.all((v >= lags[0]) & (v <= lags[1])) and np.ptp(v) > 0.1
+    same = lambda v, nominal: np.testing.assert_array_equal(
+        np.asarray(v), np.asarray(nominal, np.asarray(v).dtype))
+    for name in ("J_p", "J_y", "m", "l_cm"):
+        same(getattr(p.base, name), getattr(plant.base, name))
+    same(p.coeffs.eps, plant.coeffs.eps)
+    assert not np.allclose(np.asarray(p.base.K_pp), np.asarray(p.base.K_yy)
+                           / float(plant.base.K_yy) * float(plant.base.K_pp))   # independent
+    p.validate((n,))

@@ -21,7 +21,11 @@ commanded thrust. With the control period ``T`` and, per rotor,
    ``V_k = z_k + (z_{k+1} - z_k) / (1 - a)``: the lead-lag
    ``(tau s + 1) / (tau_f s + 1)`` of ``w_des``, discretised exactly;
 4. the rotor model driven by the voltage the amplifier delivers:
-   ``w_hat_{k+1} = a w_hat_k + (1 - a) sat(V_k)``.
+   ``w_hat_{k+1} = a w_hat_k + (1 - a) sat(V_k)``;
+5. anti-windup: in a period whose command was clipped, ``z_{k+1} = w_hat_{k+1}``,
+   the thrust the delivered voltage gives, so that the inversion carries no debt
+   into the next period (without it, ``V = w_hat + (z - w_hat) / (1 - a)`` stays
+   at the rail until the model has caught up with ``z``).
 
 What it assumes. Each rotor is the linear first-order lag with the model's
 ``tau`` and starts where its model starts (``w_hat = 0``, the rotors at rest),
@@ -29,8 +33,7 @@ and the voltage is held over each period (the sampled loop's zero-order hold).
 Then the rotor state equals ``z`` at every control instant, exactly
 (``tests/test_lag_compensation.py`` checks it against a ``scipy.signal.lfilter``
 of ``w_des``): the lag is replaced by the low-pass ``tau_f``. Under saturation the
-rotor model follows the delivered voltage, so the command stays at the limit
-until the model catches up with ``z`` (no wind-up of the inversion).
+rotor model follows the delivered voltage and the low-pass restarts from it.
 
 What it does not. The rotor's true lag is never measured: with a ``tau`` other
 than the plant's, ``w_hat`` drifts from the rotor during transients and returns
@@ -38,7 +41,9 @@ to it at rest (both are unit-gain lags). A thrust map (``w |w|``), the reaction
 torque of a rotor's acceleration and friction are not inverted; the robust term
 of eq. (13) is what covers them. The observer of eq. (25) is the loop's, driven
 by the applied voltages as if their thrust were instantaneous; it does not use
-``w_hat`` (its error is the lead ``tau z'`` during transients).
+``w_hat`` (its model error is the lead ``tau z'`` during transients). A variant whose
+law ran its own eq. (25) on the rotor model's thrust held fewer Monte Carlo samples
+than the loop's NSO on each of the four gain sets we tried, and is not kept.
 
 Off: ``tau = tau_f = 0`` gives ``a = 0``, ``b = 1``, ``V_k = w_des_k`` bit for bit
 (the wrapped law, as the loop runs it without the wrapper). The default
@@ -53,7 +58,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model.params import concrete
-from ..sim import actuators, integrators
+from ..sim import actuators
 from ..sim.config import SimConfig
 from .controller import control
 
@@ -61,11 +66,10 @@ __all__ = ["LagCompensated", "LagState", "lag_compensated", "discrete_poles"]
 
 
 class LagState(NamedTuple):
-    """The compensation's state between control instants."""
+    """The compensation's state between control instants; each (2, ...) [V]."""
 
-    z: Any       # (2, ...) the thrust asked of each rotor (w_des low-passed) [V]
-    w_hat: Any   # (2, ...) each rotor's state in the law's lag model, driven by the delivered V [V]
-    x_hat: Any = None  # (4, ...) the law's own estimate, with ``observer`` (else None)
+    z: Any       # the thrust asked of each rotor (w_des low-passed), (pitch, yaw) rotor
+    w_hat: Any   # each rotor's state in the law's lag model, driven by the delivered voltage
 
 
 def discrete_poles(tau: Any, tau_f: Any, period: float):
@@ -88,18 +92,15 @@ class LagCompensated(NamedTuple):
     tau: Any     # (2,) the law's model of each rotor's lag (pitch, yaw) [s], >= 0
     tau_f: Any   # (2,) time constant of the low-pass on the commanded thrust [s], >= 0
     law: Any     # the wrapped law (jax.tree_util.Partial of heli_jax.control by default)
-    observer: Any = None  # None, or an observer (NSO()) that the law runs on w_hat itself
 
     def init(self, y: Any, ref: Any, params: Any, config: SimConfig) -> LagState:
-        """Rotors at rest: ``z = w_hat = 0`` (2, ...) like the reading ``y``; the own
-        estimate, if any, at 0 (Section 4)."""
+        """Rotors at rest: ``z = w_hat = 0`` (2, ...) like the reading ``y``."""
         del ref, params
         if config.control != "sampled":
             raise ValueError("the lag compensation runs only in the sampled loop "
                              f"(SimConfig(control='sampled')), got control={config.control!r}")
         zero = jnp.zeros_like(jnp.asarray(y))
-        x_hat = None if self.observer is None else jnp.zeros((4,) + zero.shape[1:], zero.dtype)
-        return LagState(zero, zero, x_hat)
+        return LagState(zero, zero)
 
     def step(self, state: LagState, y: Any, x_hat: Any, ref: Any, gains: Any, params: Any,
              config: SimConfig):
@@ -109,27 +110,21 @@ class LagCompensated(NamedTuple):
           ``(V, psi, new_state)``: the voltages (2, ...), the wrapped law's ``psi``
           (4, ...) and the next :class:`LagState`.
         """
-        if self.observer is not None:
-            x_hat = state.x_hat
         w_des, psi = self.law(y, x_hat, ref, gains, params, config)
-        T = config.control_period
-        a, b = discrete_poles(self.tau, self.tau_f, T)
+        a, b = discrete_poles(self.tau, self.tau_f, config.control_period)
         a, b = (jnp.reshape(v, (2,) + (1,) * (jnp.ndim(w_des) - 1)) for v in (a, b))
         z = b * w_des + (1.0 - b) * state.z
         V = (z - a * state.w_hat) / (1.0 - a)
         V_sat = actuators.saturate(V, config)
         w_hat = a * state.w_hat + (1.0 - a) * V_sat
+        # Anti-windup: a clipped period asks of the rotor what the delivered voltage gives.
+        # Without it the debt z - w_hat, amplified by 1 / (1 - a) (about 50 here), pins the
+        # command at the rail until the model has caught up; in our Monte Carlo runs that
+        # turned the TSC's saturated transients into limit cycles (docs/aero_lag.md).
+        z = jnp.where(V_sat != V, w_hat, z)
         shape = jnp.broadcast_shapes(jnp.shape(state.z), jnp.shape(V))
-        z, w_hat = (jnp.broadcast_to(v, shape) for v in (z, w_hat))
-        xh_new = None
-        if self.observer is not None:
-            # Eq. (25) driven by the rotor model's thrust, held at its mean over the period
-            # (the exact mean of the exponential from w_hat_k towards V_sat).
-            tau = jnp.reshape(self.tau, (2,) + (1,) * (jnp.ndim(w_des) - 1))
-            thrust = V_sat + (state.w_hat - V_sat) * (tau / T) * (1.0 - a)
-            rhs = lambda t, xh: (self.observer.rhs(xh, y, thrust, gains, params, config), None)
-            xh_new, _ = integrators.get(config.integrator)(rhs, T)(0.0, state.x_hat)
-        return V, psi, LagState(z, w_hat, xh_new)
+        new = LagState(*(jnp.broadcast_to(v, shape) for v in (z, w_hat)))
+        return V, psi, new
 
 
 def _pair(name: str, value: Any) -> np.ndarray:
@@ -143,8 +138,7 @@ def _pair(name: str, value: Any) -> np.ndarray:
     return c
 
 
-def lag_compensated(tau: Any, tau_f: Any = 0.03, law: Any = None,
-                    observer: Any = None) -> LagCompensated:
+def lag_compensated(tau: Any, tau_f: Any = 0.03, law: Any = None) -> LagCompensated:
     """The TSC (or ``law``) with the rotor lag ``tau`` inverted, for the sampled loop.
 
     ::
@@ -159,9 +153,6 @@ def lag_compensated(tau: Any, tau_f: Any = 0.03, law: Any = None,
       tau_f: the low-pass on the commanded thrust [s], a number or a pair, >= 0.
       law: a stateless law ``law(y, x_hat, ref, gains, model, config) -> (V, psi)``;
         ``None`` for the TSC (:func:`heli_jax.control`).
-      observer: ``None`` (the law reads the loop's estimate), or an observer such as
-        :class:`heli_jax.NSO` that the law runs itself, driven by the rotor model's
-        thrust in place of the applied voltages.
 
     Raises:
       ValueError: naming ``tau`` or ``tau_f`` if it is not a finite number >= 0 or a pair
@@ -175,4 +166,4 @@ def lag_compensated(tau: Any, tau_f: Any = 0.03, law: Any = None,
     elif not isinstance(law, jax.tree_util.Partial):
         law = jax.tree_util.Partial(law)
     f = jnp.result_type(float)
-    return LagCompensated(jnp.asarray(t, f), jnp.asarray(tf, f), law, observer)
+    return LagCompensated(jnp.asarray(t, f), jnp.asarray(tf, f), law)
