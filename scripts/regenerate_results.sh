@@ -46,6 +46,16 @@ if python -c "import sys; from heli_jax.identify import aero_data; sys.exit(aero
 else
   python -c "from heli_jax.identify import aero_data; print('skipping the Aero fit:', aero_data.where_to_get())" | tee -a "$log"
 fi
+# The TSC on the identified Aero, with and without the rotor-lag compensation (~12 min).
+aero=results/rig/quanser_aero
+run python -m experiments.rig.aero_lag_tune --no-compensation --out $aero/tuned_gains.json --no-progress
+run python -m experiments.rig.aero_lag_tune --out $aero/tuned_gains_compensated.json --no-progress
+run python -m experiments.rig.aero_lag --tuned $aero/tuned_gains.json \
+  $aero/tuned_gains_compensated.json --no-progress
+run python -m experiments.rig.aero_lag --lag-range 0.1 0.35 --name aero_lag_wide \
+  --tuned $aero/tuned_gains.json $aero/tuned_gains_compensated.json --no-progress
+run python -m experiments.rig.aero_lag --gains hand "hand, fast observer" --tau-c-identified \
+  --name aero_lag_identified_tau --no-progress
 # The tuners against each other at equal compute: LM, Adam, CMA-ES, random search.
 if [ -z "${SKIP_RACE:-}" ]; then
   run python -m experiments.race --budget 30 --eval-interval 6

@@ -32,11 +32,12 @@ def aero_like() -> AeroPlant:
 
 
 GAINS = dict(T=(1.0, 0.3, 1.0, 0.3), kappa=0.5, l=10.0, D=0.1)
+CFG = hj.SimConfig(control=Sampled(2, ENC), v_max=24.0, t_final=0.2)   # one compile, shared
 
 
 def test_off_is_the_tsc_bit_for_bit():
     plant = aero_like()
-    cfg = hj.SimConfig(control=Sampled(2, ENC), v_max=24.0, t_final=0.4)
+    cfg = CFG
     g = hj.make_gains(**GAINS)
     kw = dict(params=plant, model_params=plant.rigid_model(), config=cfg)
     plain = hj.simulate(g, REF, [0.0] * 6, **kw)
@@ -105,7 +106,7 @@ def test_rotor_model_follows_the_delivered_voltage_under_saturation():
 
 def test_jit_vmap_over_the_lag_model_matches_one_by_one():
     plant = aero_like()
-    cfg = hj.SimConfig(control=Sampled(2, ENC), v_max=24.0, t_final=0.2)
+    cfg = CFG
     g = hj.make_gains(**GAINS)
     law = lag_compensated(TAU, 0.03)
     taus = jnp.array([[0.1, 0.1], [0.15, 0.25], [0.2, 0.3]])
@@ -119,9 +120,44 @@ def test_jit_vmap_over_the_lag_model_matches_one_by_one():
     assert len(set(np.round(single, 7))) == 3
 
 
+def test_law_gradient_matches_central_differences():
+    """d V / d (T_1, tau_p, tau_f) of 30 control instants of the law alone, fed a fixed
+    reading sequence (float64): the cheap check of what reverse mode sees in the loop."""
+    with jax.enable_x64(True):
+        plant = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), aero_like())
+        model = plant.rigid_model()
+        cfg = hj.SimConfig(control=Sampled(2), v_max=24.0)
+        g0 = hj.make_gains(**GAINS, dtype=jnp.float64)
+        law0 = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64),
+                                      lag_compensated(TAU, 0.03))
+        t = jnp.arange(30) * cfg.control_period
+        ys = jnp.stack([0.3 * (1 - jnp.exp(-t / 0.2)), 0.5 * (1 - jnp.exp(-t / 0.3))], 1)
+        x_hats = jnp.stack([ys[:, 0], 0.3 / 0.2 * jnp.exp(-t / 0.2),
+                            ys[:, 1], 0.5 / 0.3 * jnp.exp(-t / 0.3)], 1)
+
+        @jax.jit
+        def f(p):                                   # p = (T_1, tau_p, tau_f)
+            g = g0._replace(T=g0.T.at[0].set(p[0]))
+            law = law0._replace(tau=law0.tau.at[0].set(p[1]), tau_f=law0.tau_f.at[0].set(p[2]))
+            def one(state, inputs):
+                y, x_hat, tk = inputs
+                V, _, state = law.step(state, y, x_hat, REF(tk), g, model, cfg)
+                return state, jnp.sum(jnp.clip(V, -24.0, 24.0) * jnp.array([1.0, -0.5]))
+            _, out = jax.lax.scan(one, law.init(ys[0], REF(0.0), model, cfg), (ys, x_hats, t))
+            return jnp.sum(out)
+        p0 = jnp.array([1.0, TAU[0], 0.03])
+        grad = np.asarray(jax.grad(f)(p0))
+        h = 1e-6
+        fd = np.array([(float(f(p0.at[i].add(h))) - float(f(p0.at[i].add(-h)))) / (2 * h)
+                       for i in range(3)])
+    assert np.all(np.abs(grad) > 1e-3)
+    np.testing.assert_allclose(grad, fd, rtol=1e-6)
+
+
+@pytest.mark.slow
 def test_gradient_matches_central_differences():
-    """d ISE / d (T_1, tau_p, tau_f) in float64 on a short horizon (no encoders, no clip:
-    the gradient of the loop itself)."""
+    """d ISE / d (T_1, tau_p, tau_f) of the closed loop in float64 on a short horizon (no
+    encoders, no clip: the gradient of the loop itself)."""
     with jax.enable_x64(True):
         plant = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), aero_like())
         cfg = hj.SimConfig(control=Sampled(2), t_final=0.3)

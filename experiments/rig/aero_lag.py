@@ -18,10 +18,17 @@ A sample *holds* the step when its state stays finite, its pitch never leaves
 ``SimConfig.pitch_range``), and both angle errors are within 2 degrees from some
 saved time (every 0.01 s) no later than ``--settle-by`` to the end of the horizon
 (:func:`heli_jax.evaluation.metrics.settling_time`).
+
+Each gain set runs twice, as the plain TSC and wrapped in
+:func:`heli_jax.laws.lag.lag_compensated`; ``--tuned`` adds gains files (those of
+:mod:`experiments.rig.aero_lag_tune`). The plants are drawn as one batch of ``--n`` from
+``--seed`` (sample ``i`` is index ``i`` of that batch), and the json names the samples
+that do not hold and those whose rigid-body trim exceeds the amplifiers (:func:`beyond_trim`).
 """
 from __future__ import annotations
 
 import math
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -67,6 +74,19 @@ def perturbed(plant: Any, key: Any, n: int, spread: float, lag_range: tuple) -> 
                                 for j, name in enumerate(coeff_names)})
     coeffs = coeffs._replace(tau_p=lags[0], tau_y=lags[1])
     return type(plant)(base, coeffs, plant.terms)
+
+
+def beyond_trim(plants: Any, v_max: float) -> np.ndarray:
+    """Indices of the plants whose rigid-body trim at the step exceeds ``v_max`` on a channel:
+    the voltages that hold (0.524, 0.785) at rest by eq. (23)/(32) on the sample's own
+    rigid model (gravity, offsets, tilt; friction, which can hold a beam too, left out)."""
+    import jax.numpy as jnp
+    n = np.shape(plants.base.K_pp)[0]
+    m = plants.rigid_model()
+    x = jnp.stack([jnp.full(n, STEP[0]), jnp.zeros(n), jnp.full(n, STEP[1]), jnp.zeros(n)])
+    f2, f4, ctx = m.drift(x)
+    V = np.asarray(m.solve_voltages(-f2, -f4, ctx))
+    return np.nonzero(np.max(np.abs(V), axis=0) > v_max)[0]
 
 
 def _chunk(plant, model, gains, law, config, ref):
@@ -126,7 +146,7 @@ def run(name: str, gains, law, plants, model, config, ref, chunk: int, settle_by
 def _markdown(meta: dict, rows: list) -> str:
     head = ("| controller | hold | rate | left range | diverged | not settled | settle median / "
             "p95 [s] | ISE median [rad^2 s] | RMS V median | chattering p / y median [V/s] "
-            "| final error median [mrad] |")
+            "| final error median [mrad] | fails, trim within +-24 V |")
     lines = [f"# TSC + NSO on the identified Quanser Aero: {meta['n']} Monte Carlo samples", "",
              "Written by `" + meta["command"] + "` (" + meta["machine"] + ").", "",
              f"Step (0, 0) -> {STEP} rad, {meta['t_final']} s, 500 Hz sampled loop, encoders "
@@ -136,14 +156,16 @@ def _markdown(meta: dict, rows: list) -> str:
              f"t <= {meta['settle_by']} s to the end. Chattering: total variation per second of "
              f"the delivered voltage on the 0.01-s grid over the last 5 s.", "",
              "Gains: " + "; ".join(f"`{k}` = {v}" for k, v in meta["gains"].items()) + ".", "",
-             head, "|" + "---|" * 11]
+             f"{len(meta['trim_beyond_24V'])} samples need a rigid-body trim beyond +-24 V at "
+             f"the step (indices in the json).", "", head, "|" + "---|" * 12]
     for r in rows:
         lines.append(
             f"| {r['controller']} | {r['hold']} / {r['n']} | {100 * r['hold_rate']:.1f} % | "
             f"{r['left_range']} | {r['diverged']} | {r['not_settled']} | "
             f"{r['settle_median_s']:.2f} / {r['settle_p95_s']:.2f} | {r['ise_median']:.4f} | "
             f"{r['v_rms_median']:.2f} | {r['chattering_p_median']:.0f} / "
-            f"{r['chattering_y_median']:.0f} | {1e3 * r['ss_error_median_rad']:.1f} |")
+            f"{r['chattering_y_median']:.0f} | {1e3 * r['ss_error_median_rad']:.1f} | "
+            f"{r['failed_with_trim_within_limits']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -163,6 +185,8 @@ def main(argv: list | None = None) -> int:
                    help="range of each rotor's lag [s] (default 0.1 0.25)")
     p.add_argument("--tau-c", type=float, nargs=2, default=None, metavar=("PITCH", "YAW"),
                    help="the compensation's lag model [s] (default: LO of --lag-range, both)")
+    p.add_argument("--tau-c-identified", action="store_true",
+                   help="the compensation's lag model is the plant file's tau_p, tau_y")
     p.add_argument("--tau-f", type=float, default=0.03,
                    help="low-pass of the compensation [s] (default 0.03)")
     p.add_argument("--t-final", type=float, default=15.0, help="horizon [s] (default 15)")
@@ -200,9 +224,11 @@ def main(argv: list | None = None) -> int:
     ref = hj.references.setpoint(*STEP)
     plants = perturbed(plant, jax.random.key(a.seed), a.n, a.spread, tuple(a.lag_range))
     # The compensation's lag model is the *lower* end of the lag's range: a model lag
-    # above the rotor's adds lead the rotor does not need, and that destabilised the
-    # loop in our runs (docs/aero_lag.md); below it, part of the lag is left.
+    # above the rotor's adds lead the rotor does not need, which costs held samples
+    # (--tau-c-identified, docs/aero_lag.md); below it, part of the lag is left.
     tau_c = (a.lag_range[0],) * 2 if a.tau_c is None else tuple(a.tau_c)
+    if a.tau_c_identified:
+        tau_c = (round(float(plant.coeffs.tau_p), 4), round(float(plant.coeffs.tau_y), 4))
     gain_sets = {k: GAIN_SETS[k] for k in a.gains}
     for path in a.tuned:
         try:
@@ -217,10 +243,12 @@ def main(argv: list | None = None) -> int:
                    f"tau_f {a.tau_f} s)", g, lag_compensated(tau_c, a.tau_f))]
     bar = tqdm(total=a.n * len(cases), desc="aero lag MC", unit="sample",
                disable=a.no_progress, file=sys.stderr)
+    beyond = np.isin(np.arange(a.n), beyond_trim(plants, 24.0))
     rows, per_sample = [], {}
     for name, g, law in cases:
         summary, out = run(name, g, law, plants, model, config, ref, a.chunk, a.settle_by, bar)
         failed = ~out["hold"]
+        summary["failed_with_trim_within_limits"] = int(np.sum(failed & ~beyond))
         summary["lag_mean_of_failed_s"] = [float(np.mean(np.asarray(v)[failed])) if failed.any()
                                            else None for v in (plants.coeffs.tau_p,
                                                                plants.coeffs.tau_y)]
@@ -229,10 +257,12 @@ def main(argv: list | None = None) -> int:
     bar.close()
     meta = dict(n=a.n, seed=a.seed, spread=a.spread, lag_range=list(a.lag_range),
                 tau_f=a.tau_f, tau_c=list(tau_c),
+                trim_beyond_24V=np.nonzero(beyond)[0].tolist(),
                 lag_mean_s=[float(np.mean(np.asarray(plants.coeffs.tau_p))),
-                            float(np.mean(np.asarray(plants.coeffs.tau_y)))], t_final=a.t_final, settle_by=a.settle_by,
+                            float(np.mean(np.asarray(plants.coeffs.tau_y)))],
+                t_final=a.t_final, settle_by=a.settle_by,
                 plant=a.plant, gains={k: v for k, v in gain_sets.items()},
-                command="python -m experiments.rig.aero_lag " + " ".join(
+                command="python -m experiments.rig.aero_lag " + shlex.join(
                     sys.argv[1:] if argv is None else argv),
                 machine=f"{jax.devices()[0].platform}, {jax.device_count()} device(s)")
     out_dir = Path(a.out)

@@ -18,6 +18,7 @@ The gains are tuned in log space (``T``, ``kappa``, ``l``, ``D``), from the hand
 from __future__ import annotations
 
 import math
+import shlex
 import sys
 import time
 
@@ -105,11 +106,12 @@ def main(argv: list | None = None) -> int:
     gains = jax.tree_util.tree_map(lambda v: np.exp(np.asarray(v)), best[1])
     out = dict(hj.Gains(*gains).to_dict(), compensation=None if law is None else dict(
         tau=0.1, tau_f=a.tau_f), start="hand", command="python -m experiments.rig.aero_lag_tune "
-        + " ".join(sys.argv[1:] if argv is None else argv), loss=best[0], history=history,
+        + shlex.join(sys.argv[1:] if argv is None else argv), loss=best[0], history=history,
         wall_s=round(time.perf_counter() - t0, 1))
     io.write_json(a.out, out, staged=False)
-    print(f"{a.out}: loss {history[0]['loss']:.3f} -> {best[0]:.3f}; gains "
-          + ", ".join(f"{k} {np.round(v, 4).tolist()}" for k, v in hj.Gains(*gains).to_dict().items()))
+    shown = ", ".join(f"{k} {np.round(v, 4).tolist()}" for k, v in out.items()
+                      if k in hj.Gains._fields)
+    print(f"{a.out}: loss {history[0]['loss']:.3f} -> {best[0]:.3f}; gains {shown}")
     return 0
 
 

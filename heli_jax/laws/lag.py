@@ -41,9 +41,9 @@ to it at rest (both are unit-gain lags). A thrust map (``w |w|``), the reaction
 torque of a rotor's acceleration and friction are not inverted; the robust term
 of eq. (13) is what covers them. The observer of eq. (25) is the loop's, driven
 by the applied voltages as if their thrust were instantaneous; it does not use
-``w_hat`` (its model error is the lead ``tau z'`` during transients). A variant whose
-law ran its own eq. (25) on the rotor model's thrust held fewer Monte Carlo samples
-than the loop's NSO on each of the four gain sets we tried, and is not kept.
+``w_hat`` (its model error is the lead ``tau z'`` during transients); in short Monte
+Carlo runs a law that ran its own eq. (25) on the rotor model's thrust held fewer
+samples than with the loop's NSO.
 
 Off: ``tau = tau_f = 0`` gives ``a = 0``, ``b = 1``, ``V_k = w_des_k`` bit for bit
 (the wrapped law, as the loop runs it without the wrapper). The default
@@ -118,9 +118,9 @@ class LagCompensated(NamedTuple):
         V_sat = actuators.saturate(V, config)
         w_hat = a * state.w_hat + (1.0 - a) * V_sat
         # Anti-windup: a clipped period asks of the rotor what the delivered voltage gives.
-        # Without it the debt z - w_hat, amplified by 1 / (1 - a) (about 50 here), pins the
-        # command at the rail until the model has caught up; in our Monte Carlo runs that
-        # turned the TSC's saturated transients into limit cycles (docs/aero_lag.md).
+        # Without it the debt z - w_hat, amplified by 1 / (1 - a) (50 at tau = 0.1 s and
+        # 500 Hz), pins the command at the rail until the model has caught up; in short
+        # Monte Carlo runs that turned the TSC's saturated transients into limit cycles.
         z = jnp.where(V_sat != V, w_hat, z)
         shape = jnp.broadcast_shapes(jnp.shape(state.z), jnp.shape(V))
         new = LagState(*(jnp.broadcast_to(v, shape) for v in (z, w_hat)))
