@@ -12,7 +12,6 @@ import pytest
 import heli_jax as hj
 from heli_jax.laws.lag import LagState, lag_compensated
 from heli_jax.model.aero import AeroPlant
-from heli_jax.sim.loop import Sampled
 
 signal = pytest.importorskip("scipy.signal")
 
@@ -32,7 +31,8 @@ def aero_like() -> AeroPlant:
 
 
 GAINS = dict(T=(1.0, 0.3, 1.0, 0.3), kappa=0.5, l=10.0, D=0.1)
-CFG = hj.SimConfig(control=Sampled(2, ENC), v_max=24.0, t_final=0.2)   # one compile, shared
+# The Aero's loop at 500 Hz (one compile, shared by two tests).
+CFG = hj.SimConfig(control="sampled", control_every=2, encoder_step=ENC, v_max=24.0, t_final=0.2)
 
 
 def test_off_is_the_tsc_bit_for_bit():
@@ -62,7 +62,7 @@ def test_rotor_follows_the_low_pass_of_the_command_exactly(tau_f):
     the low-pass ``tau_f`` (scipy's lfilter of the command, an independent reference)."""
     with jax.enable_x64(True):
         plant = AeroPlant.create(["lag"], tau_p=TAU[0], tau_y=TAU[1])
-        cfg = hj.SimConfig(control=Sampled(2), t_final=1.0)
+        cfg = hj.SimConfig(control="sampled", control_every=2, t_final=1.0)
         ref = hj.references.sinusoid(amplitude=(1.0, 0.7), omega=(6.0, 11.0))
         g = hj.make_gains(**GAINS, dtype=jnp.float64)
         law = lag_compensated(TAU, tau_f, law=_toy_law)
@@ -85,7 +85,7 @@ def test_rotor_follows_the_low_pass_of_the_command_exactly(tau_f):
 def test_rotor_model_follows_the_delivered_voltage_under_saturation():
     """``w_hat`` is the exact discretised lag of the clipped voltage (NumPy, written here),
     and a clipped period restarts the low-pass from it (anti-windup)."""
-    cfg = hj.SimConfig(control=Sampled(2), v_max=3.0, t_final=0.1)
+    cfg = hj.SimConfig(control="sampled", control_every=2, v_max=3.0, t_final=0.1)
     law = lag_compensated(TAU, 0.02, law=_toy_law)
     ref = hj.references.sinusoid(amplitude=(1.0, 0.7), omega=(6.0, 11.0))
     state = law.init(jnp.zeros(2), ref(0.0), None, cfg)
@@ -126,7 +126,7 @@ def test_law_gradient_matches_central_differences():
     with jax.enable_x64(True):
         plant = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), aero_like())
         model = plant.rigid_model()
-        cfg = hj.SimConfig(control=Sampled(2), v_max=24.0)
+        cfg = hj.SimConfig(control="sampled", control_every=2, v_max=24.0)
         g0 = hj.make_gains(**GAINS, dtype=jnp.float64)
         law0 = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64),
                                       lag_compensated(TAU, 0.03))
@@ -160,7 +160,7 @@ def test_gradient_matches_central_differences():
     encoders, no clip: the gradient of the loop itself)."""
     with jax.enable_x64(True):
         plant = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), aero_like())
-        cfg = hj.SimConfig(control=Sampled(2), t_final=0.3)
+        cfg = hj.SimConfig(control="sampled", control_every=2, t_final=0.3)
         g0 = hj.make_gains(**GAINS, dtype=jnp.float64)
         law0 = lag_compensated(TAU, 0.03)
         law0 = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), law0)

@@ -212,14 +212,14 @@ def main(argv: list | None = None) -> int:
     import heli_jax as hj
     from heli_jax.laws.lag import lag_compensated
     from heli_jax.model import aero
-    from heli_jax.sim.loop import Sampled
     try:
         plant = aero.load(a.plant)
     except ValueError as err:
         p.error(str(err))
     model = plant.rigid_model()
     enc = tuple(2 * math.pi / c for c in ENCODER_COUNTS)
-    config = hj.SimConfig(control=Sampled(2, enc), v_max=24.0, dt=1e-3, t_final=a.t_final,
+    config = hj.SimConfig(control="sampled", control_every=2, encoder_step=enc, v_max=24.0,
+                          dt=1e-3, t_final=a.t_final,
                           save_every=10, pitch_range=(-math.pi / 2, math.pi / 2))
     ref = hj.references.setpoint(*STEP)
     plants = perturbed(plant, jax.random.key(a.seed), a.n, a.spread, tuple(a.lag_range))

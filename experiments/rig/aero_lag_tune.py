@@ -54,11 +54,11 @@ def main(argv: list | None = None) -> int:
     import heli_jax as hj
     from heli_jax.laws.lag import lag_compensated
     from heli_jax.model import aero
-    from heli_jax.sim.loop import Sampled
     plant = aero.load(PLANT)
     model = plant.rigid_model()
     enc = tuple(2 * math.pi / c for c in ENCODER_COUNTS)
-    config = hj.SimConfig(control=Sampled(2, enc), v_max=24.0, dt=1e-3, t_final=a.t_final,
+    config = hj.SimConfig(control="sampled", control_every=2, encoder_step=enc, v_max=24.0,
+                          dt=1e-3, t_final=a.t_final,
                           save_every=round(a.t_final / 1e-3), metric_start=a.metric_start,
                           adjoint="recompute")
     ref = hj.references.setpoint(*STEP)
