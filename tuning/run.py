@@ -38,7 +38,6 @@ import numpy as np
 from heli_jax.cli.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
 
 from . import constraints, methods
-from .methods import schedule  # noqa: F401  (tuning.run.schedule: the race's workers use it)
 from .options import TuneOptions, UsageError, flag
 from .reporting import print_summary
 
@@ -297,8 +296,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
     if opts.fd_check == "both" and not interrupted:
         state.diagnostics["end"] = _gradient_check(ctx, state.theta)
     test = tp.sample_batch(ctx.keys["test"], opts.test, problem)
-    test_refs = (_refs_of(ctx, test) if problem.on_rig
-                 else tp.calibrate(test, problem, problem.eval_config))
+    test_refs = _refs_of(ctx, test)           # the compiled evaluation: no program of its own
     test_weights = constraints.set_weights(ctx, test, "test")
     test_paper, _ = ctx.heldout(ctx.theta0, test, test_refs, test_weights)
     test_tuned, _ = ctx.heldout(best_theta, test, test_refs, test_weights)

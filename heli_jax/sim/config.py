@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..model.params import show
-from . import integrators, loop
+from . import actuators, integrators, loop, sensors
 
 __all__ = ["SimConfig", "INTEGRATORS", "ANGLES", "CONTROL_MODES", "ADJOINTS"]
 
@@ -29,12 +29,6 @@ MAX_STEPS = 2 ** 31 - 1   # the step counter of the time loop is int32
 
 def _is_int(v: Any) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
-
-
-def _pair(v: Any, low: float | None) -> bool:
-    """A tuple of two finite numbers, each ``> low`` (``>= 0`` when ``low`` is ``None``)."""
-    return (isinstance(v, tuple) and len(v) == 2 and all(_is_finite_number(x) for x in v)
-            and all((x > low) if low is not None else (x >= 0) for x in v))
 
 
 def _is_finite_number(v: Any) -> bool:
@@ -57,13 +51,15 @@ class SimConfig:
       eps_o: width of sat() replacing sgn() in the observer (eq. 25).
       dt: integration step [s].
       t_final: horizon [s]; must be a whole number of steps.
-      integrator: ``"rk4"`` or ``"euler"`` (or the transform
-        :func:`heli_jax.integrators.rk4` or ``euler`` itself).
+      integrator: ``"rk4"`` or ``"euler"``, or the object
+        :class:`heli_jax.sim.integrators.RK4` / ``Euler`` (or its transform
+        :func:`~heli_jax.sim.integrators.rk4`); stored by name, ``config.solver``
+        gives the object.
       save_every: keep every n-th step in the :class:`~heli_jax.Trajectory`.
       angles: ``"measured"`` (controller uses the measured angles, default) or
         ``"estimated"`` (uses the observer's angles, as eq. 32 literally writes).
       control: a loop of :mod:`heli_jax.sim.loop` (``Continuous()``,
-        ``ZeroOrderHold()``, ``Sampled(every, encoder_step, noise_std)``) or its name:
+        ``ZeroOrderHold()``, ``Sampled(every, encoders, noise)``) or its name:
         ``"continuous"`` (control law evaluated at every RK4 stage),
         ``"zoh"`` (evaluated once per step and held: sampled-data at rate 1/dt)
         or ``"sampled"``: the digital loop of a real rig. Every
@@ -74,7 +70,9 @@ class SimConfig:
       control_every: the control period in integration steps (``"sampled"``
         only; 1 elsewhere).
       v_max: actuator saturation [V]: ``None`` (off), one number for both
-        channels, or ``(v_p, v_y)`` per channel.
+        channels, ``(v_p, v_y)`` per channel, or a
+        :class:`heli_jax.sim.actuators.Saturation` (stored as its limits;
+        ``config.saturation`` gives the object).
       encoder_step: ``None`` or the angle of one encoder count ``(pitch, yaw)``
         [rad]; the law and the observer see ``round(angle / step) * step``
         (``"sampled"`` only).
@@ -148,10 +146,8 @@ class SimConfig:
         if self.n_steps % self.save_every:
             raise ValueError(f"SimConfig.save_every={self.save_every} must divide the number "
                              f"of steps {self.n_steps}")
-        if self.v_max is not None and not (
-                (_is_finite_number(self.v_max) and self.v_max > 0) or _pair(self.v_max, 0.0)):
-            raise ValueError(f"SimConfig.v_max must be None, a finite number > 0 or a pair "
-                             f"(v_p, v_y) of them, got {show(self.v_max)}")
+        if self.v_max is not None:
+            actuators.Saturation(self.v_max)        # validates the limits
         if not _is_int(self.control_every) or self.control_every < 1:
             raise ValueError(f"SimConfig.control_every must be an integer >= 1, "
                              f"got {show(self.control_every)}")
@@ -165,12 +161,10 @@ class SimConfig:
         if self.n_steps % self.control_every:
             raise ValueError(f"SimConfig.control_every={self.control_every} must divide the "
                              f"number of steps {self.n_steps}")
-        if self.encoder_step is not None and not _pair(self.encoder_step, 0.0):
-            raise ValueError(f"SimConfig.encoder_step must be None or a pair (pitch, yaw) of "
-                             f"finite numbers > 0 [rad], got {show(self.encoder_step)}")
-        if self.noise_std is not None and not _pair(self.noise_std, None):
-            raise ValueError(f"SimConfig.noise_std must be None or a pair (pitch, yaw) of "
-                             f"finite numbers >= 0 [rad], got {show(self.noise_std)}")
+        if self.encoder_step is not None:
+            sensors.Encoders(self.encoder_step)     # validates the step
+        if self.noise_std is not None:
+            sensors.GaussianNoise(self.noise_std)
         pr = self.pitch_range
         if pr is not None and not (isinstance(pr, tuple) and len(pr) == 2
                                    and all(_is_finite_number(v) for v in pr) and pr[0] < pr[1]):
@@ -197,16 +191,27 @@ class SimConfig:
                 set_("control_every", obj.every)
                 set_("encoder_step", obj.encoder_step)
                 set_("noise_std", obj.noise_std)
-        name = ({integrators.rk4: "rk4", integrators.euler: "euler"}.get(self.integrator)
-                if callable(self.integrator) else None)
-        if name is not None:
-            object.__setattr__(self, "integrator", name)
+        if isinstance(self.v_max, actuators.Saturation):
+            object.__setattr__(self, "v_max", self.v_max.limits)
+        if isinstance(self.integrator, (integrators.RK4, integrators.Euler)) or callable(
+                self.integrator):
+            object.__setattr__(self, "integrator", integrators.get(self.integrator).name)
 
     @property
     def loop(self) -> "loop.Loop":
         """The control loop as a typed object (:mod:`heli_jax.sim.loop`)."""
         return loop.from_name(self.control, self.control_every, self.encoder_step,
                               self.noise_std)
+
+    @property
+    def saturation(self) -> "actuators.Saturation | None":
+        """The amplifiers as a typed object (:class:`heli_jax.sim.actuators.Saturation`), or ``None``."""
+        return None if self.v_max is None else actuators.Saturation(self.v_max)
+
+    @property
+    def solver(self) -> "integrators.Solver":
+        """The integrator as a typed object (:class:`heli_jax.sim.integrators.RK4` or ``Euler``)."""
+        return integrators.get(self.integrator)
 
     @property
     def sampled(self) -> bool:
