@@ -114,8 +114,9 @@ def _chunk(plant, model, gains, law, config, ref):
 
 
 def run(name: str, gains, law, plants, model, config, ref, chunk: int, settle_by: float,
-        bar) -> dict:
-    """All samples of one controller, chunk by chunk: the per-sample arrays and the summary."""
+        bar) -> tuple:
+    """All samples of one controller, chunk by chunk: ``(summary, per-sample arrays)``; the
+    settling times and final errors of the summary are over the samples that hold."""
     import jax
     n = np.shape(plants.base.K_pp)[0]
     parts, t0 = [], time.perf_counter()
