@@ -72,7 +72,7 @@ aero=results/rig/quanser_aero
 run python -m experiments.rig.aero_lag_tune --no-compensation --out $aero/tuned_gains.json --no-progress
 run python -m experiments.rig.aero_lag_tune --out $aero/tuned_gains_compensated.json --no-progress
 run python -m experiments.rig.aero_lag --tuned $aero/tuned_gains.json \
-  $aero/tuned_gains_compensated.json --no-progress
+  $aero/tuned_gains_compensated.json --lqr-i --no-progress
 run python -m experiments.rig.aero_lag --lag-range 0.1 0.35 --name aero_lag_wide \
   --tuned $aero/tuned_gains.json $aero/tuned_gains_compensated.json --no-progress
 run python -m experiments.rig.aero_lag --gains hand "hand, fast observer" --tau-c-identified \

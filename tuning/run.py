@@ -155,7 +155,6 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
     if opts.precision == "float64":
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
-    import heli_jax as hj
     from heli_jax.evaluation import cost
     from . import problem as tp
     from .samples import run_keys
@@ -284,7 +283,6 @@ def save(ctx: Context, state: State) -> None:
 
 def report(ctx: Context, state: State, interrupted: bool) -> dict:
     """Best gains vs the paper's on the held-out and test sets; ``summary.json`` and figures."""
-    import heli_jax as hj
     from heli_jax.evaluation import cost
     from . import plots, rig_report
     from . import problem as tp

@@ -197,6 +197,9 @@ def main(argv: list | None = None) -> int:
                    metavar="SET", help=f"gain sets, of {list(GAIN_SETS)} (default all)")
     p.add_argument("--tuned", nargs="+", default=[], metavar="GAINS_JSON",
                    help="also these gains files (named by their stem)")
+    p.add_argument("--lqr-i", action="store_true",
+                   help="also the lab's LQR+I (Quanser's weights, designed on the rigid model's "
+                        "linearisation about the step's pitch; no rotor lag in its design)")
     p.add_argument("--plant", default=PLANT, help=f"the identified plant (default {PLANT})")
     p.add_argument("--out", default="results/rig/quanser_aero",
                    help="output folder (default results/rig/quanser_aero)")
@@ -242,6 +245,10 @@ def main(argv: list | None = None) -> int:
         cases += [(f"TSC {gname} gains", g, None),
                   (f"TSC {gname} gains + lag compensation (tau {_pair(tau_c)} s, "
                    f"tau_f {a.tau_f} s)", g, lag_compensated(tau_c, a.tau_f))]
+    if a.lqr_i:
+        from heli_jax.model.rigid import designable
+        cases.append((f"LQR+I, designed about theta = {STEP[0]} rad", hj.paper_gains(),
+                      hj.lqr_i.lqr_i(designable(model), theta=STEP[0])))
     bar = tqdm(total=a.n * len(cases), desc="aero lag MC", unit="sample",
                disable=a.no_progress, file=sys.stderr)
     beyond = np.isin(np.arange(a.n), beyond_trim(plants, 24.0))
