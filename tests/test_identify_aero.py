@@ -66,10 +66,44 @@ def test_help_runs_without_the_logs():
     assert out.returncode == 0 and "--validate LOG" in out.stdout
 
 
+def _recomputed_fit(path):
+    """NRMSE fit [%] of (theta, alpha) from a predictions CSV alone (its columns checked)."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["t", "theta", "alpha", "theta_hat", "alpha_hat"]
+    a = np.array([[float(r[k]) for k in rows[0]] for r in rows])
+    return 100 * (1 - np.linalg.norm(a[:, 1:3] - a[:, 3:5], axis=0)
+                  / np.linalg.norm(a[:, 1:3] - a[:, 1:3].mean(0), axis=0))
+
+
+def test_written_files_let_anyone_recompute_the_fit(tmp_path):
+    """The report and the files of a plant on a synthetic log (no logs needed): the
+    validation entries' format, and the 2-s entry recomputed from the CSV alone."""
+    from test_aero_fit import TERMS, TRUE, _synthetic
+    with jax.enable_x64(True):
+        run = _synthetic(n=1001)
+        start = {k: 1.1 * v for k, v in TRUE.items()}
+        final = aero_fit.FitResult(aero_fit.plant_from(start, TERMS), start, 0.0, 0, 1, "",
+                                   True, (), 0.0, {n: 0.1 for n in start})
+        args = identify_aero.build_parser().parse_args([])
+        report = identify_aero._report(args, final, [("fit", final)], {"syn": run}, ["syn"],
+                                       TERMS, ("tau_p",), 1.0)
+        identify_aero._write(tmp_path, report, final, {"syn": run}, aero_data)
+    # A 2-s log holds no 5-s window: no entry, rather than a fit of nothing.
+    assert report["converged"] and {r["horizon_s"] for r in report["validation"]} == {0.5, 2.0}
+    entry = next(r for r in report["validation"] if r["horizon_s"] == 2.0)
+    assert set(entry) == {"log", "horizon_s", "fit_theta", "fit_alpha", "role"}
+    np.testing.assert_allclose(_recomputed_fit(tmp_path / "predictions" / "syn.csv"),
+                               [entry["fit_theta"], entry["fit_alpha"]], atol=1e-5)
+    assert (tmp_path / "predictions" / "syn.png").stat().st_size > 0
+    assert json.loads(json.dumps(report))["quantities"]["K_pp"]["std"] == 0.1
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(DATA is None, reason=aero_data.where_to_get())
 def test_outputs_let_anyone_recompute_the_fit(tmp_path):
-    """A short fit (one evaluation per stage): the files, the validation list, and the 2-s
-    entry recomputed from predictions/<log>.csv alone."""
+    """A short fit (one evaluation per stage) on the published logs: the files, the
+    validation list, and the 2-s entry recomputed from predictions/<log>.csv alone."""
     out = tmp_path / "aero"
     code = identify_aero.main(["--max-nfev", "1,1", "--out", str(out)])
     assert code == identify_aero.EXIT_NOT_CONVERGED      # one evaluation cannot converge
@@ -82,13 +116,8 @@ def test_outputs_let_anyone_recompute_the_fit(tmp_path):
     assert all(q["std"] is None or q["std"] >= 0 for q in report["quantities"].values())
     entry = next(r for r in report["validation"]
                  if r["log"] == "nominal_pid" and r["horizon_s"] == 2.0)
-    with open(out / "predictions" / "nominal_pid.csv") as f:
-        rows = list(csv.DictReader(f))
-    assert list(rows[0]) == ["t", "theta", "alpha", "theta_hat", "alpha_hat"]
-    a = np.array([[float(r[k]) for k in rows[0]] for r in rows])
-    fit = 100 * (1 - np.linalg.norm(a[:, 1:3] - a[:, 3:5], axis=0)
-                 / np.linalg.norm(a[:, 1:3] - a[:, 1:3].mean(0), axis=0))
-    np.testing.assert_allclose(fit, [entry["fit_theta"], entry["fit_alpha"]], atol=1e-5)
+    np.testing.assert_allclose(_recomputed_fit(out / "predictions" / "nominal_pid.csv"),
+                               [entry["fit_theta"], entry["fit_alpha"]], atol=1e-5)
     assert (out / "predictions" / "nominal_pid.png").stat().st_size > 0
     with jax.enable_x64(True):
         from heli_jax.model import aero

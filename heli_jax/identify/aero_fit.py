@@ -277,11 +277,14 @@ def _standard_errors(res: Any, names: tuple) -> dict:
 
 def validation(plant: AeroPlant, runs: dict, horizons: Any = HORIZONS) -> list:
     """One entry ``{"log", "horizon_s", "fit_theta", "fit_alpha"}`` per log and horizon [%],
-    plus the whole run (``horizon_s`` its length) for a log with rotor speeds (open loop)."""
+    plus the whole run (``horizon_s`` its length) for a log with rotor speeds (open loop);
+    a horizon longer than a log has no entry for it."""
     rows = []
     for name, run in runs.items():
         hs = list(horizons) + ([(len(run.y) - 2) * run.dt] if run.speeds is not None else [])
         for h in hs:
+            if int(round(h / run.dt)) > len(run.y) - 1:     # no whole window: no fit to state
+                continue
             f = nrmse_fit(plant, run, h)
             rows.append({"log": name, "horizon_s": float(h), "fit_theta": float(f[0]),
                          "fit_alpha": float(f[1])})
