@@ -97,6 +97,12 @@ def test_written_files_let_anyone_recompute_the_fit(tmp_path):
                                [entry["fit_theta"], entry["fit_alpha"]], atol=1e-5)
     assert (tmp_path / "predictions" / "syn.png").stat().st_size > 0
     assert json.loads(json.dumps(report))["quantities"]["K_pp"]["std"] == 0.1
+    assert report["unphysical"] == []
+
+
+def test_a_wrong_sign_is_flagged():
+    assert aero_fit.unphysical({"K_pp": -0.05, "K_yy": 0.03, "K_py": -1.0}) == ["K_pp"]
+    assert aero_fit.unphysical({"K_pp": 0.05, "K_yy": 0.0}) == ["K_yy"]
 
 
 @pytest.mark.slow

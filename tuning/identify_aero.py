@@ -13,7 +13,8 @@ training logs and ``--validate`` the held-out ones (each repeatable). The method
 Writes into ``--out`` (default ``results/rig/quanser_aero``), checked before any work:
 
 * ``identify.json`` -- the structure, each fitted quantity with its standard error, the
-  stages and whether each converged, the quantities at a bound, and ``validation``: one
+  stages and whether each converged, the quantities at a bound and those whose sign
+  contradicts their physics (``unphysical``), and ``validation``: one
   entry ``{"log", "horizon_s", "fit_theta", "fit_alpha"}`` (NRMSE fit %) per log and
   horizon (0.5, 2 and 5 s, and the whole run of the open-loop log); ``role`` says
   whether the log was fitted on or held out;
@@ -176,7 +177,8 @@ def _report(args, final, stages, runs, train, terms, hold, wall) -> dict:
                        f"--max-nfev {args.max_nfev}"]),
                 terms=sorted(terms), held=list(hold), per_unit_inertia=True,
                 converged=all(s.get("converged", True) for s in stage_rows),
-                at_bounds=list(final.at_bounds), quantities=quantities, stages=stage_rows,
+                at_bounds=list(final.at_bounds), unphysical=aero_fit.unphysical(final.values),
+                quantities=quantities, stages=stage_rows,
                 validation=rows, wall_time_s=wall,
                 std_note="least-squares standard errors with white residuals: output-error "
                          "residuals are correlated in time, so these understate the spread")
@@ -220,6 +222,9 @@ def _print(report: dict, out: Path) -> None:
     for r in report["validation"]:
         print(f"| {r['log']} | {r['role']} | {r['horizon_s']:g} | {r['fit_theta']:.1f} | "
               f"{r['fit_alpha']:.1f} |")
+    for n in report["unphysical"]:
+        print(f"warning: {n} = {report['quantities'][n]['value']:.4g} has the wrong sign for "
+              f"its physics (a rotor drives its own axis forwards): check the log's mapping")
     print(f"wrote {out}/identify.json, identified_plant.toml, predictions/")
 
 

@@ -47,7 +47,7 @@ from .log_mapping import load_mapping
 from .log_sources import read_run
 
 __all__ = ["FIT_TERMS", "AeroRun", "load_runs", "plant_from", "predict", "nrmse_fit",
-           "validation", "prediction_table", "lags_from_speeds", "fit", "identify",
+           "validation", "prediction_table", "unphysical", "lags_from_speeds", "fit", "identify",
            "FitResult"]
 
 # The structure chosen on held-out logs (docs/aero.md): the thrust map lowered the held-out
@@ -59,6 +59,10 @@ BASE_FREE = ("D_p", "D_y", "K_pp", "K_py", "K_yp", "K_yy")
 # static friction (its Stribeck excess; the yaw's is fitted).
 FIXED = ("eps", "v_s", "s_p")
 POSITIVE = ("D_p", "D_y", "k_sin")
+# Fitted free of sign, yet their physics has one: a rotor's voltage drives its own axis
+# forwards (the mappings orient the angles so). Damping, k_sin, friction and lags get
+# their sign from their coordinates; the cross-couplings and the rest may take either.
+SIGNED = {"K_pp": 1.0, "K_yy": 1.0}
 # Friction levels in (0, 5) rad/s^2: a friction that the rotors' thrust at the voltage limit
 # could not overcome would hold the beam for good (the logs show it moving).
 BOUNDED = {"tau_p": (TAU_MIN, TAU_MAX), "tau_y": (TAU_MIN, TAU_MAX),
@@ -273,6 +277,11 @@ def _standard_errors(res: Any, names: tuple) -> dict:
         slope = float(jax.grad(lambda z: _physical(n, z))(float(res.x[j])))
         std[n] = float(abs(slope) * np.sqrt(max(cov[i, i], 0.0)))
     return std
+
+
+def unphysical(values: dict) -> list:
+    """The fitted quantities whose sign contradicts their physics (:data:`SIGNED`)."""
+    return [n for n, sign in SIGNED.items() if n in values and not values[n] * sign > 0]
 
 
 def validation(plant: AeroPlant, runs: dict, horizons: Any = HORIZONS) -> list:
