@@ -49,11 +49,14 @@ def main() -> int:
     ap.add_argument("--counts", type=int, nargs=2, default=(2048, 4096))
     ap.add_argument("--noise", type=float, default=1e-4, help="angle noise std [rad]")
     ap.add_argument("--seconds", type=float, default=16.0)
+    ap.add_argument("--estimate-starts", action="store_true",
+                    help="also fit each window's start (aero_fit.fit's estimate_starts)")
     a = ap.parse_args()
     jax.config.update("jax_enable_x64", True)
     run = synthetic(a.counts, a.noise, a.seconds)
     start = {k: v * (1.3 if i % 2 else 0.75) for i, (k, v) in enumerate(TRUE.items())}
-    res = aero_fit.fit([run], TERMS, start, window=2.0, max_nfev=80)
+    res = aero_fit.fit([run], TERMS, start, window=2.0, max_nfev=80,
+                       estimate_starts=a.estimate_starts)
     print(f"counts {a.counts}, noise {a.noise:g} rad, {a.seconds:g} s: "
           f"{'converged' if res.converged else 'NOT converged'}; fit of the training log at 1 s "
           f"{' / '.join(f'{v:.1f}' for v in aero_fit.nrmse_fit(res.plant, run, 1.0))} %")

@@ -78,3 +78,25 @@ def test_held_out_two_second_fit_meets_the_target(train, held_out):
         ol = runs["open_loop"]
         whole = aero_fit.nrmse_fit(final.plant, ol, (len(ol.y) - 2) * ol.dt)
         assert whole[0] >= 55.0 and whole[1] >= 45.0, whole
+
+
+def test_fit_recovers_a_synthetic_aero_through_its_encoders():
+    """What a real rig logs: quantised angles (2048 / 4096 counts) with noise, so the
+    Savitzky-Golay rates at each window's start are off; with the windows' starts fitted
+    as nuisance parameters every quantity comes back within 2 % (2e-3 absolute for the
+    small offsets), friction and gravity included. The measurement without them:
+    scripts/aero_quantised_probe.py."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import aero_quantised_probe as probe
+    with jax.enable_x64(True):
+        run = probe.synthetic((2048, 4096), 1e-4, 16.0)
+        start = {k: v * (1.3 if i % 2 else 0.75) for i, (k, v) in enumerate(probe.TRUE.items())}
+        res = aero_fit.fit([run], probe.TERMS, start, window=2.0, max_nfev=80,
+                           estimate_starts=True)
+    # The true c_p = 0.05 lies within 1 % of its range (0, 5) of the bound 0: flagged.
+    assert res.converged and set(res.at_bounds) <= {"c_p"}, res.message
+    for k, v in probe.TRUE.items():
+        assert res.values[k] == pytest.approx(v, rel=0.02, abs=2e-3), k
+    assert set(res.std) == set(probe.TRUE)          # no error bars for the nuisance starts

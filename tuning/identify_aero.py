@@ -58,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window", type=float, default=2.0, help="fit window [s]")
     p.add_argument("--max-nfev", default="40,120",
                    help="evaluations of the two fit stages: lags held, then all free")
+    p.add_argument("--estimate-starts", action="store_true",
+                   help="in the last stage, also fit each window's start (angles and rates), "
+                        "which the encoders' steps bias")
     p.add_argument("--out", default="results/rig/quanser_aero",
                    help="output directory")
     return p
@@ -144,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail(e)
     t0 = time.perf_counter()
     final, stages = aero_fit.identify([runs[n] for n in train], terms, args.window, budget,
-                                      hold=hold)
+                                      hold=hold, estimate_starts=args.estimate_starts)
     wall = time.perf_counter() - t0
     report = _report(args, final, stages, runs, train, terms, hold, wall)
     _write(out, report, final, runs, aero_data)
@@ -174,7 +177,8 @@ def _report(args, final, stages, runs, train, terms, hold, wall) -> dict:
                     [f"--data {n}" for n in train]
                     + [f"--validate {n}" for n in runs if n not in train]
                     + [f"--hold '{args.hold}'", f"--window {args.window:g}",
-                       f"--max-nfev {args.max_nfev}"]),
+                       f"--max-nfev {args.max_nfev}"]
+                    + (["--estimate-starts"] if args.estimate_starts else [])),
                 terms=sorted(terms), held=list(hold), per_unit_inertia=True,
                 converged=all(s.get("converged", True) for s in stage_rows),
                 at_bounds=list(final.at_bounds), unphysical=aero_fit.unphysical(final.values),

@@ -144,9 +144,11 @@ def _rk4(f, s, dt):
     return s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + f(s + dt * k3))
 
 
-def predict(plant: AeroPlant, run: AeroRun, H: float):
+def predict(plant: AeroPlant, run: AeroRun, H: float, start_offsets: Any = None):
     """``(y_hat, idx)``: the angles (windows, n, 2) simulated from the measured state at the
-    start of every window of ``H`` seconds, and the log's sample indices (windows, n)."""
+    start of every window of ``H`` seconds, and the log's sample indices (windows, n).
+    ``start_offsets`` (windows, 4), if given, corrects each window's measured start
+    ``(theta, theta_dot, psi, psi_dot)`` (:func:`fit` estimates them)."""
     n = int(round(H / run.dt))
     starts = np.arange((len(run.y) - 1) // n) * n
     idx = starts[:, None] + np.arange(n)[None]
@@ -161,8 +163,11 @@ def predict(plant: AeroPlant, run: AeroRun, H: float):
         rotors = [w_all[starts]]
     else:
         rotors = []
-    s0 = jnp.concatenate([jnp.stack([run.y[starts, 0], run.rates[starts, 0],
-                                     run.y[starts, 1], run.rates[starts, 1]], 1)] + rotors, 1)
+    mech = jnp.stack([run.y[starts, 0], run.rates[starts, 0],
+                      run.y[starts, 1], run.rates[starts, 1]], 1)
+    if start_offsets is not None:
+        mech = mech + start_offsets
+    s0 = jnp.concatenate([mech] + rotors, 1)
 
     def window(s0, Vw):
         def step(s, v):
@@ -217,9 +222,15 @@ class FitResult(NamedTuple):
 
 
 def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: float = 2.0,
-        hold: tuple = (), max_nfev: int = 120) -> FitResult:
+        hold: tuple = (), max_nfev: int = 120, estimate_starts: bool = False) -> FitResult:
     """Output error on ``runs`` over windows of ``window`` s; ``hold`` names quantities kept
     at ``start``. Levenberg-Marquardt, forward-mode Jacobian.
+
+    ``estimate_starts`` also fits a correction of every window's measured start (the
+    angles and the Savitzky-Golay rates, four numbers a window), as nuisance parameters:
+    through encoders the rates at a window's start are off by about a count per 60 ms,
+    which biases the plant's numbers (``scripts/aero_quantised_probe.py``). It costs four
+    Jacobian columns a window.
 
     The standard errors (:attr:`FitResult.std`) are those of least squares with white
     residuals, ``s^2 (J^T J)^-1`` with ``s^2 = |r|^2 / (m - n)`` at the solution, mapped to
@@ -232,22 +243,26 @@ def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: fl
     def values_of(z):
         return {**start, **{n: _physical(n, z[i]) for i, n in enumerate(names)}}
 
-    def residuals(z):
-        plant = plant_from(values_of(z), terms)
-        out = [((predict(plant, r, window)[0] - r.y[predict_idx[r.name]]) / SCALE).reshape(-1)
-               for r in runs]
-        return jnp.concatenate(out)
     predict_idx = {}
     for r in runs:
         n = int(round(window / r.dt))
         predict_idx[r.name] = (np.arange((len(r.y) - 1) // n) * n)[:, None] + np.arange(n)[None]
+    n_offsets = [4 * len(predict_idx[r.name]) if estimate_starts else 0 for r in runs]
+    cuts = len(names) + np.cumsum([0] + n_offsets)
+
+    def residuals(z):
+        plant = plant_from(values_of(z), terms)
+        out = [((predict(plant, r, window, z[a:b].reshape(-1, 4) if b > a else None)[0]
+                 - r.y[predict_idx[r.name]]) / SCALE).reshape(-1)
+               for r, a, b in zip(runs, cuts[:-1], cuts[1:])]
+        return jnp.concatenate(out)
     f, J = jax.jit(residuals), jax.jit(jax.jacfwd(residuals))
-    z0 = np.array([_internal(n, start[n]) for n in names])
+    z0 = np.concatenate([[_internal(n, start[n]) for n in names], np.zeros(sum(n_offsets))])
     t0 = time.perf_counter()
     res = least_squares(lambda z: np.asarray(f(z)), z0, jac=lambda z: np.asarray(J(z)),
                         method="lm", x_scale="jac", max_nfev=max_nfev)
     values = {k: float(v) for k, v in values_of(res.x).items()}
-    std = _standard_errors(res, names)
+    std = _standard_errors(res, names + (None,) * sum(n_offsets))
     # A positive quantity driven to 0 through its logarithm is at its bound too.
     at_bounds = tuple(n for n in names if (n in BOUNDED and min(
         values[n] - BOUNDED[n][0], BOUNDED[n][1] - values[n]) < 0.01 * np.ptp(BOUNDED[n]))
@@ -266,7 +281,7 @@ def _standard_errors(res: Any, names: tuple) -> dict:
     J, r = np.asarray(res.jac, float), np.asarray(res.fun, float)
     norms = np.linalg.norm(J, axis=0)
     moved = norms > 1e-9 * max(float(norms.max()), 1e-300)
-    std = {n: float("inf") for n in names}
+    std = {n: float("inf") for n in names if n is not None}
     try:
         Jm = J[:, moved]
         cov = np.linalg.inv(Jm.T @ Jm) * float(r @ r) / max(J.shape[0] - Jm.shape[1], 1)
@@ -274,6 +289,8 @@ def _standard_errors(res: Any, names: tuple) -> dict:
         return std
     for i, j in enumerate(np.flatnonzero(moved)):
         n = names[j]
+        if n is None:                        # a nuisance parameter (a window's start)
+            continue
         slope = float(jax.grad(lambda z: _physical(n, z))(float(res.x[j])))
         std[n] = float(abs(slope) * np.sqrt(max(cov[i, i], 0.0)))
     return std
@@ -310,14 +327,14 @@ def prediction_table(plant: AeroPlant, run: AeroRun, H: float = 2.0) -> np.ndarr
 
 def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
              max_nfev: tuple = (40, 120), first_window: float = 0.5,
-             hold: tuple = ("tau_p",)) -> tuple:
+             hold: tuple = ("tau_p",), estimate_starts: bool = False) -> tuple:
     """The staged fit: lags from the rotor speeds (when a run has them), the rest with the
     lags held on short windows of ``first_window`` s (``max_nfev[0]`` evaluations: a
     short horizon keeps the cost close to quadratic far from the optimum), then everything
     on windows of ``window`` s (``max_nfev[1]``) but for the lags in ``hold``, which keep
     the speeds' values: the speeds measure them, and the angles of the published logs
     barely constrain the main rotor's (freed, it runs to the lower bound at no gain in
-    any held-out fit).
+    any held-out fit). ``estimate_starts`` (:func:`fit`) applies to the last stage.
 
     Returns ``(final, stages)``: the last :class:`FitResult` and a list of
     ``(stage name, FitResult or lags)``.
@@ -331,6 +348,7 @@ def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
     held = fit(runs, terms, start, first_window, hold=("tau_p", "tau_y"), max_nfev=max_nfev[0])
     stages.append(("lags held", held))
     hold = tuple(hold) if lags is not None else ()
-    final = fit(runs, terms, held.values, window, hold=hold, max_nfev=max_nfev[1])
+    final = fit(runs, terms, held.values, window, hold=hold, max_nfev=max_nfev[1],
+                estimate_starts=estimate_starts)
     stages.append((f"all free but {', '.join(hold)}" if hold else "all free", final))
     return final, stages
