@@ -60,6 +60,14 @@ fi
 # The Quanser Aero plant fitted to the published logs (read from ../shared, never committed).
 if python -c "import sys; from heli_jax.identify import aero_data; sys.exit(aero_data.find() is None)"; then
   run python -m tuning.identify_aero --out results/rig/quanser_aero
+  # A re-identification from one closed-loop log alone, starting from a plant of the open loop alone.
+  re=results/rig/quanser_aero/reidentify
+  run python -m tuning.identify_aero --data open_loop --validate nominal_pd --validate nominal_pid \
+    --out $re/open_loop_only || true   # exit 3: a stage spent its budget (the files say so)
+  run python -m tuning.identify_aero --data nominal_pd --validate nominal_pid \
+    --start $re/open_loop_only/identified_plant.toml --out $re/pd_only || true
+  run python -m tuning.identify_aero --data nominal_pid --validate nominal_pd \
+    --start $re/open_loop_only/identified_plant.toml --out $re/pid_only || true
 else
   python -c "from heli_jax.identify import aero_data; print('skipping the Aero fit:', aero_data.where_to_get())" | tee -a "$log"
 fi

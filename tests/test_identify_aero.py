@@ -28,6 +28,7 @@ DATA = aero_data.find()
     (["--hold", "tau_q"], "--hold: tau_p, tau_y or ''"),
     (["--max-nfev", "40"], "--max-nfev must be two integers"),
     (["--window", "0"], "--window must be > 0"),
+    (["--start", "/nonexistent/plant.toml"], "/nonexistent/plant.toml"),
 ])
 def test_bad_flags_are_one_line_before_any_work(argv, message, tmp_path, capsys):
     out = tmp_path / "out"

@@ -52,7 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a held-out log (repeat); default: nominal_pid")
     p.add_argument("--root", default=None, help="the folder of the logs")
     p.add_argument("--terms", default=None, help="comma-separated plant terms "
-                   "(default: heli_jax.identify.aero_fit.FIT_TERMS)")
+                   "(default: --start's, else heli_jax.identify.aero_fit.FIT_TERMS)")
+    p.add_argument("--start", default=None, metavar="PLANT_TOML",
+                   help="first guess: a plant file (identified_plant.toml of an earlier "
+                        "run, say), its lags kept where the logs have no rotor speeds")
     p.add_argument("--hold", default="tau_p", help="lags kept at the rotor speeds' values "
                    "in the last stage (tau_p, tau_y, comma-separated; '' frees both)")
     p.add_argument("--window", type=float, default=2.0, help="fit window [s]")
@@ -67,7 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _checked(args: argparse.Namespace):
-    """``(train, held, terms, hold, budget)`` from the flags; ``ValueError`` naming the flag."""
+    """``(train, held, terms, hold, budget, start)`` from the flags; ``ValueError`` naming
+    the flag."""
     from heli_jax.identify import aero_data, aero_fit
     from heli_jax.model.aero import TERMS
     from heli_jax.cli.io import did_you_mean
@@ -82,8 +86,13 @@ def _checked(args: argparse.Namespace):
     if both:
         raise ValueError(f"--validate {both[0]!r} is also a training log (--data): "
                          f"a held-out log must not be fitted on")
-    terms = aero_fit.FIT_TERMS if args.terms is None else tuple(
-        t for t in args.terms.split(",") if t)
+    start = None
+    if args.start is not None:
+        from heli_jax.model import aero
+        plant = aero.load(args.start)                 # ValueError naming the file and key
+        start = aero_fit.values_of(plant)
+    default = aero_fit.FIT_TERMS if start is None else tuple(sorted(plant.terms))
+    terms = default if args.terms is None else tuple(t for t in args.terms.split(",") if t)
     unknown = sorted(set(terms) - set(TERMS))
     if unknown:
         raise ValueError(f"--terms: unknown {unknown}; choose from {list(TERMS)}")
@@ -100,7 +109,7 @@ def _checked(args: argparse.Namespace):
         raise ValueError(f"--max-nfev must be two integers >= 1, got {args.max_nfev!r}")
     if not args.window > 0:
         raise ValueError(f"--window must be > 0 [s], got {args.window}")
-    return train, held, terms, hold, budget
+    return train, held, terms, hold, budget, start
 
 
 def plot_prediction(path: Path, table, name: str) -> None:
@@ -136,18 +145,19 @@ def main(argv: list[str] | None = None) -> int:
     jax.config.update("jax_enable_x64", True)    # the fit's residuals span 1e-4 to 1 rad
     from heli_jax.identify import aero_data, aero_fit
     try:
-        train, held, terms, hold, budget = _checked(args)
+        train, held, terms, hold, budget, start = _checked(args)
         root = Path(args.root) if args.root else aero_data.find()
         if root is None or not root.is_dir():
             raise ValueError(aero_data.where_to_get() if root is None
                              else f"--root {str(root)!r} is not a folder")
-        out = prepare_output_dir(args.out, writes=OUTPUTS, reads=(str(root),))
+        out = prepare_output_dir(args.out, writes=OUTPUTS, reads=(str(root), args.start))
         runs = aero_fit.load_runs(train + held, root)
     except (ValueError, OSError, OutputError) as e:
         return fail(e)
     t0 = time.perf_counter()
     final, stages = aero_fit.identify([runs[n] for n in train], terms, args.window, budget,
-                                      hold=hold, estimate_starts=args.estimate_starts)
+                                      hold=hold, estimate_starts=args.estimate_starts,
+                                      start=start)
     wall = time.perf_counter() - t0
     report = _report(args, final, stages, runs, train, terms, hold, wall)
     _write(out, report, final, runs, aero_data)
@@ -178,7 +188,8 @@ def _report(args, final, stages, runs, train, terms, hold, wall) -> dict:
                     + [f"--validate {n}" for n in runs if n not in train]
                     + [f"--hold '{args.hold}'", f"--window {args.window:g}",
                        f"--max-nfev {args.max_nfev}"]
-                    + (["--estimate-starts"] if args.estimate_starts else [])),
+                    + (["--estimate-starts"] if args.estimate_starts else [])
+                    + ([f"--start {args.start}"] if args.start else [])),
                 terms=sorted(terms), held=list(hold), per_unit_inertia=True,
                 converged=all(s.get("converged", True) for s in stage_rows),
                 at_bounds=list(final.at_bounds), unphysical=aero_fit.unphysical(final.values),

@@ -47,7 +47,7 @@ from .log_mapping import load_mapping
 from .log_sources import read_run
 
 __all__ = ["FIT_TERMS", "AeroRun", "load_runs", "plant_from", "predict", "nrmse_fit",
-           "validation", "prediction_table", "unphysical", "lags_from_speeds", "fit", "identify",
+           "validation", "prediction_table", "unphysical", "values_of", "lags_from_speeds", "fit", "identify",
            "FitResult"]
 
 # The structure chosen on held-out logs (docs/aero.md): the thrust map lowered the held-out
@@ -135,6 +135,12 @@ def plant_from(values: dict, terms: Any) -> AeroPlant:
                        **{n: v[n] for n in BASE_FREE})
     coeffs = AeroCoeffs(**{n: v[n] for n in AeroCoeffs._fields if n in v})
     return AeroPlant(base, coeffs, frozenset(terms))
+
+
+def values_of(plant: AeroPlant) -> dict:
+    """The fitted quantities of ``plant`` by name (the inverse of :func:`plant_from`)."""
+    return {**{n: float(getattr(plant.base, n)) for n in BASE_FREE},
+            **{n: float(v) for n, v in plant.coeffs._asdict().items()}}
 
 
 def _rk4(f, s, dt):
@@ -327,7 +333,8 @@ def prediction_table(plant: AeroPlant, run: AeroRun, H: float = 2.0) -> np.ndarr
 
 def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
              max_nfev: tuple = (40, 120), first_window: float = 0.5,
-             hold: tuple = ("tau_p",), estimate_starts: bool = False) -> tuple:
+             hold: tuple = ("tau_p",), estimate_starts: bool = False,
+             start: dict | None = None) -> tuple:
     """The staged fit: lags from the rotor speeds (when a run has them), the rest with the
     lags held on short windows of ``first_window`` s (``max_nfev[0]`` evaluations: a
     short horizon keeps the cost close to quadratic far from the optimum), then everything
@@ -335,19 +342,25 @@ def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
     the speeds' values: the speeds measure them, and the angles of the published logs
     barely constrain the main rotor's (freed, it runs to the lower bound at no gain in
     any held-out fit). ``estimate_starts`` (:func:`fit`) applies to the last stage.
+    ``start`` (:func:`values_of`: a plant identified before, say) replaces :data:`START`
+    as the first guess; its lags stand in for the rotor speeds' where no run has speeds
+    (closed-loop logs), and ``hold`` then keeps them as the speeds' would be kept.
 
     Returns ``(final, stages)``: the last :class:`FitResult` and a list of
     ``(stage name, FitResult or lags)``.
     """
     stages = []
-    start = dict(START)
+    given = start is not None
+    start = {**START, **(start or {})}
     lags = next((lg for lg in map(lags_from_speeds, runs) if lg is not None), None)
     if lags is not None and "lag" in terms:
         start.update(tau_p=lags[0], tau_y=lags[1])
         stages.append(("lags from rotor speeds", lags))
+    elif given and "lag" in terms:
+        stages.append(("lags from the start", (start["tau_p"], start["tau_y"])))
     held = fit(runs, terms, start, first_window, hold=("tau_p", "tau_y"), max_nfev=max_nfev[0])
     stages.append(("lags held", held))
-    hold = tuple(hold) if lags is not None else ()
+    hold = tuple(hold) if lags is not None or given else ()
     final = fit(runs, terms, held.values, window, hold=hold, max_nfev=max_nfev[1],
                 estimate_starts=estimate_starts)
     stages.append((f"all free but {', '.join(hold)}" if hold else "all free", final))
