@@ -131,3 +131,10 @@ def test_outputs_let_anyone_recompute_the_fit(tmp_path):
         plant = aero.load(out / "identified_plant.toml")
     assert "lag" in plant.terms and "tuning.identify_aero" in (
         out / "identified_plant.toml").read_text()
+
+
+@pytest.mark.skipif(DATA is None, reason=aero_data.where_to_get())
+def test_a_window_longer_than_a_training_log_is_one_line(tmp_path, capsys):
+    assert identify_aero.main(["--window", "100", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--window 100 s is longer than the training log open_loop" in err and "\n" not in err

@@ -152,6 +152,11 @@ def main(argv: list[str] | None = None) -> int:
                              else f"--root {str(root)!r} is not a folder")
         out = prepare_output_dir(args.out, writes=OUTPUTS, reads=(str(root), args.start))
         runs = aero_fit.load_runs(train + held, root)
+        for n in train:
+            length = (len(runs[n].y) - 1) * runs[n].dt
+            if args.window > length:
+                raise ValueError(f"--window {args.window:g} s is longer than the training log "
+                                 f"{n} ({length:.1f} s): it holds no window to fit")
     except (ValueError, OSError, OutputError) as e:
         return fail(e)
     t0 = time.perf_counter()

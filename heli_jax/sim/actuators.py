@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from ..model.params import show
 
-__all__ = ["Saturation", "limits", "saturate", "excess"]
+__all__ = ["Saturation", "saturate", "excess"]
 
 
 def _positive(v: Any) -> bool:
@@ -61,11 +61,6 @@ class Saturation:
         over = jnp.abs(V_cmd) - self.column(V_cmd)
         return (jnp.sum(jnp.maximum(over, 0.0) ** 2, axis=0),
                 jnp.any(over > 0, axis=0).astype(V_cmd.dtype))
-
-
-def limits(config: Any, like: Any) -> Any:
-    """The config's per-channel limits as a (2, 1, ...) column that broadcasts against ``like``."""
-    return config.saturation.column(like)
 
 
 def saturate(V: Any, config: Any) -> Any:

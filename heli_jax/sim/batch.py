@@ -48,8 +48,8 @@ def rollout_batch(gains: Gains, reference: Any, x0: Any, x_hat0: Any,
     ``gains`` leaves are shared (``T`` (4,)) or per sample (``T`` (B, 4));
     ``x0`` is (B, n_state) and ``x_hat0`` (B, 4); a disturbance whose key has
     shape (B,) gives each sample its own realisation; ``params`` fields are
-    scalars or (B,). Jitted, like :func:`~heli_jax.sim.rollout.rollout`, with
-    the config static.
+    scalars or (B,). The loop inside is :func:`~heli_jax.sim.rollout.rollout`, jitted
+    with the config static; a jit around this call fuses the layout changes with it.
     """
     n = jnp.shape(x0)[0]
     if (not isinstance(disturbance, BatchedDisturbance) and disturbance.key is not None
@@ -110,8 +110,6 @@ def simulate_batch(gains: Gains, reference: Any, x0: Any, *, x_hat0: Any = None,
     gains.validate(batch=n)
     if isinstance(obs, NSO):
         check_stable(gains, config)
-    if disturbance.key is not None and key_shape(disturbance.key) == (n,):
-        disturbance = BatchedDisturbance(disturbance)
     check_law_for(law, _columns(gains), params if model_params is None else model_params,
                   config, jnp.result_type(x0, x_hat0, float), batch=(n,))
     check_noise_key(noise_key, config, (n,))

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..model.params import show
-from . import actuators, integrators, loop, sensors
+from . import actuators, integrators, loop
 
 __all__ = ["SimConfig", "INTEGRATORS", "ANGLES", "CONTROL_MODES", "ADJOINTS"]
 
@@ -151,20 +151,11 @@ class SimConfig:
         if not _is_int(self.control_every) or self.control_every < 1:
             raise ValueError(f"SimConfig.control_every must be an integer >= 1, "
                              f"got {show(self.control_every)}")
-        sampled_only = {"control_every": self.control_every != 1,
-                        "encoder_step": self.encoder_step is not None,
-                        "noise_std": self.noise_std is not None}
-        for name, used in sampled_only.items():
-            if used and self.control != "sampled":
-                raise ValueError(f"SimConfig.{name} needs control='sampled', "
-                                 f"got control={self.control!r}")
+        # The loop's objects validate its settings (the sensors' only in the sampled loop).
+        loop.from_name(self.control, self.control_every, self.encoder_step, self.noise_std)
         if self.n_steps % self.control_every:
             raise ValueError(f"SimConfig.control_every={self.control_every} must divide the "
                              f"number of steps {self.n_steps}")
-        if self.encoder_step is not None:
-            sensors.Encoders(self.encoder_step)     # validates the step
-        if self.noise_std is not None:
-            sensors.GaussianNoise(self.noise_std)
         pr = self.pitch_range
         if pr is not None and not (isinstance(pr, tuple) and len(pr) == 2
                                    and all(_is_finite_number(v) for v in pr) and pr[0] < pr[1]):
@@ -229,11 +220,8 @@ class SimConfig:
     @property
     def v_limits(self) -> tuple | None:
         """``v_max`` as a per-channel pair ``(v_p, v_y)``, or ``None``."""
-        if self.v_max is None:
-            return None
-        if isinstance(self.v_max, tuple):
-            return tuple(float(v) for v in self.v_max)
-        return (float(self.v_max),) * 2
+        sat = self.saturation
+        return None if sat is None else sat.limits
 
     @property
     def n_steps(self) -> int:

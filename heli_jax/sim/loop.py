@@ -26,6 +26,7 @@ loop cannot be written (it has no field there).
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from typing import Any
 
 from ..model.params import show
@@ -67,7 +68,7 @@ class Sampled:
     name = "sampled"
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.every, int) and not isinstance(self.every, bool)
+        if not (isinstance(self.every, numbers.Integral) and not isinstance(self.every, bool)
                 and self.every >= 1):
             raise ValueError(f"SimConfig.control_every must be an integer >= 1, "
                              f"got {show(self.every)}")
