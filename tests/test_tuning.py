@@ -186,9 +186,10 @@ def test_ctrl_c_during_start_saves_paper_gains(tmp_path, monkeypatch, capsys):
 
 
 def test_ctrl_c_during_final_evaluation_keeps_best_gains(tmp_path, monkeypatch, capsys):
-    # Calls of the evaluation: the paper's held-out cost, the one at iteration 2,
-    # then the report's: Ctrl-C lands in the report.
-    _interrupt_on_call(monkeypatch, "make_evaluate", 3)
+    # Calls of the evaluation: the paper gains' held-out and test sets (queued at the
+    # start), the held-out one at iteration 2, then the report's test set (its held-out
+    # tuned gains are iteration 2's, already evaluated): Ctrl-C lands in the report.
+    _interrupt_on_call(monkeypatch, "make_evaluate", 4)
     assert optimize.main(SMALL + ["--out", str(tmp_path), "--iterations", "2"]) == 130
     assert "interrupted during the final evaluation" in capsys.readouterr().out
     gains = json.loads((tmp_path / "gains.json").read_text())

@@ -38,6 +38,7 @@ import numpy as np
 from heli_jax.cli.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
 
 from . import constraints, methods
+from .evaluations import Evaluations
 from .options import TuneOptions, UsageError, flag
 from .reporting import print_summary
 
@@ -81,10 +82,11 @@ class Context:
     dtype: Any
     method: Any                 # tuning.methods.from_options(opts): optimiser, batch, schedule
     step: Any
-    evaluate: Any
+    evaluate: Any               # tuning.evaluations.Evaluations: each (gains, set, law) once
     theta0: Any                 # the case's start (the paper's gains, or its hand gains), log
     t_start: float
     held: Any = None            # held-out batch and its normalisation
+    test: Any = None            # the test batch, evaluated by the report
     held_refs: Any = None
     held_weights: Any = None    # the held-out set's weights (its own chattering budget)
     refs: Any = None            # training normalisation (calibration batch)
@@ -171,7 +173,7 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
         print(f"resuming from iteration {state.iteration} ({ckpt})")
     ctx = Context(opts=opts, out=out, problem=problem, keys=run_keys(opts.seed),
                   dtype=jnp.result_type(float), method=method, step=method.make_step(problem),
-                  evaluate=tp.make_evaluate(problem), theta0=theta0,
+                  evaluate=Evaluations(tp.make_evaluate(problem)), theta0=theta0,
                   t_start=time.time() - state.elapsed)
     return ctx, state
 
@@ -179,11 +181,20 @@ def setup(opts: TuneOptions) -> tuple[Context, State]:
 def start(ctx: Context, state: State) -> None:
     """Calibration, the paper's held-out cost and (on a fresh start) the gradient check."""
     import jax.numpy as jnp
+    import heli_jax as hj
     from heli_jax.evaluation import cost
     from . import problem as tp
 
     opts, problem = ctx.opts, ctx.problem
     ctx.held = tp.sample_batch(ctx.keys["heldout"], opts.heldout, problem)
+    ctx.test = tp.sample_batch(ctx.keys["test"], opts.test, problem)
+    ctx.lab_law = tp.lab_controller(problem)
+    # What the start gains and the lab's law score is known before the loop: those
+    # evaluations compile and run in the background, beside the step's compile below.
+    for batch in (ctx.held, ctx.test):
+        ctx.evaluate.prefetch(cost.from_log(ctx.theta0), batch)
+    for batch in (ctx.held, ctx.test) if ctx.lab_law is not None else ():
+        ctx.evaluate.prefetch(hj.paper_gains(), batch, ctx.lab_law)
     if problem.on_rig or ctx.method.name != "adam":
         # The same numbers as calibrate() without its two compiles (the budget of a rig run,
         # and of every run of a method other than Adam, whose paper results stay as they were):
@@ -203,7 +214,6 @@ def start(ctx: Context, state: State) -> None:
     ctx.weights = constraints.with_chatter_budget(ctx.weights, ctx.chatter["budget"])
     ctx.held_weights = constraints.set_weights(ctx, ctx.held, "heldout")
     ctx.paper = ctx.heldout(ctx.theta0)
-    ctx.lab_law = tp.lab_controller(problem)
     if ctx.lab_law is not None:
         ctx.lab = ctx.lab_heldout()
     if state.iteration == 0:
@@ -293,7 +303,7 @@ def report(ctx: Context, state: State, interrupted: bool) -> dict:
     tuned_summary, tuned_traj = ctx.heldout(best_theta)
     if opts.fd_check == "both" and not interrupted:
         state.diagnostics["end"] = _gradient_check(ctx, state.theta)
-    test = tp.sample_batch(ctx.keys["test"], opts.test, problem)
+    test = ctx.test
     test_refs = _refs_of(ctx, test)           # the compiled evaluation: no program of its own
     test_weights = constraints.set_weights(ctx, test, "test")
     test_paper, _ = ctx.heldout(ctx.theta0, test, test_refs, test_weights)
