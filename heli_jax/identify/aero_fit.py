@@ -29,6 +29,7 @@ Validation (:func:`nrmse_fit`): ``100 (1 - |y - y_hat| / |y - mean y|)`` per cha
 """
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -182,9 +183,24 @@ def predict(plant: AeroPlant, run: AeroRun, H: float, start_offsets: Any = None)
     return jax.vmap(window)(s0, V[idx]), idx
 
 
+@functools.lru_cache(maxsize=None)
+def _compiled_predict(H: float, dt: float):
+    """:func:`predict`'s angles as one jitted program per horizon and sample time: run
+    eagerly, each of its scans and array operations is a program of its own (about 180 for
+    a validation of three logs), and each costs a compile, or a cache lookup, per shape."""
+    return jax.jit(lambda plant, V, y, rates: predict(plant, AeroRun("", dt, V, y, rates), H)[0])
+
+
+def _predicted(plant: AeroPlant, run: AeroRun, H: float) -> tuple:
+    """``(y_hat, idx)`` of :func:`predict` (no start offsets), through :func:`_compiled_predict`."""
+    n = int(round(H / run.dt))
+    idx = (np.arange((len(run.y) - 1) // n) * n)[:, None] + np.arange(n)[None]
+    return _compiled_predict(float(H), float(run.dt))(plant, run.V, run.y, run.rates), idx
+
+
 def nrmse_fit(plant: AeroPlant, run: AeroRun, H: float) -> np.ndarray:
     """The NRMSE fit [%] of (theta, psi) at the horizon ``H`` [s]."""
-    y_hat, idx = predict(plant, run, H)
+    y_hat, idx = _predicted(plant, run, H)
     y_hat, y = np.asarray(y_hat).reshape(-1, 2), run.y[idx].reshape(-1, 2)
     return 100 * (1 - np.linalg.norm(y - y_hat, axis=0) / np.linalg.norm(y - y.mean(0), axis=0))
 
@@ -326,7 +342,7 @@ def validation(plant: AeroPlant, runs: dict, horizons: Any = HORIZONS) -> list:
 def prediction_table(plant: AeroPlant, run: AeroRun, H: float = 2.0) -> np.ndarray:
     """Columns ``t, theta, alpha, theta_hat, alpha_hat`` (the windows of ``H`` s that the
     fit measure uses): ``alpha`` is the yaw angle psi, as in the rest of the project."""
-    y_hat, idx = predict(plant, run, H)
+    y_hat, idx = _predicted(plant, run, H)
     idx = idx.reshape(-1)
     return np.column_stack([idx * run.dt, run.y[idx], np.asarray(y_hat).reshape(-1, 2)])
 
