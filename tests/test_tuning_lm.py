@@ -197,3 +197,20 @@ def test_voltage_budget_is_a_residual_that_the_curvature_sees(lm_run):
     np.testing.assert_allclose(dH, np.outer(dg, dg) / (2 * float(on.rb[0, 0]) ** 2),
                                rtol=2e-3, atol=2e-3 * np.abs(dH).max())
     assert np.trace(dH) > 1e-3 * np.trace(np.asarray(off.H))   # not a negligible share
+
+
+def test_a_tune_compiles_one_step_and_one_evaluation_and_a_second_tune_nothing(tmp_path):
+    # A horizon of its own: a Problem no other test compiled in this process. A program
+    # read from the persistent cache counts as compiled here (both are a program made).
+    from heli_jax.cli import compile_profile as cp
+    argv = ("--iterations", "2", "--horizon", "0.35")
+    prof = cp.CompileProfile().listen()
+
+    def made():
+        return {k: v[0] + v[1] for k, v in prof.programs.items() if v[0] + v[1]}
+    run(_opts(tmp_path / "first", *argv))
+    first = made()
+    assert first.get("jit(step)") == 1, first
+    assert first.get("jit(evaluate)") == 1, first          # held-out and test sets share it
+    run(_opts(tmp_path / "second", *argv))
+    assert made() == first, "a second tune in the same process compiled something"
