@@ -1,0 +1,229 @@
+"""Can any gains of the TSC + NSO dominate the paper's on a rig? A global search.
+
+    python -m experiments.rig.dominance                    # about 15 min on 2 cores
+    python -m experiments.rig.dominance --generations 5 --search-n 8 --test-n 16   # a smoke run
+
+The rig targets ask the tuned gains to dominate the paper's on ``rig-tracking``
+with the encoders on: total ISE, chattering per channel and RMS |V| no higher
+than the paper gains', and an RMS error from 2 s at least ``--factor`` (1.5)
+times lower per channel. Gains meet all of them exactly when
+
+    f(g) = max(ISE / ISE_paper, chat_p / chat_p,paper, chat_y / chat_y,paper,
+               RMS|V| / RMS|V|_paper, factor e_theta / e_theta,paper,
+               factor e_alpha / e_alpha,paper)  <=  1,
+
+each number measured on the same samples by the rig study's own summary
+(:func:`experiments.rig.study.summarise`: the total variation per second of
+the voltage from 2 s, the RMS error from 2 s). This command minimises ``f``
+with CMA-ES (pycma, :class:`tuning.gradient_free.CMAES`) over all ten
+log-gains (T, kappa, l, D) in the tuner's box, from several starts (the
+paper's gains and every gains file given with ``--start``), on a search set of
+``--search-n`` samples drawn with a seed of its own; the best point of each
+start is then measured on the rig study's test set (seed 0, 128 samples, as
+``results/rig/quanser_2dof/report.md``). The gradient tuner minimises a
+smooth cost with a chattering budget; this search asks the minimax question
+directly, so a front that no point of it crosses is the gain family's, not the
+tuner's (within the search's reach: it is a local method with restarts, not a
+proof).
+
+Writes ``dominance.json`` and ``dominance.md`` under ``--out``
+(``results/rig/quanser_2dof``).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from heli_jax.cli.io import ArgumentParser
+
+CASE = "rig-tracking"
+NAMES = ("ISE", "chattering p", "chattering y", "RMS |V|", "error θ from 2 s",
+         "error α from 2 s")
+
+
+def numbers(summary: dict) -> np.ndarray:
+    """The six numbers of ``f`` from a :func:`experiments.rig.study.summarise` summary."""
+    if summary["failed"]:
+        return np.full(6, np.inf)
+    return np.array([summary["ise"], *summary["chattering"], summary["rms_voltage"],
+                     *summary["rms_error"]], float)
+
+
+def worst_ratio(nums: np.ndarray, paper: np.ndarray, factor: float) -> tuple[float, int]:
+    """``(f, index of the binding number)``: :data:`NAMES`' ratios to the paper's, the
+    errors times ``factor``."""
+    r = nums / paper
+    r[4:] *= factor
+    r = np.where(np.isfinite(r), r, np.inf)
+    j = int(np.argmax(r))
+    return float(r[j]), j
+
+
+class Evaluator:
+    """The rig study's summary of gains on one sample set (one compiled program)."""
+
+    def __init__(self, rig, n: int, seed: int, t_final: float):
+        import heli_jax as hj
+        from .study import test_set
+        self.rig = rig
+        self.cfg = rig.config(hj.SimConfig(t_final=t_final, save_every=1), encoders=True)
+        self.x0, self.dist, self.xh0 = test_set(CASE, n, seed, self.cfg)
+
+    def summary(self, gains) -> dict:
+        from .study import simulate, summarise
+        tr = simulate(gains, None, CASE, self.x0, self.dist, self.xh0, self.rig, self.cfg)
+        return summarise(tr, self.rig, self.cfg, True)["summary"]
+
+
+def search(ev: Evaluator, v0: np.ndarray, paper: np.ndarray, problem, factor: float,
+           generations: int, popsize: int, sigma0: float, seed: int, bar) -> dict:
+    """CMA-ES on ``f`` from the log-gains ``v0`` (10,): the best point it evaluated."""
+    from heli_jax.evaluation import cost
+    from tuning import population as tpop
+    from tuning.gradient_free import CMAES
+    es = CMAES(v0, problem, popsize=popsize, sigma0=sigma0, seed=seed)
+    gains_of = lambda v: cost.from_log(tpop.unflatten(np.asarray(v, np.float32)))
+    best = {"f": worst_ratio(numbers(ev.summary(gains_of(v0))), paper, factor)[0], "v": v0}
+    trace = [best["f"]]
+    for _ in range(generations):
+        cands = es.ask()
+        fs = np.array([worst_ratio(numbers(ev.summary(gains_of(v))), paper, factor)[0]
+                       for v in cands])
+        es.tell(fs)
+        j = int(np.argmin(fs))
+        if fs[j] < best["f"]:
+            best = {"f": float(fs[j]), "v": cands[j]}
+        trace.append(best["f"])
+        bar.update(1)
+        bar.set_postfix(f=f"{best['f']:.4f}")
+    return dict(best, trace=trace)
+
+
+def main(args) -> dict:
+    from tqdm.auto import tqdm
+    import heli_jax as hj
+    from heli_jax.cli.io import prepare_output_dir, write_json, atomic_write_bytes
+    from heli_jax.evaluation import cost
+    from tuning import optimize, population as tpop
+    from tuning.problem import Problem
+    out = prepare_output_dir(args.out, writes=("dominance.json", "dominance.md"),
+                             reads=args.start)
+    t0 = time.perf_counter()
+    rig = hj.get_rig(args.rig)
+    problem = Problem.from_options(optimize.resolve_options(
+        ["--rig", args.rig, "--case", CASE, "--tune-D"]))
+    search_set = Evaluator(rig, args.search_n, args.seed, args.t_final)
+    test = Evaluator(rig, args.test_n, 0, args.t_final)
+    starts = {"paper": hj.paper_gains()}
+    for path in args.start:
+        starts[str(path)] = hj.io.load_gains(path)
+    paper_search = numbers(search_set.summary(hj.paper_gains()))
+    paper_test_summary = test.summary(hj.paper_gains())
+    paper_test = numbers(paper_test_summary)
+    rows = []
+    bar = tqdm(total=args.generations * len(starts), desc="dominance search",
+               disable=not args.progress, unit="gen")
+    for k, (label, g) in enumerate(starts.items()):
+        v0 = np.asarray(tpop.flatten(cost.to_log(g, problem.box)), float)
+        res = search(search_set, v0, paper_search, problem, args.factor, args.generations,
+                     args.popsize, args.sigma0, args.seed + k, bar)
+        gains = cost.from_log(tpop.unflatten(np.asarray(res["v"], np.float32)))
+        s = test.summary(gains)
+        f_test, j = worst_ratio(numbers(s), paper_test, args.factor)
+        rows.append({"start": label, "f_search": res["f"], "f_test": f_test,
+                     "binding_test": NAMES[j], "trace": res["trace"],
+                     "gains": {k2: np.asarray(v).tolist() for k2, v in gains._asdict().items()},
+                     "test": s})
+    bar.close()
+    res = {"case": CASE, "rig": args.rig, "factor": args.factor,
+           "paper_test": paper_test_summary, "runs": rows,
+           "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+           "wall_s": time.perf_counter() - t0,
+           "command": " ".join(["python -m experiments.rig.dominance", *sys.argv[1:]])}
+    write_json(out / "dominance.json", res)
+    atomic_write_bytes(out / "dominance.md", "\n".join(table(res)).encode())
+    print("\n".join(table(res)))
+    return res
+
+
+def table(res: dict) -> list[str]:
+    """``dominance.md``: each start's best point on the test set beside the paper gains'."""
+    p = res["paper_test"]
+
+    def row(name, s, f="", binding=""):
+        return (f"| {name} | {f} | {binding} | {s['ise']:.4f} | "
+                f"{s['chattering'][0]:.3g} / {s['chattering'][1]:.3g} | {s['rms_voltage']:.2f} | "
+                f"{1e3 * s['rms_error'][0]:.2f} / {1e3 * s['rms_error'][1]:.2f} |")
+    lines = [f"# Can gains dominate the paper's? {res['case']} on {res['rig']}, encoders on",
+             "",
+             f"CMA-ES on the worst ratio f to the paper gains' numbers (the errors times "
+             f"{res['factor']:g}); f <= 1 meets every dominance target. Search set: "
+             f"{res['settings']['search_n']} samples (seed {res['settings']['seed']}); "
+             f"the table: the rig study's test set ({res['settings']['test_n']} samples, "
+             f"seed 0). Command: `{res['command']}` ({res['wall_s'] / 60:.1f} min).",
+             "",
+             "| gains | f (search / test) | binding on the test set | ISE [rad² s] | "
+             "chattering p / y [V/s] | RMS \\|V\\| [V] | RMS error θ / α from 2 s [mrad] |",
+             "|---|---|---|---:|---:|---:|---:|",
+             row("paper", p)]
+    for r in res["runs"]:
+        lines.append(row(f"best from {r['start']}", r["test"],
+                         f"{r['f_search']:.4f} / {r['f_test']:.4f}", r["binding_test"]))
+    best = min(r["f_test"] for r in res["runs"])
+    lines += ["", ("Some gains meet every target on the test set (f <= 1)." if best <= 1 else
+                   f"No point found meets every target: the best f on the test set is "
+                   f"{best:.4f} (> 1).")]
+    return lines
+
+
+def _parser():
+    p = ArgumentParser(prog="python -m experiments.rig.dominance",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("--rig", default="quanser_2dof")
+    p.add_argument("--start", action="append", default=[], type=Path,
+                   help="a gains.json to start a search from (repeatable; the paper's always)")
+    p.add_argument("--factor", type=float, default=1.5,
+                   help="how many times below the paper's the error from 2 s must be")
+    p.add_argument("--generations", type=int, default=40)
+    p.add_argument("--popsize", type=int, default=10)
+    p.add_argument("--sigma0", type=float, default=0.3, help="CMA-ES's initial step (log-gains)")
+    p.add_argument("--search-n", type=int, default=32)
+    p.add_argument("--test-n", type=int, default=128)
+    p.add_argument("--seed", type=int, default=1, help="the search set's seed (the test set's is 0)")
+    p.add_argument("--t-final", type=float, default=10.0)
+    p.add_argument("--out", type=Path, default=Path("results/rig/quanser_2dof"))
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
+    return p
+
+
+def cli(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from heli_jax.cli.runtime import configure
+    configure()
+    import heli_jax as hj
+    try:
+        for k in ("generations", "popsize", "search_n", "test_n"):
+            if getattr(args, k) < 1:
+                raise ValueError(f"--{k.replace('_', '-')} must be >= 1")
+        if not (args.factor > 0 and math.isfinite(args.factor)):
+            raise ValueError(f"--factor must be a positive number, got {args.factor}")
+        hj.get_rig(args.rig)
+        for path in args.start:
+            hj.io.load_gains(path)
+        hj.io.prepare_output_dir(args.out, writes=("dominance.json", "dominance.md"),
+                                 reads=args.start)
+    except (ValueError, OSError) as e:
+        print(f"error: {hj.io.one_line(e)}", file=sys.stderr)
+        return 2
+    main(args)
+    return 0
+
+
+if __name__ == "__main__":
+    from heli_jax.cli.interrupt import run_main
+    run_main(cli, "experiments.rig.dominance")
