@@ -19,10 +19,15 @@ def test_worst_ratio_names_the_binding_number():
 
 
 def test_a_tiny_search_improves_on_its_start_and_reports_the_test_set(tmp_path, capsys):
+    import heli_jax as hj
+    start = tmp_path / "start.json"
+    start.write_text(json.dumps(hj.paper_gains()._replace(l=(30.0, 30.0)).to_dict()))
     assert dom.cli(["--generations", "1", "--popsize", "3", "--search-n", "3", "--test-n", "3",
-                    "--t-final", "2.5", "--out", str(tmp_path), "--no-progress"]) == 0
+                    "--t-final", "2.5", "--start", str(start), "--out", str(tmp_path),
+                    "--no-progress"]) == 0
     res = json.loads((tmp_path / "dominance.json").read_text())
-    (run,) = res["runs"]
+    run, other = res["runs"]
+    assert res["settings"]["start"] == [str(start)] and other["start"] == str(start)
     # the paper's gains score exactly the factor against themselves (the errors bind)
     assert run["trace"][0] == pytest.approx(1.5) and run["f_search"] <= 1.5
     f, j = dom.worst_ratio(dom.numbers(run["test"]), dom.numbers(res["paper_test"]), 1.5)

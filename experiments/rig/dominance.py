@@ -32,6 +32,7 @@ Writes ``dominance.json`` and ``dominance.md`` under ``--out``
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -142,7 +143,7 @@ def main(args) -> dict:
     bar.close()
     res = {"case": CASE, "rig": args.rig, "factor": args.factor,
            "paper_test": paper_test_summary, "runs": rows,
-           "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+           "settings": json.loads(json.dumps(vars(args), default=str)),   # paths as text
            "wall_s": time.perf_counter() - t0,
            "command": " ".join(["python -m experiments.rig.dominance", *sys.argv[1:]])}
     write_json(out / "dominance.json", res)
