@@ -47,38 +47,71 @@ NAMES = ("ISE", "chattering p", "chattering y", "RMS |V|", "error θ from 2 s",
          "error α from 2 s")
 
 
-def numbers(summary: dict) -> np.ndarray:
-    """The six numbers of ``f`` from a :func:`experiments.rig.study.summarise` summary."""
-    if summary["failed"]:
-        return np.full(6, np.inf)
-    return np.array([summary["ise"], *summary["chattering"], summary["rms_voltage"],
-                     *summary["rms_error"]], float)
+def numbers(summaries: dict) -> np.ndarray:
+    """The numbers of ``f`` from ``{plant: summary}`` (:func:`experiments.rig.study.summarise`):
+    on the nominal plant :data:`NAMES`' six, on each other plant its chattering and errors."""
+    out = []
+    for label, s in summaries.items():
+        nominal = label == "nominal"
+        if s["failed"]:
+            out.append(np.full(6 if nominal else 4, np.inf))
+            continue
+        head = [s["ise"], *s["chattering"], s["rms_voltage"]] if nominal else [*s["chattering"]]
+        out.append(np.array(head + list(s["rms_error"]), float))
+    return np.concatenate(out)
 
 
-def worst_ratio(nums: np.ndarray, paper: np.ndarray, factor: float) -> tuple[float, int]:
-    """``(f, index of the binding number)``: :data:`NAMES`' ratios to the paper's, the
-    errors times ``factor``."""
+def labels(plants) -> list[str]:
+    """What each entry of :func:`numbers` is, ``"<plant>: <number>"``."""
+    return [f"{p}: {n}" for p in plants
+            for n in (NAMES if p == "nominal" else NAMES[1:3] + NAMES[4:])]
+
+
+def worst_ratio(nums: np.ndarray, paper: np.ndarray, factor: float,
+                n_plants: int = 1) -> tuple[float, int]:
+    """``(f, index of the binding number)``: the ratios of :func:`numbers` to the paper's,
+    the errors (the last two of each plant's) times ``factor``."""
     r = nums / paper
-    r[4:] *= factor
+    err = [4, 5] + [6 + 4 * k + i for k in range(n_plants - 1) for i in (2, 3)]
+    r[err] *= factor
     r = np.where(np.isfinite(r), r, np.inf)
     j = int(np.argmax(r))
     return float(r[j]), j
 
 
 class Evaluator:
-    """The rig study's summary of gains on one sample set (one compiled program)."""
+    """The rig study's summaries of gains on one sample set, in the nominal plant and, with
+    ``lags``, in the off-model plants of :func:`experiments.rig.offmodel.plants` (one compiled
+    program per plant)."""
 
-    def __init__(self, rig, n: int, seed: int, t_final: float):
+    def __init__(self, rig, n: int, seed: int, t_final: float, lags: tuple = ()):
         import heli_jax as hj
+        from .offmodel import plants
         from .study import test_set
         self.rig = rig
         self.cfg = rig.config(hj.SimConfig(t_final=t_final, save_every=1), encoders=True)
         self.x0, self.dist, self.xh0 = test_set(CASE, n, seed, self.cfg)
+        self.plants = plants(rig, lags) if lags else {"nominal": rig.params}
 
-    def summary(self, gains) -> dict:
-        from .study import simulate, summarise
-        tr = simulate(gains, None, CASE, self.x0, self.dist, self.xh0, self.rig, self.cfg)
-        return summarise(tr, self.rig, self.cfg, True)["summary"]
+    def summaries(self, gains) -> dict:
+        import jax
+        import jax.numpy as jnp
+        import heli_jax as hj
+        from tuning.samples import start_state
+        from ..paper.setup import reference
+        from .study import summarise
+        out = {}
+        for label, plant in self.plants.items():
+            nominal = plant is self.rig.params
+            tr = hj.simulate_batch(gains, reference(CASE),
+                                   np.asarray(start_state(jnp.asarray(self.x0), plant,
+                                                          hold=True)),
+                                   x_hat0=self.xh0, disturbance=self.dist, params=plant,
+                                   config=self.cfg,
+                                   model_params=None if nominal else self.rig.params)
+            tr = jax.tree_util.tree_map(np.asarray, tr)
+            out[label] = summarise(tr, self.rig, self.cfg, True)["summary"]
+        return out
 
 
 def search(ev: Evaluator, v0: np.ndarray, paper: np.ndarray, problem, factor: float,
@@ -89,12 +122,14 @@ def search(ev: Evaluator, v0: np.ndarray, paper: np.ndarray, problem, factor: fl
     from tuning.gradient_free import CMAES
     es = CMAES(v0, problem, popsize=popsize, sigma0=sigma0, seed=seed)
     gains_of = lambda v: cost.from_log(tpop.unflatten(np.asarray(v, np.float32)))
-    best = {"f": worst_ratio(numbers(ev.summary(gains_of(v0))), paper, factor)[0], "v": v0}
+    n_plants = len(ev.plants)
+    best = {"f": worst_ratio(numbers(ev.summaries(gains_of(v0))), paper, factor, n_plants)[0],
+            "v": v0}
     trace = [best["f"]]
     for _ in range(generations):
         cands = es.ask()
-        fs = np.array([worst_ratio(numbers(ev.summary(gains_of(v))), paper, factor)[0]
-                       for v in cands])
+        fs = np.array([worst_ratio(numbers(ev.summaries(gains_of(v))), paper, factor,
+                                   n_plants)[0] for v in cands])
         es.tell(fs)
         j = int(np.argmin(fs))
         if fs[j] < best["f"]:
@@ -112,19 +147,21 @@ def main(args) -> dict:
     from heli_jax.evaluation import cost
     from tuning import optimize, population as tpop
     from tuning.problem import Problem
-    out = prepare_output_dir(args.out, writes=("dominance.json", "dominance.md"),
+    out = prepare_output_dir(args.out, writes=("dominance.json", "dominance.md", "dominance_gains.json"),
                              reads=args.start)
     t0 = time.perf_counter()
     rig = hj.get_rig(args.rig)
     problem = Problem.from_options(optimize.resolve_options(
         ["--rig", args.rig, "--case", CASE, "--tune-D"]))
-    search_set = Evaluator(rig, args.search_n, args.seed, args.t_final)
-    test = Evaluator(rig, args.test_n, 0, args.t_final)
+    lags = tuple(args.offmodel)
+    search_set = Evaluator(rig, args.search_n, args.seed, args.t_final, lags)
+    test = Evaluator(rig, args.test_n, 0, args.t_final, lags)
+    n_plants, names = len(test.plants), labels(test.plants)
     starts = {"paper": hj.paper_gains()}
     for path in args.start:
         starts[str(path)] = hj.io.load_gains(path)
-    paper_search = numbers(search_set.summary(hj.paper_gains()))
-    paper_test_summary = test.summary(hj.paper_gains())
+    paper_search = numbers(search_set.summaries(hj.paper_gains()))
+    paper_test_summary = test.summaries(hj.paper_gains())
     paper_test = numbers(paper_test_summary)
     rows = []
     bar = tqdm(total=args.generations * len(starts), desc="dominance search",
@@ -134,10 +171,10 @@ def main(args) -> dict:
         res = search(search_set, v0, paper_search, problem, args.factor, args.generations,
                      args.popsize, args.sigma0, args.seed + k, bar)
         gains = cost.from_log(tpop.unflatten(np.asarray(res["v"], np.float32)))
-        s = test.summary(gains)
-        f_test, j = worst_ratio(numbers(s), paper_test, args.factor)
+        s = test.summaries(gains)
+        f_test, j = worst_ratio(numbers(s), paper_test, args.factor, n_plants)
         rows.append({"start": label, "f_search": res["f"], "f_test": f_test,
-                     "binding_test": NAMES[j], "trace": res["trace"],
+                     "binding_test": names[j], "trace": res["trace"],
                      "gains": {k2: np.asarray(v).tolist() for k2, v in gains._asdict().items()},
                      "test": s})
     bar.close()
@@ -147,6 +184,10 @@ def main(args) -> dict:
            "wall_s": time.perf_counter() - t0,
            "command": " ".join(["python -m experiments.rig.dominance", *sys.argv[1:]])}
     write_json(out / "dominance.json", res)
+    best = min(rows, key=lambda r: r["f_search"])       # chosen on the search set, not the test
+    write_json(out / "dominance_gains.json",
+               dict(best["gains"], source="experiments.rig.dominance", case=CASE, rig=args.rig,
+                    start=best["start"], f_search=best["f_search"], f_test=best["f_test"]))
     atomic_write_bytes(out / "dominance.md", "\n".join(table(res)).encode())
     print("\n".join(table(res)))
     return res
@@ -154,24 +195,33 @@ def main(args) -> dict:
 
 def table(res: dict) -> list[str]:
     """``dominance.md``: each start's best point on the test set beside the paper gains'."""
-    p = res["paper_test"]
+    plants = list(res["paper_test"])
+    others = [p for p in plants if p != "nominal"]
 
-    def row(name, s, f="", binding=""):
-        return (f"| {name} | {f} | {binding} | {s['ise']:.4f} | "
-                f"{s['chattering'][0]:.3g} / {s['chattering'][1]:.3g} | {s['rms_voltage']:.2f} | "
-                f"{1e3 * s['rms_error'][0]:.2f} / {1e3 * s['rms_error'][1]:.2f} |")
+    def row(name, ss, f="", binding=""):
+        s = ss["nominal"]
+        cells = [name, f, binding, f"{s['ise']:.4f}",
+                 f"{s['chattering'][0]:.3g} / {s['chattering'][1]:.3g}",
+                 f"{s['rms_voltage']:.2f}",
+                 f"{1e3 * s['rms_error'][0]:.2f} / {1e3 * s['rms_error'][1]:.2f}"]
+        cells += [f"{1e3 * ss[p]['rms_error'][0]:.2f} / {1e3 * ss[p]['rms_error'][1]:.2f}, "
+                  f"{ss[p]['chattering'][0]:.3g} / {ss[p]['chattering'][1]:.3g}" for p in others]
+        return "| " + " | ".join(cells) + " |"
+    st = res["settings"]
     lines = [f"# Can gains dominate the paper's? {res['case']} on {res['rig']}, encoders on",
              "",
              f"CMA-ES on the worst ratio f to the paper gains' numbers (the errors times "
-             f"{res['factor']:g}); f <= 1 meets every dominance target. Search set: "
-             f"{res['settings']['search_n']} samples (seed {res['settings']['seed']}); "
-             f"the table: the rig study's test set ({res['settings']['test_n']} samples, "
-             f"seed 0). Command: `{res['command']}` ({res['wall_s'] / 60:.1f} min).",
+             f"{res['factor']:g}); f <= 1 meets every dominance target"
+             + (f", in the nominal plant and in {', '.join(others)}" if others else "")
+             + f". Search set: {st['search_n']} samples (seed {st['seed']}); the table: the "
+             f"rig study's test set ({st['test_n']} samples, seed 0). Command: "
+             f"`{res['command']}` ({res['wall_s'] / 60:.1f} min).",
              "",
              "| gains | f (search / test) | binding on the test set | ISE [rad² s] | "
-             "chattering p / y [V/s] | RMS \\|V\\| [V] | RMS error θ / α from 2 s [mrad] |",
-             "|---|---|---|---:|---:|---:|---:|",
-             row("paper", p)]
+             "chattering p / y [V/s] | RMS \\|V\\| [V] | RMS error θ / α from 2 s [mrad] |"
+             + "".join(f" {p}: error θ / α [mrad], chattering p / y [V/s] |" for p in others),
+             "|---|---|---|---:|---:|---:|---:|" + "---:|" * len(others),
+             row("paper", res["paper_test"])]
     for r in res["runs"]:
         lines.append(row(f"best from {r['start']}", r["test"],
                          f"{r['f_search']:.4f} / {r['f_test']:.4f}", r["binding_test"]))
@@ -190,6 +240,10 @@ def _parser():
                    help="a gains.json to start a search from (repeatable; the paper's always)")
     p.add_argument("--factor", type=float, default=1.5,
                    help="how many times below the paper's the error from 2 s must be")
+    p.add_argument("--offmodel", type=float, nargs="*", default=[], metavar="LAG",
+                   help="also require the targets (chattering, error from 2 s) in the rig with "
+                        "these rotor lags [s] and Coulomb friction (experiments.rig.offmodel), "
+                        "e.g. --offmodel 0.05 0.1")
     p.add_argument("--generations", type=int, default=40)
     p.add_argument("--popsize", type=int, default=10)
     p.add_argument("--sigma0", type=float, default=0.3, help="CMA-ES's initial step (log-gains)")
@@ -211,12 +265,14 @@ def cli(argv=None) -> int:
         for k in ("generations", "popsize", "search_n", "test_n"):
             if getattr(args, k) < 1:
                 raise ValueError(f"--{k.replace('_', '-')} must be >= 1")
+        if not all(v > 0 and math.isfinite(v) for v in args.offmodel):
+            raise ValueError(f"--offmodel lags must be > 0, got {args.offmodel}")
         if not (args.factor > 0 and math.isfinite(args.factor)):
             raise ValueError(f"--factor must be a positive number, got {args.factor}")
         hj.get_rig(args.rig)
         for path in args.start:
             hj.io.load_gains(path)
-        hj.io.prepare_output_dir(args.out, writes=("dominance.json", "dominance.md"),
+        hj.io.prepare_output_dir(args.out, writes=("dominance.json", "dominance.md", "dominance_gains.json"),
                                  reads=args.start)
     except (ValueError, OSError) as e:
         print(f"error: {hj.io.one_line(e)}", file=sys.stderr)
