@@ -7,8 +7,16 @@ The logs are the published Quanser Aero runs (``open_loop``, ``nominal_pd``,
 ``nominal_pid``: :mod:`heli_jax.identify.aero_data` says where they come from),
 read from ``--root`` (default: ``$HELI_JAX_AERO_DATA`` or ``../shared/data/quanser_aero``)
 through the mappings in ``mappings/``; they are never copied. ``--data`` names the
-training logs and ``--validate`` the held-out ones (each repeatable). The method is
-:mod:`heli_jax.identify.aero_fit` (output error, staged; its docstring).
+training logs and ``--validate`` the held-out ones (each repeatable): a name of that set,
+or a path, to a CSV log in the project's columns or to a folder laid out as one of the
+lab's runs (:func:`heli_jax.identify.aero_fit.load_runs`); a path's log is named by
+its file or folder name in the outputs. The method is
+:mod:`heli_jax.identify.aero_fit` (output error, staged; its docstring). ``--start
+PLANT_TOML`` re-identifies from a plant identified before, with a prior around it
+(``--prior``, weight :data:`~heli_jax.identify.aero_fit.DEFAULT_PRIOR` by default) that
+keeps what the new logs leave undetermined, and the rotors' coefficients in the start's
+ratios, times one fitted factor per axis (an inertia's change; ``--free-rotors`` fits
+them one by one).
 
 Writes into ``--out`` (default ``results/rig/quanser_aero``), checked before any work:
 
@@ -39,6 +47,7 @@ from heli_jax.cli.io import ArgumentParser
 OUTPUTS = ("identify.json", "identified_plant.toml", "predictions")
 EXIT_NOT_CONVERGED = 3
 PREDICTION_H = 2.0
+DEFAULT_DATA, DEFAULT_VALIDATE = ["open_loop", "nominal_pd"], ["nominal_pid"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,15 +56,24 @@ def build_parser() -> argparse.ArgumentParser:
                        description=__doc__.split("\n\n")[0],
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--data", action="append", default=None, metavar="LOG",
-                   help="a training log (repeat); default: open_loop and nominal_pd")
+                   help="a training log (repeat): a name of the published set, a CSV log "
+                        "(columns t, V_p, V_y, theta, alpha) or a folder laid out as one of "
+                        "the lab's runs; default: open_loop and nominal_pd")
     p.add_argument("--validate", action="append", default=None, metavar="LOG",
-                   help="a held-out log (repeat); default: nominal_pid")
+                   help="a held-out log (repeat), as --data; default: nominal_pid")
     p.add_argument("--root", default=None, help="the folder of the logs")
     p.add_argument("--terms", default=None, help="comma-separated plant terms "
                    "(default: --start's, else heli_jax.identify.aero_fit.FIT_TERMS)")
     p.add_argument("--start", default=None, metavar="PLANT_TOML",
                    help="first guess: a plant file (identified_plant.toml of an earlier "
                         "run, say), its lags kept where the logs have no rotor speeds")
+    p.add_argument("--prior", type=float, default=None,
+                   help="with --start: the weight of the prior that keeps each quantity near "
+                        "the start's value (heli_jax.identify.aero_fit.fit); 0 drops it; "
+                        "default: aero_fit.DEFAULT_PRIOR")
+    p.add_argument("--free-rotors", action="store_true",
+                   help="with --start: fit the rotors' coefficients (K_pp..K_yy, r_pp..r_yy) "
+                        "one by one, not as the start's times one factor per axis")
     p.add_argument("--hold", default="tau_p", help="lags kept at the rotor speeds' values "
                    "in the last stage (tau_p, tau_y, comma-separated; '' frees both)")
     p.add_argument("--window", type=float, default=2.0, help="fit window [s]")
@@ -75,17 +93,23 @@ def _checked(args: argparse.Namespace):
     from heli_jax.identify import aero_data, aero_fit
     from heli_jax.model.aero import TERMS
     from heli_jax.cli.io import did_you_mean
-    train = args.data or ["open_loop", "nominal_pd"]
-    held = args.validate or ["nominal_pid"]
+    train = args.data or DEFAULT_DATA
+    held = args.validate or DEFAULT_VALIDATE
     for flag, names in (("--data", train), ("--validate", held)):
         for n in names:
-            if n not in aero_data.RUNS:
+            if n not in aero_data.RUNS and not Path(n).exists():
                 raise ValueError(f"{flag} {n!r} is not a log of the Quanser Aero set "
-                                 f"{sorted(aero_data.RUNS)}{did_you_mean(n, aero_data.RUNS)}")
+                                 f"{sorted(aero_data.RUNS)}{did_you_mean(n, aero_data.RUNS)}, "
+                                 f"a CSV file or a run folder")
     both = sorted(set(train) & set(held))
     if both:
         raise ValueError(f"--validate {both[0]!r} is also a training log (--data): "
                          f"a held-out log must not be fitted on")
+    stems = [_stem(n) for n in train + held]
+    twice = sorted({n for n in stems if stems.count(n) > 1})
+    if twice:
+        raise ValueError(f"two logs are named {twice[0]!r} (a path's file or folder name): "
+                         f"rename one")
     start = None
     if args.start is not None:
         from heli_jax.model import aero
@@ -107,9 +131,19 @@ def _checked(args: argparse.Namespace):
         budget = ()
     if len(budget) != 2 or min(budget) < 1:
         raise ValueError(f"--max-nfev must be two integers >= 1, got {args.max_nfev!r}")
+    if args.prior is None:
+        args.prior = aero_fit.DEFAULT_PRIOR
+    if not args.prior >= 0:
+        raise ValueError(f"--prior must be >= 0, got {args.prior}")
     if not args.window > 0:
         raise ValueError(f"--window must be > 0 [s], got {args.window}")
     return train, held, terms, hold, budget, start
+
+
+def _stem(name: str) -> str:
+    """A log's name in the outputs: the set's name, or a path's file or folder name."""
+    from heli_jax.identify import aero_data
+    return name if name in aero_data.RUNS else Path(name.rstrip("/")).stem
 
 
 def plot_prediction(path: Path, table, name: str) -> None:
@@ -147,11 +181,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         train, held, terms, hold, budget, start = _checked(args)
         root = Path(args.root) if args.root else aero_data.find()
-        if root is None or not root.is_dir():
+        paths = [n for n in train + held if n not in aero_data.RUNS]
+        if len(paths) < len(train + held) and (root is None or not root.is_dir()):
             raise ValueError(aero_data.where_to_get() if root is None
                              else f"--root {str(root)!r} is not a folder")
-        out = prepare_output_dir(args.out, writes=OUTPUTS, reads=(str(root), args.start))
-        runs = aero_fit.load_runs(train + held, root)
+        out = prepare_output_dir(args.out, writes=OUTPUTS,
+                                 reads=(str(root) if root else None, args.start, *paths))
+        runs = {_stem(n): r for n, r in aero_fit.load_runs(train + held, root).items()}
+        train = [_stem(n) for n in train]
         for n in train:
             length = (len(runs[n].y) - 1) * runs[n].dt
             if args.window > length:
@@ -162,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     final, stages = aero_fit.identify([runs[n] for n in train], terms, args.window, budget,
                                       hold=hold, estimate_starts=args.estimate_starts,
-                                      start=start)
+                                      start=start, prior=args.prior,
+                                      scale_rotors=start is not None and not args.free_rotors)
     wall = time.perf_counter() - t0
     report = _report(args, final, stages, runs, train, terms, hold, wall)
     _write(out, report, final, runs, aero_data)
@@ -184,17 +222,23 @@ def _report(args, final, stages, runs, train, terms, hold, wall) -> dict:
                                    at_bounds=list(st.at_bounds)))
         else:
             stage_rows.append(dict(stage=name, tau_p=st[0], tau_y=st[1]))
-    fitted = aero_fit.free_names(terms)
+    scaled = ({n: g for g, row in aero_fit.ROTOR_ROWS.items() for n in row}
+              if args.start is not None and not args.free_rotors else {})
+    fitted = aero_fit.free_names(terms) + (tuple(aero_fit.ROTOR_ROWS) if scaled else ())
     quantities = {n: dict(value=final.values[n], std=final.std.get(n),
-                          held=n not in final.std, at_bound=n in final.at_bounds)
+                          held=n not in final.std and n not in scaled,
+                          at_bound=n in final.at_bounds, **(
+                              {"scaled_by": scaled[n]} if n in scaled else {}))
                   for n in fitted}
     return dict(command="python -m tuning.identify_aero " + " ".join(
-                    [f"--data {n}" for n in train]
-                    + [f"--validate {n}" for n in runs if n not in train]
+                    [f"--data {n}" for n in args.data or DEFAULT_DATA]
+                    + [f"--validate {n}" for n in args.validate or DEFAULT_VALIDATE]
                     + [f"--hold '{args.hold}'", f"--window {args.window:g}",
                        f"--max-nfev {args.max_nfev}"]
                     + (["--estimate-starts"] if args.estimate_starts else [])
-                    + ([f"--start {args.start}"] if args.start else [])),
+                    + ([f"--start {args.start}", f"--prior {args.prior:g}"]
+                       + (["--free-rotors"] if args.free_rotors else []) if args.start
+                       else [])),
                 terms=sorted(terms), held=list(hold), per_unit_inertia=True,
                 converged=all(s.get("converged", True) for s in stage_rows),
                 at_bounds=list(final.at_bounds), unphysical=aero_fit.unphysical(final.values),
@@ -236,7 +280,8 @@ def _print(report: dict, out: Path) -> None:
             print(f"  {st['stage']}: tau_p {st['tau_p']:.4f} s, tau_y {st['tau_y']:.4f} s")
     print("quantity     value     std error")
     for n, q in report["quantities"].items():
-        std = "held" if q["held"] else f"{q['std']:.3g}"
+        std = ("held" if q["held"] else f"x {q['scaled_by']}" if "scaled_by" in q
+               else f"{q['std']:.3g}")
         print(f"{n:>8} {q['value']:10.4g} {std:>12}{'  (at a bound)' if q['at_bound'] else ''}")
     print("| log | role | horizon [s] | fit θ [%] | fit ψ [%] |\n|---|---|---|---|---|")
     for r in report["validation"]:

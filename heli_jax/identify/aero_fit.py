@@ -46,9 +46,9 @@ from . import aero_data
 from .log_mapping import load_mapping
 from .log_sources import read_run
 
-__all__ = ["FIT_TERMS", "AeroRun", "load_runs", "plant_from", "predict", "nrmse_fit",
-           "validation", "prediction_table", "unphysical", "values_of", "lags_from_speeds", "fit", "identify",
-           "FitResult"]
+__all__ = ["FIT_TERMS", "DEFAULT_PRIOR", "ROTOR_ROWS", "AeroRun", "load_runs", "plant_from",
+           "predict", "nrmse_fit", "validation", "prediction_table", "unphysical", "values_of",
+           "lags_from_speeds", "fit", "identify", "FitResult"]
 
 # The structure chosen on held-out logs (docs/aero.md): the thrust map lowered the held-out
 # 2-s pitch fit on both splits, and the yaw's Stribeck excess went to 0 in both.
@@ -58,7 +58,7 @@ BASE_FREE = ("D_p", "D_y", "K_pp", "K_py", "K_yp", "K_yy")
 # Not fitted: the friction's shapes (documented in heli_jax.model.aero) and the pitch's
 # static friction (its Stribeck excess; the yaw's is fitted).
 FIXED = ("eps", "v_s", "s_p")
-POSITIVE = ("D_p", "D_y", "k_sin")
+POSITIVE = ("D_p", "D_y", "k_sin", "g_p", "g_y")
 # Fitted free of sign, yet their physics has one: a rotor's voltage drives its own axis
 # forwards (the mappings orient the angles so). Damping, k_sin, friction and lags get
 # their sign from their coordinates; the cross-couplings and the rest may take either.
@@ -69,9 +69,24 @@ BOUNDED = {"tau_p": (TAU_MIN, TAU_MAX), "tau_y": (TAU_MIN, TAU_MAX),
            "c_p": (0.0, 5.0), "c_y": (0.0, 5.0), "s_y": (0.0, 5.0)}
 START = dict(D_p=0.5, D_y=0.3, K_pp=0.3, K_py=-0.1, K_yp=0.05, K_yy=0.1, k_sin=2.0, k_cos=0.0,
              o_p=0.0, o_y=0.0, c_p=0.01, c_y=0.01, s_p=0.0, s_y=0.01, tau_p=0.15, tau_y=0.15,
-             r_pp=0.0, r_py=0.0, r_yp=0.0, r_yy=0.0, beta_p=0.0, beta_y=0.0)
+             r_pp=0.0, r_py=0.0, r_yp=0.0, r_yy=0.0, beta_p=0.0, beta_y=0.0, g_p=1.0, g_y=1.0)
 SCALE = np.array([0.1, 1.0])   # residual scale [rad]: yaw moves about ten times as far
 HORIZONS = (0.5, 2.0, 5.0)
+# The smallest scale of a quantity in the prior of :func:`fit` (its unit's): a quantity
+# identified at or near 0 may still move by about this much at unit cost.
+PRIOR_FLOOR = {"K_pp": 0.02, "K_py": 0.02, "K_yp": 0.02, "K_yy": 0.02, "r_pp": 0.02,
+               "r_py": 0.02, "r_yp": 0.02, "r_yy": 0.02, "tau_p": 0.05, "tau_y": 0.05}
+# The rotors' coefficients of the pitch and the yaw row, scaled by one factor each in a
+# re-identification (:func:`fit`'s ``scale_rotors``): torques per volt over an inertia.
+ROTOR_ROWS = {"g_p": ("K_pp", "K_py", "r_pp", "r_py", "o_p"),
+              "g_y": ("K_yp", "K_yy", "r_yp", "r_yy", "o_y")}
+DEFAULT_PRIOR = 3.0        # the prior's weight of a re-identification (``--start``)
+LIFT = 0.01                # where a positive quantity at 0 in a start plant starts
+PRIOR_FLOOR_TORQUE = 0.5   # every other quantity: a torque per unit inertia [rad/s^2]
+
+
+def _prior_scale(name: str, v0: float) -> float:
+    return max(abs(float(v0)), PRIOR_FLOOR.get(name, PRIOR_FLOOR_TORQUE))
 
 
 class AeroRun(NamedTuple):
@@ -85,18 +100,44 @@ class AeroRun(NamedTuple):
     speeds: np.ndarray | None = None   # (n, 2) rotor speeds as logged, or None
 
 
+def _located(name: str, root: Path | None) -> tuple[Path, Any]:
+    """The folder or file of a run and its mapping (``None``: the project's CSV columns)."""
+    if name in aero_data.RUNS:
+        root = aero_data.find() if root is None else Path(root)
+        if root is None:
+            raise FileNotFoundError(aero_data.where_to_get())
+        return root / name, load_mapping(str(aero_data.MAPPINGS[name]))
+    path = Path(name)
+    if path.is_file():
+        return path, None
+    if path.is_dir():
+        for layout in ("open_loop", "nominal_pd"):      # the two layouts of the lab's runs
+            if all((path / f).is_file() for f in aero_data.RUNS[layout][:3]):
+                return path, load_mapping(str(aero_data.MAPPINGS[layout]))
+        open_, closed = aero_data.RUNS["open_loop"][:3], aero_data.RUNS["nominal_pd"]
+        raise FileNotFoundError(f"{name}: a run folder holds {', '.join(open_)} (open loop) "
+                                f"or {', '.join(closed)} (closed loop)")
+    raise FileNotFoundError(f"{name}: neither a log of the Quanser Aero set "
+                            f"{sorted(aero_data.RUNS)} nor a CSV file or a run folder")
+
+
 def load_runs(names: Any, root: Path | None = None) -> dict:
-    """The runs ``names`` (keys of :data:`aero_data.RUNS`) read through the shipped mappings."""
-    root = aero_data.find() if root is None else Path(root)
-    if root is None:
-        raise FileNotFoundError(aero_data.where_to_get())
+    """The runs ``names``: keys of :data:`aero_data.RUNS` (under ``root``), read through the
+    shipped mappings, or paths: a CSV log in the project's columns
+    (:mod:`heli_jax.identify.logs`, one experiment) or a folder laid out as one of the
+    lab's runs (open loop, or closed loop: ``measurements.mat``, ``real_control.mat``,
+    ``reference.mat``), read through that layout's mapping."""
     runs = {}
     for name in names:
-        log = read_run(str(root / name), load_mapping(str(aero_data.MAPPINGS[name])))
+        where, mapping = _located(name, root)
+        log = read_run(str(where), mapping)
+        if len(log.names) > 1:
+            raise ValueError(f"{name}: holds {len(log.names)} experiments; give each as its "
+                             f"own log")
         dt, y = float(log.dt), np.asarray(log.y, float)
         speeds = None
-        if (root / name / "motor_speeds.mat").is_file():
-            speeds = np.asarray(loadmat(root / name / "motor_speeds.mat")["motor_speeds"],
+        if (where / "motor_speeds.mat").is_file():
+            speeds = np.asarray(loadmat(where / "motor_speeds.mat")["motor_speeds"],
                                 float)[1:3].T[:len(y)]
         runs[name] = AeroRun(name, dt, np.clip(np.asarray(log.V, float), -V_MAX, V_MAX), y,
                              savgol_filter(y, 31, 3, deriv=1, delta=dt, axis=0), speeds)
@@ -228,9 +269,24 @@ class FitResult(NamedTuple):
 
 
 def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: float = 2.0,
-        hold: tuple = (), max_nfev: int = 120, estimate_starts: bool = False) -> FitResult:
+        hold: tuple = (), max_nfev: int = 120, estimate_starts: bool = False,
+        prior: float = 0.0, center: dict | None = None,
+        scale_rotors: bool = False) -> FitResult:
     """Output error on ``runs`` over windows of ``window`` s; ``hold`` names quantities kept
     at ``start``. Levenberg-Marquardt, forward-mode Jacobian.
+
+    ``prior`` > 0 adds one residual per fitted quantity, ``prior (v - v_0) / s``, ``v_0``
+    its value in ``center`` (default ``start``) and ``s = max(|v_0|, floor)``
+    (:data:`PRIOR_FLOOR`, :data:`PRIOR_FLOOR_TORQUE`): a Gaussian prior of relative
+    width ``1 / prior`` around a plant identified before (the residuals of the angles
+    are in units of :data:`SCALE`). What the logs determine moves; what they
+    leave undetermined stays where the earlier identification put it.
+
+    ``scale_rotors`` keeps the rotors' coefficients of each row (:data:`ROTOR_ROWS`:
+    thrust and reaction torques) in their ratios of ``start`` and fits one factor per
+    row instead, the inverse of the axis's inertia relative to ``start``'s (``g_p``,
+    ``g_y`` in :attr:`FitResult.values`): a mass or a brake added to the rig changes
+    its inertias and its friction, not its rotors.
 
     ``estimate_starts`` also fits a correction of every window's measured start (the
     angles and the Savitzky-Golay rates, four numbers a window), as nuisance parameters:
@@ -244,10 +300,15 @@ def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: fl
     residuals are correlated in time, so they understate the spread; a quantity
     at a bound of its range has none worth stating (:attr:`FitResult.at_bounds`)."""
     start = {**START, **(start or {})}
-    names = tuple(n for n in free_names(terms) if n not in hold)
+    center = start if center is None else {**START, **center}
+    rotor = {n: g for g, row in ROTOR_ROWS.items() for n in row} if scale_rotors else {}
+    names = tuple(n for n in free_names(terms) if n not in hold and n not in rotor)
+    names += tuple(ROTOR_ROWS) if scale_rotors else ()
 
     def values_of(z):
-        return {**start, **{n: _physical(n, z[i]) for i, n in enumerate(names)}}
+        v = {**start, **{n: _physical(n, z[i]) for i, n in enumerate(names)}}
+        # The rotors' coefficients at a factor of 1: start's, over start's factor.
+        return {**v, **{n: start[n] / start[g] * v[g] for n, g in rotor.items()}}
 
     predict_idx = {}
     for r in runs:
@@ -261,6 +322,10 @@ def fit(runs: Any, terms: Any = FIT_TERMS, start: dict | None = None, window: fl
         out = [((predict(plant, r, window, z[a:b].reshape(-1, 4) if b > a else None)[0]
                  - r.y[predict_idx[r.name]]) / SCALE).reshape(-1)
                for r, a, b in zip(runs, cuts[:-1], cuts[1:])]
+        if prior > 0:
+            v = values_of(z)
+            out.append(jnp.stack([prior * (v[n] - center[n]) / _prior_scale(n, center[n])
+                                  for n in names if n in center]))
         return jnp.concatenate(out)
     f, J = jax.jit(residuals), jax.jit(jax.jacfwd(residuals))
     z0 = np.concatenate([[_internal(n, start[n]) for n in names], np.zeros(sum(n_offsets))])
@@ -334,7 +399,8 @@ def prediction_table(plant: AeroPlant, run: AeroRun, H: float = 2.0) -> np.ndarr
 def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
              max_nfev: tuple = (40, 120), first_window: float = 0.5,
              hold: tuple = ("tau_p",), estimate_starts: bool = False,
-             start: dict | None = None) -> tuple:
+             start: dict | None = None, prior: float = 0.0,
+             scale_rotors: bool = False) -> tuple:
     """The staged fit: lags from the rotor speeds (when a run has them), the rest with the
     lags held on short windows of ``first_window`` s (``max_nfev[0]`` evaluations: a
     short horizon keeps the cost close to quadratic far from the optimum), then everything
@@ -345,6 +411,10 @@ def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
     ``start`` (:func:`values_of`: a plant identified before, say) replaces :data:`START`
     as the first guess; its lags stand in for the rotor speeds' where no run has speeds
     (closed-loop logs), and ``hold`` then keeps them as the speeds' would be kept.
+    ``prior`` (:func:`fit`, with ``start`` as its centre in both stages) keeps what the
+    new logs leave undetermined at the start's values; a positive quantity of the
+    start at its bound 0 starts at :data:`LIFT` instead, where its logarithm can move.
+    ``scale_rotors`` (:func:`fit`) applies to both stages.
 
     Returns ``(final, stages)``: the last :class:`FitResult` and a list of
     ``(stage name, FitResult or lags)``.
@@ -352,16 +422,21 @@ def identify(runs: Any, terms: Any = FIT_TERMS, window: float = 2.0,
     stages = []
     given = start is not None
     start = {**START, **(start or {})}
+    if given:
+        start.update({n: max(start[n], LIFT) for n in POSITIVE})
+    center = dict(start) if given else None
     lags = next((lg for lg in map(lags_from_speeds, runs) if lg is not None), None)
     if lags is not None and "lag" in terms:
         start.update(tau_p=lags[0], tau_y=lags[1])
         stages.append(("lags from rotor speeds", lags))
     elif given and "lag" in terms:
         stages.append(("lags from the start", (start["tau_p"], start["tau_y"])))
-    held = fit(runs, terms, start, first_window, hold=("tau_p", "tau_y"), max_nfev=max_nfev[0])
+    held = fit(runs, terms, start, first_window, hold=("tau_p", "tau_y"), max_nfev=max_nfev[0],
+               prior=prior if given else 0.0, center=center, scale_rotors=scale_rotors)
     stages.append(("lags held", held))
     hold = tuple(hold) if lags is not None or given else ()
     final = fit(runs, terms, held.values, window, hold=hold, max_nfev=max_nfev[1],
-                estimate_starts=estimate_starts)
+                estimate_starts=estimate_starts, prior=prior if given else 0.0, center=center,
+                scale_rotors=scale_rotors)
     stages.append((f"all free but {', '.join(hold)}" if hold else "all free", final))
     return final, stages
