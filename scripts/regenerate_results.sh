@@ -68,6 +68,9 @@ if python -c "import sys; from heli_jax.identify import aero_data; sys.exit(aero
     --start $re/open_loop_only/identified_plant.toml --out $re/pd_only || true
   run python -m tuning.identify_aero --data nominal_pid --validate nominal_pd \
     --start $re/open_loop_only/identified_plant.toml --out $re/pid_only || true
+  # A changed rig (added mass, yaw brake), synthetic logs under the logged PD and PID laws,
+  # re-identified from one log alone from the nominal plant (docs/aero.md).
+  run python -m experiments.rig.aero_changed --out results/rig/quanser_aero/changed
 else
   python -c "from heli_jax.identify import aero_data; print('skipping the Aero fit:', aero_data.where_to_get())" | tee -a "$log"
 fi
