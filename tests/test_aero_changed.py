@@ -76,9 +76,9 @@ def test_reidentified_changed_rig_beats_the_nominal_on_held_out_data():
     laws = {"pid": lab_pid(t_on=1.0, **PID),
             "pd": lab_pid(PID["K"], None, PID["offset"], t_on=1.0)}
     out = aero_changed.run_condition(NOMINAL, truth, laws, jax.random.key(0), t_final=8.0,
-                                     window=1.0, max_nfev=(10, 20), horizons=(1.0,),
+                                     window=1.0, max_nfev=(8, 12), horizons=(1.0,),
                                      prior=aero_fit.DEFAULT_PRIOR, scale_rotors=True,
-                                     train=("pid",))
+                                     train=("pid",), compare=("reidentified", "nominal"))
     (split,) = out["splits"]
     reid = split["fits"]["reidentified"]["pd"]["1"]
     nominal = split["fits"]["nominal"]["pd"]["1"]

@@ -75,10 +75,12 @@ def run_condition(nominal: AeroPlant, truth: AeroPlant, laws: dict, key: Any, *,
                   max_nfev: tuple = (40, 120), horizons: Any = aero_fit.HORIZONS,
                   hold: tuple = ("tau_p",), noise_std: float = 1e-4,
                   prior: float = 0.0, scale_rotors: bool = False,
-                  train: Any = None) -> dict:
+                  train: Any = None, compare: tuple = ("reidentified", "nominal", "truth")
+                  ) -> dict:
     """Logs of ``truth`` under each law of ``laws`` (``{"pd": law, "pid": law}``), then each
     log re-identified alone from ``nominal`` and validated on the others (``train``: only
-    those logs re-identified; every log by default).
+    those logs re-identified; every log by default; ``compare``: the plants whose fits
+    are reported).
 
     Returns ``{"logs": {name: log}, "splits": [...]}``, one split per training log:
     its re-identified values, the stages, the fits (NRMSE %, theta / psi) of the
@@ -97,9 +99,9 @@ def run_condition(nominal: AeroPlant, truth: AeroPlant, laws: dict, key: Any, *,
                                           start=start, prior=prior,
                                           scale_rotors=scale_rotors)
         wall = time.perf_counter() - t0
-        fits = {who: {name: _fits(p, run, horizons) for name, run in runs.items()}
-                for who, p in (("reidentified", final.plant), ("nominal", nominal),
-                               ("truth", truth))}
+        plants = {"reidentified": final.plant, "nominal": nominal, "truth": truth}
+        fits = {who: {name: _fits(plants[who], run, horizons) for name, run in runs.items()}
+                for who in compare}
         splits.append(dict(
             train=train, held_out=[n for n in runs if n != train], values=final.values,
             converged=all(s.converged for _, s in stages if isinstance(s, aero_fit.FitResult)),
