@@ -24,7 +24,6 @@ import time
 from typing import Any, NamedTuple
 
 import jax
-import numpy as np
 
 from ..identify import aero_fit, changed_rig
 from ..model.aero import AeroPlant
