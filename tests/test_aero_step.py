@@ -53,8 +53,47 @@ def test_tuner_options_on_the_aero():
     assert o.dist_bound == scenarios.get("aero-step").dist_bound
     for k, v in options.AERO_DEFAULTS.items():
         assert getattr(o, k) == v
-    with pytest.raises(options.UsageError, match=r"^--param-spread perturbs eq\. \(1\)'s "):
-        optimize.resolve_options(["--rig", "quanser_aero", "--param-spread", "0.1"])
+    with pytest.raises(options.UsageError, match="has its own"):
+        optimize.resolve_options(["--rig", "quanser_aero", "--coulomb", "aero"])
+
+
+def test_robust_samples_perturb_the_identified_aero_in_its_own_terms():
+    """--param-spread / --lag-range on the Aero: every identified quantity times its own
+    factor in 1 +- s, the lags drawn in the range, the terms kept, the rigid model in the law,
+    the rotors at rest; sample j is the same in any batch (drawn from its own key)."""
+    import jax
+    from heli_jax.model.aero import FITTED_BASE, fitted_coeffs
+    from tuning import samples
+    o = optimize.resolve_options(["--rig", "quanser_aero", "--param-spread", "0.2",
+                                  "--lag-range", "0.1,0.25"])
+    problem = tp.Problem.from_options(o)
+    assert problem.lag_bounds == (0.1, 0.25) and not problem.hold_rotors
+    n, nominal = 64, AERO.plant()
+    b = sample_batch(jax.random.key(1), n, problem)
+    assert b.params.terms == nominal.terms
+    names = [(b.params.base, nominal.base, k) for k in FITTED_BASE] + \
+        [(b.params.coeffs, nominal.coeffs, k) for k in fitted_coeffs(nominal.terms)]
+    assert len(names) == 6 + 10
+    for got, nom, k in names:
+        f = np.asarray(getattr(got, k)) / float(getattr(nom, k)) if float(getattr(nom, k)) \
+            else np.ones(n)                                   # D_y = 0 in the fit
+        assert f.shape == (n,) and np.all(np.abs(f - 1) <= 0.2 + 1e-6), k
+        assert float(getattr(nom, k)) == 0 or np.std(f) > 0.05, k
+    for k in ("tau_p", "tau_y"):
+        v = np.asarray(getattr(b.params.coeffs, k))
+        assert np.all((v >= 0.1) & (v <= 0.25)) and np.ptp(v) > 0.1
+    same = lambda v, nom: np.testing.assert_array_equal(np.asarray(v), np.asarray(
+        nom, np.asarray(v).dtype))
+    for k in ("J_p", "J_y", "m", "l_cm", "g"):
+        same(getattr(b.params.base, k), getattr(nominal.base, k))
+    same(b.params.coeffs.eps, nominal.coeffs.eps)
+    small = sample_batch(jax.random.key(1), 3, problem)
+    np.testing.assert_array_equal(np.asarray(small.params.base.K_pp),
+                                  np.asarray(b.params.base.K_pp)[:3])
+    plant_, model = samples.plants(b, problem)
+    assert plant_ is b.params and model == AERO.model()
+    x = np.asarray(start_state(b.x0, b.params, problem.hold_rotors))
+    assert x.shape == (n, 6) and np.all(x[:, 4:] == 0)
 
 
 def test_samples_carry_the_rotor_states_and_the_rigid_model():

@@ -120,9 +120,12 @@ def test_lag_and_coulomb_options():
                        ("lag_range", "0,1.5"), ("coulomb", "-1,0"), ("coulomb", "nan,1")):
         with pytest.raises(options.UsageError, match=f"--{flag_.replace('_', '-')} must be"):
             options.TuneOptions.create(rig="quanser_2dof", **{flag_: bad})
-    # A rig with its own plant terms (the Aero: lag, Coulomb...) takes none added.
+    # A rig with its own Coulomb term (the Aero) takes none added; its lags are drawn in
+    # place of the identified ones (tests/test_aero_step.py).
     with pytest.raises(options.UsageError, match="has its own"):
-        options.TuneOptions.create(rig="quanser_aero", case="aero-step", lag_range="0,0.1")
+        options.TuneOptions.create(rig="quanser_aero", case="aero-step", coulomb="0.01,0.02")
+    assert options.TuneOptions.create(rig="quanser_aero", case="aero-step",
+                                      lag_range="0,0.1").lag_bounds == (0.0, 0.1)
 
 
 def test_rig_lm_step_on_lagged_plants_compiles_once():

@@ -136,13 +136,15 @@ class TuneOptions:
     param_spread: float = _opt(0.0, "robust training: each training, held-out and test "
                                "sample's plant is the rig's with every eq. (1) constant but g "
                                "scaled by 1 + s U(-1, 1) (0.1: +-10 %), drawn from the sample's "
-                               "key; the law and the observer keep the nominal model",
+                               "key (a rig with Aero terms: every identified quantity, "
+                               "tuning.samples); the law and the observer keep the nominal model",
                                resume=True)
     lag_range: str | None = _opt(None, "robust training: each sample's plant adds a "
                                  "first-order lag of each rotor, tau ~ U(LO, HI) [s] ('LO,HI', "
                                  "e.g. 0,0.1; floored at 1 ms), unseen by the law and the "
                                  "observer; the rotors start at the voltages that hold x(0) "
-                                 "(tuning.samples)", resume=True)
+                                 "(tuning.samples); on a rig with Aero terms, in place of its "
+                                 "identified lags (its rotors start at rest)", resume=True)
     coulomb: str | None = _opt(None, "robust training: each sample's plant adds Coulomb "
                                "friction c tanh(v / 0.01) with c ~ U(0, C) per axis: 'CP,CY' "
                                "[N m], or 'aero' for the Quanser Aero fit's levels per unit "
@@ -417,9 +419,6 @@ def _check_rig(o: TuneOptions) -> None:
             raise UsageError(f"--case {o.case} starts with pitch in [{lo:g}, {hi:g}] rad, outside "
                              f"rig {rig.name}'s pitch range [{low:g}, {high:g}]; choose one of "
                              f"the rig cases {', '.join(scenarios.RIG_CASES)}")
-    if rig.terms and o.param_spread:
-        raise UsageError(f"--param-spread perturbs eq. (1)'s constants; rig {rig.name}'s plant "
-                         f"has Aero terms ({', '.join(rig.terms)}) that it would leave out")
     if sc.ic_box is not None and o.ic_spread != 0.5:
         raise UsageError(f"--ic-spread applies to the paper's cases; --case {o.case} draws "
                          f"x(0) from its own box {sc.ic_low} .. {sc.ic_high}")
@@ -439,9 +438,12 @@ def _check_ranges(o: TuneOptions) -> None:
     for k in ("v_max", "v_budget"):
         if getattr(o, k) is not None:
             check_bound(flag(k), getattr(o, k), 0)
-    if (o.lag_bounds, o.coulomb_torques) != (None, None) and o.rig_spec.terms:
-        raise UsageError(f"--lag-range and --coulomb add terms to an eq. (1) rig; rig "
-                         f"{o.rig_name} has its own ({', '.join(o.rig_spec.terms)})")
+    if o.coulomb_torques is not None and o.rig_spec.terms:
+        raise UsageError(f"--coulomb adds a term to an eq. (1) rig; rig {o.rig_name} has its "
+                         f"own ({', '.join(o.rig_spec.terms)})")
+    if o.lag_bounds is not None and o.rig_spec.terms and "lag" not in o.rig_spec.terms:
+        raise UsageError(f"--lag-range draws an Aero rig's rotor lags; rig {o.rig_name}'s "
+                         f"plant has no lag term")
     chatter = _chatter_setting(o.chatter_budget)
     if isinstance(chatter, (tuple, float)) and o.rig_spec.control_rate is None \
             and o.rig_spec.encoder_counts is None:

@@ -59,7 +59,7 @@ def rollout_rows(theta_rows: hj.Gains, x0: Any, keys: Any, problem: Any, config:
     dist = hj.disturbances.bounded_random(keys, problem.dist_bound)
     plant, model = plants(Batch(x0, keys, params), problem)
     return hj.rollout_batch(cost.from_log(theta_rows), hj.scenarios.reference(problem.case),
-                            start_state(x0, plant, problem.lag_bounds is not None),
+                            start_state(x0, plant, problem.hold_rotors),
                             problem.scenario.observer_start(x0, config),
                             dist, plant, config, model_params=model)
 

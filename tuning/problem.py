@@ -79,6 +79,13 @@ class Problem:
                                            r.control_rate))
 
     @property
+    def hold_rotors(self) -> bool:
+        """The lagged rotors of a lag range start at the voltages that hold x(0)
+        (:func:`tuning.samples.start_state`): an eq. (1) rig's; an Aero rig's rotors
+        start at rest, as its nominal run's (the rig switched on at level)."""
+        return self.lag_bounds is not None and not self.rig_spec.terms
+
+    @property
     def params(self) -> hj.PlantParams:
         """The rig's eq. (1) constants (the simulated plant and the model of an eq. (1) rig)."""
         return self.rig_spec.params
@@ -170,7 +177,7 @@ def _rollout(gains, x0, key, params, problem: Problem, config: hj.SimConfig, con
     dist = hj.disturbances.bounded_random(key, problem.dist_bound)
     plant, model = plants(Batch(x0, key, params), problem)
     return hj.rollout(gains, reference(problem.case),
-                      start_state(x0, plant, problem.lag_bounds is not None),
+                      start_state(x0, plant, problem.hold_rotors),
                       problem.scenario.observer_start(x0, config), dist, plant,
                       config, controller, model)
 
@@ -288,7 +295,7 @@ def _batch_costs(theta_b, batch, refs, weights, problem):
     dist = hj.disturbances.bounded_random(batch.keys, problem.dist_bound)
     plant, model = plants(batch, problem)
     tr = hj.rollout_batch(cost.from_log(theta_b), reference(problem.case),
-                          start_state(batch.x0, plant, problem.lag_bounds is not None),
+                          start_state(batch.x0, plant, problem.hold_rotors),
                           problem.scenario.observer_start(batch.x0, config), dist, plant,
                           config, model_params=model)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,

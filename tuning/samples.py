@@ -16,6 +16,12 @@ of that base: a first-order lag ``tau w' = V - w`` of each rotor with
 ``c tanh(v / eps)`` with ``c ~ U(0, c_max)`` per axis, drawn from a key folded off
 the sample's third subkey. The terms are fixed by the problem and the numbers are
 arrays, so every batch of a problem has one layout: new draws compile nothing.
+
+A rig with Aero terms (an identified plant, :meth:`heli_jax.Rig.plant`) is perturbed
+in its own terms (:func:`aero_samples`): every identified quantity
+(:func:`heli_jax.model.aero.scaled`) times ``1 + s U(-1, 1)`` of its own, and the
+rotor lags drawn in the lag range in place of the identified ones; the law and the
+observer keep the rig's rigid model (:meth:`heli_jax.Rig.model`).
 """
 from __future__ import annotations
 
@@ -60,11 +66,13 @@ def nominal(problem: Any) -> tuple:
 
 def plants(batch: Batch, problem: Any) -> tuple:
     """``(params, model_params)`` of a batch's rollout: its own plants with the problem's
-    nominal model in the law and the observer, or the nominal plant (with its model,
-    ``None`` for eq. (1), whose plant is its own model)."""
+    nominal model in the law and the observer (the rig's eq. (1) constants, or an Aero
+    rig's rigid model), or the nominal plant (with its model, ``None`` for eq. (1),
+    whose plant is its own model)."""
     if batch.params is None:
         return nominal(problem)
-    return batch.params, problem.params
+    rig = problem.rig_spec
+    return batch.params, (rig.model() if rig.terms else problem.params)
 
 
 def start_state(x0: Any, plant: Any, hold: bool = False) -> Any:
@@ -110,6 +118,19 @@ def unmodelled(k_par: Any, base: Any, problem: Any) -> Any:
     return AeroPlant(base, AeroCoeffs(**coeffs), frozenset(terms))
 
 
+def aero_samples(k_par: Any, plant: Any, spread: float, lag: tuple | None) -> Any:
+    """The samples' perturbations of the Aero ``plant`` (module docstring), one per key of
+    ``k_par`` (B,): factors ``1 + spread U(-1, 1)`` and lags ``U(lo, hi)`` (floored at
+    :data:`LAG_FLOOR`; the plant's own without ``lag``), from a key folded off each."""
+    from heli_jax.model.aero import FITTED_BASE, fitted_coeffs, scaled
+    nb, nc = len(FITTED_BASE), len(fitted_coeffs(plant.terms))
+    u = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 2), (nb + nc + 2,)))(k_par).T
+    f = 1.0 + spread * (2.0 * u[:nb + nc] - 1.0)
+    lags = None if lag is None else jnp.maximum(lag[0] + (lag[1] - lag[0]) * u[nb + nc:],
+                                                LAG_FLOOR)
+    return scaled(plant, f[:nb], f[nb:], lags)
+
+
 def sample_batch(key: Any, n: int, problem: Any) -> Batch:
     """``n`` samples: perturbed initial states, disturbance keys and (with a spread, a lag
     range or Coulomb levels) plants.
@@ -121,9 +142,13 @@ def sample_batch(key: Any, n: int, problem: Any) -> Batch:
     """
     sc = hj.scenarios.get(problem.case)
     k_dist, k_ic, k_par = hj.scenarios.sample_keys(key, jnp.arange(n))
-    params = (None if not problem.param_spread else
-              perturbed_params(k_par, problem.params, problem.param_spread))
-    if problem.lag_bounds is not None or problem.coulomb_torques is not None:
+    rig = problem.rig_spec
+    params = None
+    if rig.terms and (problem.param_spread or problem.lag_bounds is not None):
+        params = aero_samples(k_par, rig.plant(), problem.param_spread, problem.lag_bounds)
+    elif problem.param_spread:
+        params = perturbed_params(k_par, problem.params, problem.param_spread)
+    if not rig.terms and (problem.lag_bounds is not None or problem.coulomb_torques is not None):
         params = unmodelled(k_par, problem.params if params is None else params, problem)
     if sc.ic_box is not None:
         return Batch(x0=hj.scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high), keys=k_dist,

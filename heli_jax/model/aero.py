@@ -61,7 +61,8 @@ import numpy as np
 from . import plant, trig
 from .params import PlantParams, _require
 
-__all__ = ["TERMS", "AeroCoeffs", "AeroPlant", "AeroModel", "load", "dumps"]
+__all__ = ["TERMS", "AeroCoeffs", "AeroPlant", "AeroModel", "load", "dumps", "FITTED_BASE",
+           "fitted_coeffs", "scaled"]
 
 TERMS = ("gravity", "offsets", "coulomb", "stribeck", "lag", "reaction", "thrust_map", "tilt")
 # The coefficients each term reads (``eps`` is read by both friction terms).
@@ -249,6 +250,37 @@ class AeroPlant:
         if stray:
             raise ValueError(f"coefficient(s) {sorted(stray)} belong to no named term")
         return cls.create(terms, PlantParams.create(**d.get("params", {})), **coeffs)
+
+
+# The identified quantities of eq. (1) that a robustness study scales: the damping and
+# the thrust constants. J_p = J_y = 1 are the fit's normalisation (per unit inertia), and
+# m, l_cm are not fitted (the gravity term carries the beam's weight).
+FITTED_BASE = ("D_p", "D_y", "K_pp", "K_py", "K_yp", "K_yy")
+
+
+def fitted_coeffs(terms: Any) -> tuple[str, ...]:
+    """The coefficients of ``terms`` that a robustness study scales, sorted: all but the
+    smoothing rate ``eps`` (a numerical choice, not fitted) and the rotor lags (drawn on
+    their own range: their identification is the least certain, 0.16-0.34 s)."""
+    return tuple(sorted({c for t in terms for c in TERM_COEFFS[t]} - {"eps", "tau_p", "tau_y"}))
+
+
+def scaled(plant: AeroPlant, base_factors: Any, coeff_factors: Any,
+           lags: Any = None) -> AeroPlant:
+    """``plant`` with :data:`FITTED_BASE` times ``base_factors`` (6, n) and
+    :func:`fitted_coeffs` times ``coeff_factors`` (len, n), row by row; the lags
+    ``(tau_p, tau_y)`` set to ``lags`` (2, n), or the plant's. Every leaf (n,)."""
+    n = jnp.shape(base_factors)[-1]
+    full = lambda v: jnp.broadcast_to(jnp.asarray(v, jnp.result_type(float)), (n,))
+    base = plant.base._replace(**{k: full(v) for k, v in plant.base._asdict().items()})
+    base = base._replace(**{k: getattr(base, k) * base_factors[j]
+                            for j, k in enumerate(FITTED_BASE)})
+    coeffs = plant.coeffs._replace(**{k: full(v) for k, v in plant.coeffs._asdict().items()})
+    coeffs = coeffs._replace(**{k: getattr(coeffs, k) * coeff_factors[j]
+                                for j, k in enumerate(fitted_coeffs(plant.terms))})
+    if lags is not None:
+        coeffs = coeffs._replace(tau_p=full(lags[0]), tau_y=full(lags[1]))
+    return type(plant)(base, coeffs, plant.terms)
 
 
 def load(path: Any) -> AeroPlant:
