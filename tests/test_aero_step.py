@@ -67,7 +67,7 @@ def test_robust_samples_perturb_the_identified_aero_in_its_own_terms():
     o = optimize.resolve_options(["--rig", "quanser_aero", "--param-spread", "0.2",
                                   "--lag-range", "0.1,0.25"])
     problem = tp.Problem.from_options(o)
-    assert problem.lag_bounds == (0.1, 0.25) and not problem.hold_rotors
+    assert problem.lag_bounds == (0.1, 0.25) and not samples.hold_rotors(problem)
     n, nominal = 64, AERO.plant()
     b = sample_batch(jax.random.key(1), n, problem)
     assert b.params.terms == nominal.terms
@@ -92,7 +92,7 @@ def test_robust_samples_perturb_the_identified_aero_in_its_own_terms():
                                   np.asarray(b.params.base.K_pp)[:3])
     plant_, model = samples.plants(b, problem)
     assert plant_ is b.params and model == AERO.model()
-    x = np.asarray(start_state(b.x0, b.params, problem.hold_rotors))
+    x = np.asarray(start_state(b.x0, b.params, samples.hold_rotors(problem)))
     assert x.shape == (n, 6) and np.all(x[:, 4:] == 0)
 
 

@@ -21,7 +21,7 @@ import numpy as np
 import heli_jax as hj
 from heli_jax.evaluation import cost
 
-from .samples import Batch, plants, start_state
+from .samples import Batch, hold_rotors, plants, start_state
 
 SIZES = (4, 2, 2, 2)   # T, kappa, l, D
 
@@ -59,7 +59,7 @@ def rollout_rows(theta_rows: hj.Gains, x0: Any, keys: Any, problem: Any, config:
     dist = hj.disturbances.bounded_random(keys, problem.dist_bound)
     plant, model = plants(Batch(x0, keys, params), problem)
     return hj.rollout_batch(cost.from_log(theta_rows), hj.scenarios.reference(problem.case),
-                            start_state(x0, plant, problem.hold_rotors),
+                            start_state(x0, plant, hold_rotors(problem)),
                             problem.scenario.observer_start(x0, config),
                             dist, plant, config, model_params=model)
 

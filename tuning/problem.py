@@ -36,7 +36,7 @@ from heli_jax.evaluation import metrics as hm
 from heli_jax.model.rigid import designable
 
 from .options import TuneOptions
-from .samples import Batch, plants, sample_batch, start_state
+from .samples import Batch, hold_rotors, plants, sample_batch, start_state
 
 CASES = hj.scenarios.CASES
 SETTLE_BAND = 0.02  # [rad] tracking-error band for the settling time (2 % of a 1 rad step)
@@ -77,13 +77,6 @@ class Problem:
         r = self.rig_spec
         return any(v is not None for v in (r.v_max, r.encoder_counts, r.pitch_range,
                                            r.control_rate))
-
-    @property
-    def hold_rotors(self) -> bool:
-        """The lagged rotors of a lag range start at the voltages that hold x(0)
-        (:func:`tuning.samples.start_state`): an eq. (1) rig's; an Aero rig's rotors
-        start at rest, as its nominal run's (the rig switched on at level)."""
-        return self.lag_bounds is not None and not self.rig_spec.terms
 
     @property
     def params(self) -> hj.PlantParams:
@@ -177,7 +170,7 @@ def _rollout(gains, x0, key, params, problem: Problem, config: hj.SimConfig, con
     dist = hj.disturbances.bounded_random(key, problem.dist_bound)
     plant, model = plants(Batch(x0, key, params), problem)
     return hj.rollout(gains, reference(problem.case),
-                      start_state(x0, plant, problem.hold_rotors),
+                      start_state(x0, plant, hold_rotors(problem)),
                       problem.scenario.observer_start(x0, config), dist, plant,
                       config, controller, model)
 
@@ -295,7 +288,7 @@ def _batch_costs(theta_b, batch, refs, weights, problem):
     dist = hj.disturbances.bounded_random(batch.keys, problem.dist_bound)
     plant, model = plants(batch, problem)
     tr = hj.rollout_batch(cost.from_log(theta_b), reference(problem.case),
-                          start_state(batch.x0, plant, problem.hold_rotors),
+                          start_state(batch.x0, plant, hold_rotors(problem)),
                           problem.scenario.observer_start(batch.x0, config), dist, plant,
                           config, model_params=model)
     c = cost.sample_cost(tr.metrics, refs, weights, config.t_final, config.v_max,

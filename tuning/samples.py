@@ -75,6 +75,13 @@ def plants(batch: Batch, problem: Any) -> tuple:
     return batch.params, (rig.model() if rig.terms else problem.params)
 
 
+def hold_rotors(problem: Any) -> bool:
+    """Whether the lagged rotors start at the voltages that hold x(0) (:func:`start_state`):
+    those of an eq. (1) rig's lag range; an Aero rig's rotors start at rest, as in its
+    nominal run (the rig switched on at level)."""
+    return problem.lag_bounds is not None and not problem.rig_spec.terms
+
+
 def start_state(x0: Any, plant: Any, hold: bool = False) -> Any:
     """``x0`` (..., 4) extended to ``plant``'s state (``n_state``; eq. (1): ``x0`` itself).
 

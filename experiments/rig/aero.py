@@ -9,11 +9,12 @@ disturbance, on the rig's plant (:meth:`heli_jax.Rig.plant`: the identified Aero
 plant, rotor lag, friction and reaction torque included) in its sampled loop
 (500 Hz, encoders of 2048 and 4096 counts/rev, +-24 V), over the case's 12 s:
 
-* **tuned TSC + NSO** -- ``<tuned-dir>/aero-step/gains.json``, written by
-  ``python -m tuning.optimize --rig quanser_aero --case aero-step`` (left out, with
-  a note, when missing);
+* **tuned TSC + NSO** -- ``<tuned-dir>/tuned_gains.json``, the Aero's tuned gains, written
+  by :mod:`experiments.rig.aero_lag_tune` on plants of the lag Monte Carlo's spread under
+  a chattering budget (left out, with a note, when missing);
 * **hand TSC + NSO** -- the case's hand gains
-  (:data:`heli_jax.evaluation.scenarios.AERO_HAND_GAINS`, where the tuner starts);
+  (:data:`heli_jax.evaluation.scenarios.AERO_HAND_GAINS`, where ``tuning.optimize``
+  starts);
 * **LQR+I** -- the lab's law (:func:`heli_jax.laws.lqr_i.lqr_i`, Quanser's weights)
   designed on the linearisation of the model the TSC uses, the rigid-body model
   (:meth:`heli_jax.Rig.model`, 4 states: the rotor lag is not in the design) about
@@ -46,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 CASE = "aero-step"
+TUNED = "tuned_gains.json"  # the Aero's tuned gains (experiments.rig.aero_lag.TUNED), in --tuned-dir
 BAND = math.radians(2.0)    # [rad] the settling band
 CHATTER_FROM = 2.0          # [s] after the step: the chattering family's window
 LOGGED = ("nominal_pd", "nominal_pid")
@@ -73,12 +75,12 @@ def controllers(rig, tuned_dir: Path, notes: list) -> dict:
     import heli_jax as hj
     from tuning import problem as tp
     out = {}
-    path = Path(tuned_dir) / CASE / "gains.json"
+    path = Path(tuned_dir) / TUNED
     if path.is_file():
         out["tuned"] = (hj.io.load_gains(path), None)
     else:
         notes.append(f"no tuned gains at {path}: the tuned row is left out (run python -m "
-                     f"tuning.optimize --rig {rig.name} --case {CASE})")
+                     f"experiments.rig.aero_lag_tune --out {path})")
     out["hand"] = (hj.scenarios.get(CASE).start(), None)
     law = tp.lab_controller(tp.Problem(case=CASE, rig=rig))
     if law is None:
@@ -226,7 +228,7 @@ def cli(argv=None) -> int:
     g.add_argument("--rig-file", default=None, metavar="F", help="a rig file (.toml or .json)")
     p.add_argument("--out", default=None, help="output folder (default results/rig/<rig>)")
     p.add_argument("--tuned-dir", default=None,
-                   help="where the tuner's aero-step/gains.json is (default the output folder)")
+                   help=f"where the tuned {TUNED} is (default the output folder)")
     p.add_argument("--no-data", action="store_true", help="leave the measured rows out")
     p.add_argument("--no-plots", action="store_true", help="skip step_response.png")
     p.add_argument("--t-final", type=float, default=None,

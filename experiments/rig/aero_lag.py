@@ -16,12 +16,16 @@ on its own. The controllers keep the nominal rigid model (``plant.rigid_model()`
 A sample *holds* the step when its state stays finite, its pitch never leaves
 ``|theta| <= pi/2`` (the rig file states no pitch range; this is a generous one,
 ``SimConfig.pitch_range``), and both angle errors are within 2 degrees from some
-saved time (every 0.01 s) no later than ``--settle-by`` to the end of the horizon
-(:func:`heli_jax.evaluation.metrics.settling_time`).
+saved time (the loop's 2-ms grid) no later than ``--settle-by`` to the end of the horizon
+(:func:`heli_jax.evaluation.metrics.settling_time`). The chattering family
+(:func:`heli_jax.evaluation.metrics.chattering_family`) is that of the delivered voltages
+on the loop's grid over the last 5 s, the grid of ``experiments.rig.aero``'s table
+(which holds the logged PID's).
 
 Each gain set runs twice, as the plain TSC and wrapped in
-:func:`heli_jax.laws.lag.lag_compensated`; ``--tuned`` adds gains files (those of
-:mod:`experiments.rig.aero_lag_tune`). The plants are drawn as one batch of ``--n`` from
+:func:`heli_jax.laws.lag.lag_compensated`; ``--tuned`` adds gains files, by default the
+Aero's tuned gains (:data:`TUNED`, :mod:`experiments.rig.aero_lag_tune`), named
+"tuned", any other by its stem. The plants are drawn as one batch of ``--n`` from
 ``--seed`` (sample ``i`` is index ``i`` of that batch), and the json names the samples
 that do not hold and those whose rigid-body trim exceeds the amplifiers (:func:`beyond_trim`).
 """
@@ -40,40 +44,34 @@ PLANT = "results/rig/quanser_aero/identified_plant.toml"
 STEP = (0.524, 0.785)
 ENCODER_COUNTS = (2048, 4096)
 BAND = math.radians(2.0)
+# The Aero's tuned gains, written by experiments.rig.aero_lag_tune (its budget is in
+# scripts/regenerate_results.sh); experiments.rig.aero reads them too.
+TUNED = "results/rig/quanser_aero/tuned_gains.json"
 # The gain sets (T_1..T_4, kappa, l, D). The hand gains: a terminal time of 0.15 s on
 # every manifold, the observer at half the paper's kappa and l, and a robust gain of 0.1:
 # the per-unit-inertia inversion turns 1 rad/s^2 into about 22 V on pitch, so the
 # paper's T = 0.08 and D = 2 drive the amplifiers from rail to rail on the encoder steps.
-# "hand, fast observer" doubles kappa and l (the paper's observer gains).
+# "hand, fast observer" doubles kappa and l (the paper's observer gains). "aero-step hand"
+# is the case's hand gains (heli_jax.evaluation.scenarios.AERO_HAND_GAINS, where
+# tuning.optimize starts; the tests check they agree), the slow manifolds of the comparison.
 GAIN_SETS = {
     "hand": dict(T=0.15, kappa=1.0, l=20.0, D=0.1),
     "hand, fast observer": dict(T=0.15, kappa=2.0, l=40.0, D=0.1),
     "paper": dict(T=0.08, kappa=2.0, l=40.0, D=2.0),
+    "aero-step hand": dict(T=0.6, kappa=2.0, l=10.0, D=0.5),
 }
 
 
 def perturbed(plant: Any, key: Any, n: int, spread: float, lag_range: tuple) -> Any:
-    """``n`` plants around ``plant`` (module docstring), as one plant with (n,) leaves."""
+    """``n`` plants around ``plant`` (module docstring, :func:`heli_jax.model.aero.scaled`),
+    as one plant with (n,) leaves."""
     import jax
-    import jax.numpy as jnp
-    from heli_jax.model.aero import TERM_COEFFS
-    base_names = ("D_p", "D_y", "K_pp", "K_py", "K_yp", "K_yy")
-    coeff_names = sorted({c for t in plant.terms for c in TERM_COEFFS[t]}
-                         - {"eps", "tau_p", "tau_y"})
+    from heli_jax.model.aero import FITTED_BASE, fitted_coeffs, scaled
     k_base, k_coeff, k_lag = jax.random.split(key, 3)
-    f = jax.random.uniform(k_base, (len(base_names), n), minval=1 - spread, maxval=1 + spread)
-    g = jax.random.uniform(k_coeff, (len(coeff_names), n), minval=1 - spread, maxval=1 + spread)
+    u = lambda k, m: jax.random.uniform(k, (m, n), minval=1 - spread, maxval=1 + spread)
     lags = jax.random.uniform(k_lag, (2, n), minval=lag_range[0], maxval=lag_range[1])
-    full = lambda v: jnp.full((n,), v, jnp.result_type(float))
-    base = plant.base._replace(**{name: full(getattr(plant.base, name)) for name in
-                                  plant.base._fields})
-    base = base._replace(**{name: getattr(base, name) * f[j] for j, name in enumerate(base_names)})
-    coeffs = plant.coeffs._replace(**{name: full(getattr(plant.coeffs, name))
-                                      for name in plant.coeffs._fields})
-    coeffs = coeffs._replace(**{name: getattr(coeffs, name) * g[j]
-                                for j, name in enumerate(coeff_names)})
-    coeffs = coeffs._replace(tau_p=lags[0], tau_y=lags[1])
-    return type(plant)(base, coeffs, plant.terms)
+    return scaled(plant, u(k_base, len(FITTED_BASE)), u(k_coeff, len(fitted_coeffs(plant.terms))),
+                  lags)
 
 
 def beyond_trim(plants: Any, v_max: float) -> np.ndarray:
@@ -103,13 +101,16 @@ def _chunk(plant, model, gains, law, config, ref):
                     axis=-1)
     V = np.moveaxis(np.asarray(tr.V), 0, 1)                          # (saved, n, 2)
     t_tail = config.t_final - 5.0
-    chat = np.asarray(metrics.chattering_index(t, V, t_start=t_tail))
+    fam = {k: np.asarray(v) for k, v in metrics.chattering_family(t, V, t_tail).items()}
     finite = np.all(np.isfinite(np.asarray(tr.x)), axis=(1, 2)) & ~np.asarray(tr.diverged)
     ss = np.max(np.abs(e[:, t >= t_tail]).mean(axis=1), axis=-1)
     return dict(settle=settle, finite=finite, left=np.asarray(tr.left_range),
                 ise=np.asarray(tr.metrics.ise), v_peak=np.asarray(tr.metrics.v_peak),
                 v_rms=np.asarray(metrics.rms_voltage(tr.metrics.effort, config.t_final)),
-                chattering_p=chat[:, 0], chattering_y=chat[:, 1], ss_error=ss,
+                chattering_p=fam["chattering"][:, 0], chattering_y=fam["chattering"][:, 1],
+                slew_p=fam["slew_rms"][:, 0], slew_y=fam["slew_rms"][:, 1],
+                high_band_p=fam["high_band_share"][:, 0],
+                high_band_y=fam["high_band_share"][:, 1], ss_error=ss,
                 max_pitch=np.max(np.abs(np.asarray(tr.x)[:, :, 0]), axis=1))
 
 
@@ -138,6 +139,10 @@ def run(name: str, gains, law, plants, model, config, ref, chunk: int, settle_by
         v_peak_median=float(np.median(out["v_peak"])),
         chattering_p_median=float(np.median(out["chattering_p"])),
         chattering_y_median=float(np.median(out["chattering_y"])),
+        slew_p_median=float(np.median(out["slew_p"])),
+        slew_y_median=float(np.median(out["slew_y"])),
+        high_band_p_median=float(np.median(out["high_band_p"])),
+        high_band_y_median=float(np.median(out["high_band_y"])),
         ss_error_median_rad=float(np.median(ok(out["ss_error"]))),
         wall_s=round(time.perf_counter() - t0, 1),
         failed_samples=np.nonzero(~hold)[0].tolist())
@@ -147,6 +152,7 @@ def run(name: str, gains, law, plants, model, config, ref, chunk: int, settle_by
 def _markdown(meta: dict, rows: list) -> str:
     head = ("| controller | hold | rate | left range | diverged | not settled | settle median / "
             "p95 [s] | ISE median [rad^2 s] | RMS V median | chattering p / y median [V/s] "
+            "| RMS dV/dt p / y median [V/s] | power above 10 Hz p / y median "
             "| final error median [mrad] | fails, trim within +-24 V |")
     lines = [f"# TSC + NSO on the identified Quanser Aero: {meta['n']} Monte Carlo samples", "",
              "Written by `" + meta["command"] + "` (" + meta["machine"] + ").", "",
@@ -154,20 +160,30 @@ def _markdown(meta: dict, rows: list) -> str:
              f"{ENCODER_COUNTS[0]}/{ENCODER_COUNTS[1]} counts/rev, +-24 V. Every identified "
              f"quantity x U(1 +- {meta['spread']}), each rotor lag U{tuple(meta['lag_range'])} s. "
              f"Holds: finite, |theta| <= pi/2 throughout, both errors within 2 deg from "
-             f"t <= {meta['settle_by']} s to the end. Chattering: total variation per second of "
-             f"the delivered voltage on the 0.01-s grid over the last 5 s.", "",
+             f"t <= {meta['settle_by']} s to the end. Chattering: total variation per second, "
+             f"RMS dV/dt and the power share above 10 Hz of the delivered voltage on the "
+             f"loop's 2-ms grid over the last 5 s.", "",
              "Gains: " + "; ".join(f"`{k}` = {v}" for k, v in meta["gains"].items()) + ".", "",
              f"{len(meta['trim_beyond_24V'])} samples need a rigid-body trim beyond +-24 V at "
-             f"the step (indices in the json).", "", head, "|" + "---|" * 12]
+             f"the step (indices in the json).", "", head, "|" + "---|" * 14]
     for r in rows:
         lines.append(
             f"| {r['controller']} | {r['hold']} / {r['n']} | {100 * r['hold_rate']:.1f} % | "
             f"{r['left_range']} | {r['diverged']} | {r['not_settled']} | "
             f"{r['settle_median_s']:.2f} / {r['settle_p95_s']:.2f} | {r['ise_median']:.4f} | "
             f"{r['v_rms_median']:.2f} | {r['chattering_p_median']:.0f} / "
-            f"{r['chattering_y_median']:.0f} | {1e3 * r['ss_error_median_rad']:.1f} | "
+            f"{r['chattering_y_median']:.0f} | {r['slew_p_median']:.0f} / "
+            f"{r['slew_y_median']:.0f} | {100 * r['high_band_p_median']:.1f} / "
+            f"{100 * r['high_band_y_median']:.1f} % | {1e3 * r['ss_error_median_rad']:.1f} | "
             f"{r['failed_with_trim_within_limits']} |")
     return "\n".join(lines) + "\n"
+
+
+def _label(path: str) -> str:
+    """A gains file's row name: "tuned" for :data:`TUNED`, the folder of a
+    ``tuning.optimize`` run's ``<out>/gains.json``, else the file's stem."""
+    p = Path(path)
+    return "tuned" if path == TUNED else p.parent.name if p.name == "gains.json" else p.stem
 
 
 def _pair(v: tuple) -> str:
@@ -195,8 +211,10 @@ def main(argv: list | None = None) -> int:
                    help="latest settling time that holds [s] (default 10)")
     p.add_argument("--gains", nargs="+", default=list(GAIN_SETS), choices=list(GAIN_SETS),
                    metavar="SET", help=f"gain sets, of {list(GAIN_SETS)} (default all)")
-    p.add_argument("--tuned", nargs="+", default=[], metavar="GAINS_JSON",
-                   help="also these gains files (named by their stem)")
+    p.add_argument("--tuned", nargs="*", default=[TUNED], metavar="GAINS_JSON",
+                   help=f"also these gains files (default {TUNED}, named 'tuned'; any other "
+                        f"by its stem; none: --tuned alone)")
+    p.add_argument("--plain", action="store_true", help="the plain TSC only (no compensation)")
     p.add_argument("--lqr-i", action="store_true",
                    help="also the lab's LQR+I (Quanser's weights, designed on the rigid model's "
                         "linearisation about the step's pitch; no rotor lag in its design)")
@@ -224,7 +242,7 @@ def main(argv: list | None = None) -> int:
     enc = tuple(2 * math.pi / c for c in ENCODER_COUNTS)
     config = hj.SimConfig(control="sampled", control_every=2, encoder_step=enc, v_max=24.0,
                           dt=1e-3, t_final=a.t_final,
-                          save_every=10, pitch_range=(-math.pi / 2, math.pi / 2))
+                          save_every=2, pitch_range=(-math.pi / 2, math.pi / 2))
     ref = hj.references.setpoint(*STEP)
     plants = perturbed(plant, jax.random.key(a.seed), a.n, a.spread, tuple(a.lag_range))
     # The compensation's lag model is the *lower* end of the lag's range: a model lag
@@ -236,15 +254,16 @@ def main(argv: list | None = None) -> int:
     gain_sets = {k: GAIN_SETS[k] for k in a.gains}
     for path in a.tuned:
         try:
-            gain_sets[Path(path).stem] = io.load_gains(path).to_dict()
+            gain_sets[_label(path)] = io.load_gains(path).to_dict()
         except ValueError as err:
             p.error(str(err))
     cases = []
     for gname, gd in gain_sets.items():
         g = hj.make_gains(**gd)
-        cases += [(f"TSC {gname} gains", g, None),
-                  (f"TSC {gname} gains + lag compensation (tau {_pair(tau_c)} s, "
-                   f"tau_f {a.tau_f} s)", g, lag_compensated(tau_c, a.tau_f))]
+        cases.append((f"TSC {gname} gains", g, None))
+        if not a.plain:
+            cases.append((f"TSC {gname} gains + lag compensation (tau {_pair(tau_c)} s, "
+                          f"tau_f {a.tau_f} s)", g, lag_compensated(tau_c, a.tau_f)))
     if a.lqr_i:
         from heli_jax.model.rigid import designable
         cases.append((f"LQR+I, designed about theta = {STEP[0]} rad", hj.paper_gains(),
