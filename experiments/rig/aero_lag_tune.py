@@ -16,8 +16,8 @@ the held voltages over the same window, per plant: the definition of
 logarithm makes each plant's gradient relative to its own cost, so that one plant's
 exploding sensitivity (a terminal law near its manifold, a limit cycle) does not set
 the step, and every plant's offset counts alike (what a hold rate counts; the batch
-mean ISE of :mod:`tuning.optimize` is set by the few plants whose trim the amplifiers
-cannot reach); optax clips the global norm too. The gains are tuned in log space
+mean ISE of :mod:`tuning.optimize` is weighted towards the plants with the largest
+errors); optax clips the global norm too. The gains are tuned in log space
 (``T``, ``kappa``, ``l``, ``D``), from the hand gains; the step with the lowest loss is
 kept.
 """
