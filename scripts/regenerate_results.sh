@@ -72,23 +72,23 @@ else
   python -c "from heli_jax.identify import aero_data; print('skipping the Aero fit:', aero_data.where_to_get())" | tee -a "$log"
 fi
 # The Aero's tuned gains (one set): Adam on plants of the lag Monte Carlo's spread, under a
-# chattering budget of 900 V/s RMS dV/dt per channel (docs/aero_lag.md); then the three
+# chattering budget of 800 V/s RMS dV/dt per channel (docs/aero_lag.md); then the three
 # controllers beside the rig's logged PD and PID runs (those rows need the logs; without
 # them, a note), and the Monte Carlo of every gain set (~12 min in all).
 aero=results/rig/quanser_aero
-run python -m experiments.rig.aero_lag_tune --chatter-budget 900 --out $aero/tuned_gains.json --no-progress
+run python -m experiments.rig.aero_lag_tune --chatter-budget 800 --out $aero/tuned_gains.json --no-progress
 run python -m experiments.rig.aero
 run python -m experiments.rig.aero_lag --lqr-i --no-progress
 run python -m experiments.rig.aero_lag --lag-range 0.1 0.35 --name aero_lag_wide --no-progress
 run python -m experiments.rig.aero_lag --gains hand "hand, fast observer" --tau-c-identified \
   --tuned --name aero_lag_identified_tau --no-progress
 # The chattering budget's front: the same tune at other budgets, each in the Monte Carlo (~8 min).
-for b in 400 600 700 800; do
+for b in 500 600 700 900; do
   run python -m experiments.rig.aero_lag_tune --chatter-budget $b --out $aero/front/budget_$b.json --no-progress
 done
 run python -m experiments.rig.aero_lag --plain --gains hand "aero-step hand" --name aero_lag_front --tuned \
-  $aero/front/budget_400.json $aero/front/budget_600.json $aero/front/budget_700.json \
-  $aero/front/budget_800.json $aero/tuned_gains.json --no-progress
+  $aero/front/budget_500.json $aero/front/budget_600.json $aero/front/budget_700.json \
+  $aero/tuned_gains.json $aero/front/budget_900.json --no-progress
 # The tuners against each other at equal compute: LM, Adam, CMA-ES, random search.
 if [ -z "${SKIP_RACE:-}" ]; then
   run python -m experiments.race --budget 30 --eval-interval 6

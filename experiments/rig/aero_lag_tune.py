@@ -1,6 +1,6 @@
 """Gains of the TSC + NSO tuned with ``hj.simulate`` and optax on sampled, lagged Aero plants.
 
-    python -m experiments.rig.aero_lag_tune --chatter-budget 900   # the Aero's tuned gains
+    python -m experiments.rig.aero_lag_tune --chatter-budget 800   # the Aero's tuned gains
     python -m experiments.rig.aero_lag_tune --compensation         # through the lag compensation
 
 The loop, the step and the plants are those of :mod:`experiments.rig.aero_lag` (a
@@ -37,7 +37,7 @@ def main(argv: list | None = None) -> int:
     from heli_jax.cli import io
     p = io.ArgumentParser(prog="python -m experiments.rig.aero_lag_tune",
                           description=__doc__.split("\n")[0], compile_flags=False)
-    p.add_argument("--batch", type=int, default=24, help="plants per step (default 24)")
+    p.add_argument("--batch", type=int, default=48, help="plants per step (default 48)")
     p.add_argument("--steps", type=int, default=60, help="Adam steps (default 60)")
     p.add_argument("--lr", type=float, default=0.05, help="Adam step in log gains (0.05)")
     p.add_argument("--seed", type=int, default=100, help="seed of the plants (default 100)")
