@@ -53,6 +53,15 @@ for spec in "robust:--lag-range 0,0.1 --coulomb aero --param-spread 0.1" "tune_D
   offmodel_gains+=(--gains "$name=$R/$name/rig-tracking/gains.json")
 done
 run python -m experiments.rig.offmodel "${offmodel_gains[@]}"
+# Can any gains dominate the paper's? CMA-ES on the worst ratio to the paper gains' numbers,
+# on the nominal rig, then from its best point with the lagged plants too; the last gains
+# beside the paper's in the off-model plants and the Monte Carlo (docs/rigs.md, "Dominance").
+run python -m experiments.rig.dominance --start "$R/rig-tracking/gains.json" \
+  --start "$R/tune_D_ms05/rig-tracking/gains.json" --out "$R/dominance" --no-progress
+run python -m experiments.rig.dominance --start "$R/dominance/dominance_gains.json" \
+  --offmodel 0.05 0.1 --sigma0 0.15 --search-n 16 --out "$R/dominance/offmodel" --no-progress
+run python -m experiments.rig.offmodel --gains "minimax=$R/dominance/offmodel/dominance_gains.json" \
+  --out "$R/dominance/offmodel"
 # Identify a rig from closed-loop logs, tune on it, validate on the true rig.
 if [ -z "${SKIP_IDENTIFY:-}" ]; then
   run python -m experiments.identify
