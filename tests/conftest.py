@@ -105,6 +105,17 @@ TOL = {
 PAPER_CONFIG = hj.SimConfig(t_final=10.0, save_every=10)
 
 
+@pytest.fixture(autouse=True)
+def _x64_put_back():
+    """A command's ``main()`` run in-process may switch float64 on for the whole process
+    (``tuning.identify_aero`` does: it is a process of its own from the command line); put
+    the setting back, so that no later test in this worker inherits it."""
+    before = jax.config.jax_enable_x64
+    yield
+    if jax.config.jax_enable_x64 != before:
+        jax.config.update("jax_enable_x64", before)
+
+
 @pytest.fixture(params=[False, True], ids=["float32", "float64"])
 def x64(request):
     """Run the test once in float32 and once in float64 (yields the float dtype)."""

@@ -17,9 +17,15 @@ from heli_jax.laws.pid import lab_pid
 from heli_jax.model import aero
 from heli_jax.studies import aero_changed
 
-jax.config.update("jax_enable_x64", True)
 ROOT = Path(__file__).resolve().parents[1]
-NOMINAL = aero.load(ROOT / "results/rig/quanser_aero/identified_plant.toml")
+with jax.enable_x64(True):    # the fit's precision; a context, so no other test inherits it
+    NOMINAL = aero.load(ROOT / "results/rig/quanser_aero/identified_plant.toml")
+
+
+@pytest.fixture(autouse=True)
+def _float64():
+    with jax.enable_x64(True):
+        yield
 PID = dict(K=[[-12.4, -40.7, 42.9, 42.2], [2.9, -31.4, -50.7, -14.8]],
            K_i=[[-16.3, 20.8], [1.8, -23.8]], offset=[14.1, 3.9])
 
@@ -67,6 +73,7 @@ def test_law_fit_recovers_the_gains_of_a_logged_pid():
     assert fit.t_on == pytest.approx(1.0) and np.all(fit.r2 > 1 - 1e-12)
 
 
+@pytest.mark.slow
 def test_reidentified_changed_rig_beats_the_nominal_on_held_out_data():
     """An added mass, 8-s logs from a step at 1 s, 1-s windows: re-identified from the PID
     log alone, starting from the nominal plant, the gravity torque where the beam
