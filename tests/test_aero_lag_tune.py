@@ -11,6 +11,7 @@ import pytest
 from experiments.rig import aero, aero_lag, aero_lag_tune
 
 
+@pytest.mark.slow
 def test_a_budget_below_the_start_gains_slew_prices_it(tmp_path):
     out = tmp_path / "g.json"
     args = ["--batch", "2", "--steps", "1", "--t-final", "1.0", "--metric-start", "0.5",

@@ -50,8 +50,10 @@ def test_standard_errors_are_those_of_least_squares():
     want = np.sqrt(np.diag(np.linalg.inv(J.T @ J)) * (r @ r) / 47)
     got = aero_fit._standard_errors(res, ("K_pp", "K_py", "o_p"))
     np.testing.assert_allclose([got[n] for n in ("K_pp", "K_py", "o_p")], want, rtol=1e-12)
-    # A log-mapped quantity (D_p = exp z): the delta method, |dD/dz| = D.
-    got = aero_fit._standard_errors(res, ("D_p", "K_py", "o_p"))
+    # A log-mapped quantity (D_p = exp z): the delta method, |dD/dz| = D, its slope from
+    # jax.grad in float64, as the command computes it.
+    with jax.enable_x64(True):
+        got = aero_fit._standard_errors(res, ("D_p", "K_py", "o_p"))
     assert got["D_p"] == pytest.approx(np.exp(x[0]) * want[0], rel=1e-12)
     # A quantity the residuals do not move has no finite error; the others keep theirs.
     J0 = J.copy()

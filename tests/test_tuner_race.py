@@ -99,6 +99,7 @@ def _check_race(out, methods):
     return rep
 
 
+@pytest.mark.slow
 def test_race_end_to_end_gradient_free(tmp_path):
     """The race's whole path on a tiny budget: calibration, a worker process, the report.
 
