@@ -94,24 +94,10 @@ class Evaluator:
         self.plants = plants(rig, lags) if lags else {"nominal": rig.params}
 
     def summaries(self, gains) -> dict:
-        import jax
-        import jax.numpy as jnp
-        import heli_jax as hj
-        from tuning.samples import start_state
-        from ..paper.setup import reference
-        from .study import summarise
-        out = {}
-        for label, plant in self.plants.items():
-            nominal = plant is self.rig.params
-            tr = hj.simulate_batch(gains, reference(CASE),
-                                   np.asarray(start_state(jnp.asarray(self.x0), plant,
-                                                          hold=True)),
-                                   x_hat0=self.xh0, disturbance=self.dist, params=plant,
-                                   config=self.cfg,
-                                   model_params=None if nominal else self.rig.params)
-            tr = jax.tree_util.tree_map(np.asarray, tr)
-            out[label] = summarise(tr, self.rig, self.cfg, True)["summary"]
-        return out
+        from .offmodel import summarise_in
+        return {label: summarise_in(plant, gains, None, CASE, self.x0, self.dist, self.xh0,
+                                    self.rig, self.cfg)
+                for label, plant in self.plants.items()}
 
 
 def search(ev: Evaluator, v0: np.ndarray, paper: np.ndarray, problem, factor: float,

@@ -39,31 +39,37 @@ def plants(rig: Any, lags: tuple = LAGS) -> dict:
     return out
 
 
-def evaluate(laws: dict, case: str, rig: Any, n_test: int = 128, seed: int = 0,
-             t_final: float = 10.0, lags: tuple = LAGS) -> dict:
-    """``{plant label: {controller: summary}}`` of every ``(gains, law)`` of ``laws`` on the
-    test set of ``case``, encoders on, in every plant of :func:`plants`."""
+def summarise_in(plant: Any, gains: Any, law: Any, case: str, x0, dist, x_hat0, rig: Any,
+                 cfg: Any) -> dict:
+    """The rig study's summary of one ``(gains, law)`` on the samples ``(x0, dist, x_hat0)``
+    in ``plant``: the law and the observer keep the rig's nominal model, and the lagged
+    rotors start at the voltages that hold ``x0``."""
     import jax
     import jax.numpy as jnp
     import numpy as np
     import heli_jax as hj
     from ..paper.setup import reference
     from tuning.samples import start_state
-    from .study import summarise, test_set
+    from .study import summarise
+    nominal = plant is rig.params
+    tr = hj.simulate_batch(gains, reference(case),
+                           np.asarray(start_state(jnp.asarray(x0), plant, hold=True)),
+                           x_hat0=x_hat0, disturbance=dist, params=plant, config=cfg,
+                           controller=law, model_params=None if nominal else rig.params)
+    return summarise(jax.tree_util.tree_map(np.asarray, tr), rig, cfg, True)["summary"]
+
+
+def evaluate(laws: dict, case: str, rig: Any, n_test: int = 128, seed: int = 0,
+             t_final: float = 10.0, lags: tuple = LAGS) -> dict:
+    """``{plant label: {controller: summary}}`` of every ``(gains, law)`` of ``laws`` on the
+    test set of ``case``, encoders on, in every plant of :func:`plants`."""
+    import heli_jax as hj
+    from .study import test_set
     cfg = rig.config(hj.SimConfig(t_final=t_final, save_every=1), encoders=True)
     x0, dist, xh0 = test_set(case, n_test, seed, cfg)
-    out: dict = {}
-    for label, plant in plants(rig, lags).items():
-        nominal = plant is rig.params
-        out[label] = {}
-        for name, (gains, law) in laws.items():
-            tr = hj.simulate_batch(gains, reference(case),
-                                   np.asarray(start_state(jnp.asarray(x0), plant, hold=True)),
-                                   x_hat0=xh0, disturbance=dist, params=plant, config=cfg,
-                                   controller=law, model_params=None if nominal else rig.params)
-            tr = jax.tree_util.tree_map(np.asarray, tr)
-            out[label][name] = summarise(tr, rig, cfg, True)["summary"]
-    return out
+    return {label: {name: summarise_in(plant, gains, law, case, x0, dist, xh0, rig, cfg)
+                    for name, (gains, law) in laws.items()}
+            for label, plant in plants(rig, lags).items()}
 
 
 COLUMNS = (("ISE [rad²s]", lambda s: f"{s['ise']:.4f}"),
