@@ -42,10 +42,13 @@ run python -m experiments.rig.energy --out results/rig/quanser_2dof --no-progres
 run python -m experiments.rig.pareto
 R=results/rig/quanser_2dof
 offmodel_gains=()
-for spec in "robust:--lag-range 0,0.1 --coulomb aero --param-spread 0.1" "tune_D:--tune-D" \
-    "robust_D:--tune-D --lag-range 0,0.1 --coulomb aero" \
-    "robust_spread_D:--tune-D --lag-range 0,0.1 --coulomb aero --param-spread 0.1" \
-    "tune_D_ms05:--tune-D --metric-start 0.5"; do
+# The variants are the gradient tuner's own answers (--polish none): what training over
+# lagged, frictional or spread plants, or tuning D, does without the dominance polish.
+for spec in "robust:--lag-range 0,0.1 --coulomb aero --param-spread 0.1 --polish none" \
+    "tune_D:--tune-D --polish none" \
+    "robust_D:--tune-D --lag-range 0,0.1 --coulomb aero --polish none" \
+    "robust_spread_D:--tune-D --lag-range 0,0.1 --coulomb aero --param-spread 0.1 --polish none" \
+    "tune_D_ms05:--tune-D --metric-start 0.5 --polish none"; do
   name=${spec%%:*}
   # shellcheck disable=SC2086  # the flags are words
   run python -m tuning.optimize --rig quanser_2dof --case rig-tracking ${spec#*:} \
@@ -62,6 +65,10 @@ run python -m experiments.rig.dominance --start "$R/dominance/dominance_gains.js
   --offmodel 0.05 0.1 --sigma0 0.15 --search-n 16 --out "$R/dominance/offmodel" --no-progress
 run python -m experiments.rig.offmodel --gains "minimax=$R/dominance/offmodel/dominance_gains.json" \
   --out "$R/dominance/offmodel"
+# The same search with the lagged plants, longer (150 generations from its best point).
+run python -m experiments.rig.dominance --start "$R/dominance/offmodel/dominance_gains.json" \
+  --offmodel 0.05 0.1 --sigma0 0.1 --search-n 16 --generations 150 \
+  --out "$R/dominance/offmodel_long" --no-progress
 # Identify a rig from closed-loop logs, tune on it, validate on the true rig.
 if [ -z "${SKIP_IDENTIFY:-}" ]; then
   run python -m experiments.identify

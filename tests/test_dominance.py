@@ -1,39 +1,50 @@
-"""``experiments.rig.dominance``: the minimax ratio, and a tiny search end to end."""
+"""Dominance over the paper gains: the minimax ratio ``f`` (``tuning.dominance``), its batched
+numbers against the rig study's summary, the CMA-ES polish, and ``experiments.rig.dominance``."""
 import json
+from types import SimpleNamespace
 
+import jax
 import numpy as np
 import pytest
 
 from experiments.rig import dominance as dom
+from tuning import dominance as dm
 
 
 def test_worst_ratio_names_the_binding_number():
-    paper = np.array([0.27, 160.0, 280.0, 9.9, 1.4e-3, 1.5e-3])
-    f, j = dom.worst_ratio(paper.copy(), paper, 1.5)
-    assert f == pytest.approx(1.5) and dom.NAMES[j] == "error θ from 2 s"
-    better = paper * np.array([0.9, 0.8, 0.99, 0.95, 0.5, 0.6])
-    f, j = dom.worst_ratio(better, paper, 1.5)
-    assert f == pytest.approx(0.99) and dom.NAMES[j] == "chattering y"
-    assert dom.worst_ratio(np.full(6, np.inf), paper, 1.5)[0] == np.inf
-    assert np.all(dom.numbers({"nominal": {"failed": 1}}) == np.inf)
+    paper = np.array([0.27, 160.0, 280.0, 220.0, 350.0, 9.9, 1.4e-3, 1.5e-3])
+    f, j = dm.worst_ratio(paper.copy(), paper, 1.5)
+    assert f == pytest.approx(1.5) and dm.NAMES[j] == "error θ from 2 s"
+    better = paper * np.array([0.9, 0.8, 0.99, 0.9, 0.9, 0.95, 0.5, 0.6])
+    f, j = dm.worst_ratio(better, paper, 1.5)
+    assert f == pytest.approx(0.99) and dm.NAMES[j] == "chattering y"
+    steppy = better * np.array([1, 1, 1, 1, 1.2, 1, 1, 1])     # smaller variation, bigger steps
+    f, j = dm.worst_ratio(steppy, paper, 1.5)
+    assert f == pytest.approx(1.08) and dm.NAMES[j] == "RMS dV/dt y"
+    assert dm.worst_ratio(np.full(8, np.inf), paper, 1.5)[0] == np.inf
+    assert np.all(dm.numbers_of_summaries({"nominal": {"failed": 1}}) == np.inf)
 
 
 def test_off_model_plants_add_their_chattering_and_errors():
-    s = {"failed": 0, "ise": 0.3, "chattering": [100.0, 200.0], "rms_voltage": 9.0,
-         "rms_error": [1e-3, 2e-3]}
-    lag = dict(s, chattering=[50.0, 60.0], rms_error=[4e-3, 5e-3])
-    nums = dom.numbers({"nominal": s, "lag 0.1 s + Coulomb": lag})
-    np.testing.assert_allclose(nums, [0.3, 100, 200, 9, 1e-3, 2e-3, 50, 60, 4e-3, 5e-3])
-    names = dom.labels(["nominal", "lag 0.1 s + Coulomb"])
-    assert len(names) == 10 and names[-1] == "lag 0.1 s + Coulomb: error α from 2 s"
+    s = {"failed": 0, "ise": 0.3, "chattering": [100.0, 200.0], "slew_rms": [150.0, 250.0],
+         "rms_voltage": 9.0, "rms_error": [1e-3, 2e-3]}
+    lag = dict(s, chattering=[50.0, 60.0], slew_rms=[70.0, 80.0], rms_error=[4e-3, 5e-3])
+    nums = dm.numbers_of_summaries({"nominal": s, "lag 0.1 s + Coulomb": lag})
+    np.testing.assert_allclose(nums, [0.3, 100, 200, 150, 250, 9, 1e-3, 2e-3,
+                                      50, 60, 70, 80, 4e-3, 5e-3])
+    names = dm.labels(["nominal", "lag 0.1 s + Coulomb"])
+    assert len(names) == 14 and names[-1] == "lag 0.1 s + Coulomb: error α from 2 s"
+    assert names[10] == "lag 0.1 s + Coulomb: RMS dV/dt p"
     worse = nums.copy()
-    worse[8] *= 0.7                                        # the lag plant's θ error: 0.7 x 1.5
-    f, j = dom.worst_ratio(worse, nums, 1.5, n_plants=2)
-    assert f == pytest.approx(1.5) and j in (4, 5, 9)
+    worse[12] *= 0.7                                       # the lag plant's θ error: 0.7 x 1.5
+    f, j = dm.worst_ratio(worse, nums, 1.5, n_plants=2)
+    assert f == pytest.approx(1.5) and j in (6, 7, 13)
     halved_errors = nums.copy()
-    halved_errors[[4, 5, 8, 9]] *= 0.5                     # 1.5 x 0.5 = 0.75 < 1: only ties bind
-    f, j = dom.worst_ratio(halved_errors, nums, 1.5, n_plants=2)
-    assert f == pytest.approx(1.0) and j not in (4, 5, 8, 9)
+    halved_errors[[6, 7, 12, 13]] *= 0.5                   # 1.5 x 0.5 = 0.75 < 1: only ties bind
+    f, j = dm.worst_ratio(halved_errors, nums, 1.5, n_plants=2)
+    assert f == pytest.approx(1.0) and j not in (6, 7, 12, 13)
+    assert np.all(dm.numbers_of_summaries({"nominal": s, "lag": {"failed": 2}})[8:] == np.inf)
+
 
 def test_a_tiny_search_improves_on_its_start_and_reports_the_test_set(tmp_path, capsys):
     import heli_jax as hj
@@ -47,8 +58,8 @@ def test_a_tiny_search_improves_on_its_start_and_reports_the_test_set(tmp_path, 
     assert res["settings"]["start"] == [str(start)] and other["start"] == str(start)
     # the paper's gains score exactly the factor against themselves (the errors bind)
     assert run["trace"][0] == pytest.approx(1.5) and run["f_search"] <= 1.5
-    f, j = dom.worst_ratio(dom.numbers(run["test"]), dom.numbers(res["paper_test"]), 1.5)
-    assert f == pytest.approx(run["f_test"]) and run["binding_test"] == f"nominal: {dom.NAMES[j]}"
+    f, j = dm.worst_ratio(dm.numbers_of_summaries(run["test"]), dm.numbers_of_summaries(res["paper_test"]), 1.5)
+    assert f == pytest.approx(run["f_test"]) and run["binding_test"] == f"nominal: {dm.NAMES[j]}"
     best = json.loads((tmp_path / "dominance_gains.json").read_text())
     assert best["f_search"] == min(r["f_search"] for r in res["runs"])
     hj.io.load_gains(tmp_path / "dominance_gains.json")
@@ -60,3 +71,158 @@ def test_bad_input_is_one_line(tmp_path, capsys):
     assert dom.cli(["--start", str(tmp_path / "missing.json"), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("error: ") for line in err)
+
+
+def test_batched_numbers_are_the_rig_studys_on_the_same_samples():
+    """Candidates x samples in one program give the rig study's summary numbers (float32
+    reductions), chunks average exactly, and the paper gains score the factor against themselves."""
+    import heli_jax as hj
+    from experiments.rig.offmodel import summarise_in
+    rig = hj.get_rig("quanser_2dof")
+    cfg = rig.config(hj.SimConfig(t_final=2.5, save_every=1), encoders=True)
+    numbers = dm.Numbers(rig, "rig-tracking", cfg)
+    from experiments.rig.study import windows
+    assert numbers.t_start == windows(cfg.t_final)[0] and dm.T_START == windows(10.0)[0]
+    chunk = numbers.sample_set(3, jax.random.key(5))
+    paper = hj.paper_gains()
+    other = paper._replace(l=np.array([60.0, 30.0], np.float32),
+                           kappa=np.array([1.0, 3.0], np.float32))
+    from heli_jax.evaluation import cost
+    from tuning import population as tpop
+    vs = np.stack([np.asarray(tpop.flatten(cost.to_log(g)), float) for g in (paper, other)])
+    got = numbers.on(vs, [chunk])
+    for row, g in zip(got, (paper, other)):
+        want = dm.numbers_of_summaries(
+            {"nominal": summarise_in(rig.params, g, None, "rig-tracking", *chunk, rig, cfg)})
+        np.testing.assert_allclose(row, want, rtol=2e-4)
+    np.testing.assert_array_equal(numbers.on(vs, [chunk, chunk]), got)
+    f, _ = dm.worst_ratio(got[0], got[0])
+    assert f == pytest.approx(dm.FACTOR)
+    assert dm.worst_ratio(got[1], got[0])[0] != pytest.approx(dm.FACTOR)
+
+
+def test_batched_numbers_in_off_model_plants_keep_the_plants_order():
+    """With a lagged, frictional plant beside the nominal one (whose label sorts after it),
+    each plant's numbers are the rig study's, in the order of ``labels``."""
+    import heli_jax as hj
+    from experiments.rig.offmodel import plants, summarise_in
+    rig = hj.get_rig("quanser_2dof")
+    cfg = rig.config(hj.SimConfig(t_final=2.5, save_every=1), encoders=True)
+    pl = plants(rig, (0.1,))
+    assert sorted(pl) != list(pl)                          # "lag ..." sorts before "nominal"
+    numbers = dm.Numbers(rig, "rig-tracking", cfg, pl)
+    chunk = numbers.sample_set(2, jax.random.key(3))
+    from heli_jax.evaluation import cost
+    from tuning import population as tpop
+    v = np.asarray(tpop.flatten(cost.to_log(hj.paper_gains())), float)
+    got = numbers.on(np.stack([v, v]), [chunk])[0]
+    want = dm.numbers_of_summaries({lab: summarise_in(p, hj.paper_gains(), None, "rig-tracking",
+                                                      *chunk, rig, cfg) for lab, p in pl.items()})
+    assert len(got) == len(dm.labels(pl)) == 14
+    np.testing.assert_allclose(got, want, rtol=2e-4)
+
+
+class _Quadratic:
+    """A stand-in for :class:`tuning.dominance.Numbers`: the six numbers of a smooth bowl whose
+    minimum (the paper gains' log-gains + 0.3) beats the paper gains' on every one."""
+
+    plants = {"nominal": None}
+
+    def __init__(self, interrupt_at=None):
+        self.calls, self.interrupt_at = 0, interrupt_at
+
+    def on(self, vs, chunks):
+        self.calls += 1
+        if self.calls == self.interrupt_at:
+            raise KeyboardInterrupt
+        d = np.sum((np.asarray(vs) - (_V_PAPER + 0.3)) ** 2, axis=1, keepdims=True)
+        return np.hstack([0.5 + d] * 6 + [(0.5 + d) / 1.5] * 2)
+
+
+def _v_paper():
+    import heli_jax as hj
+    from heli_jax.evaluation import cost
+    from tuning import population as tpop
+    return np.asarray(tpop.flatten(cost.to_log(hj.paper_gains())), float)
+
+
+_V_PAPER = _v_paper()
+
+
+def _problem():
+    from tuning import optimize
+    from tuning.problem import Problem
+    return Problem.from_options(optimize.resolve_options(
+        ["--rig", "quanser_2dof", "--tune-D"]))
+
+
+def test_polish_keeps_the_best_it_saw_and_reports_each_improvement():
+    paper = _Quadratic().on(_V_PAPER[None], None)[0]                  # f(paper) = 1.5
+    seen = []
+    res = dm.polish(_Quadratic(), None, _V_PAPER, paper, _problem(), generations=30,
+                    popsize=6, sigma0=0.3, on_best=lambda v, f: seen.append(f))
+    assert res["trace"][0] == pytest.approx(1.5) and res["f"] < 1.0
+    assert res["trace"] == sorted(res["trace"], reverse=True) and seen[-1] == res["f"]
+    assert res["generations"] == 30 and not res["interrupted"]
+    assert res["binding"].startswith("nominal: ")
+
+
+def test_polish_ctrl_c_returns_the_best_so_far():
+    paper = _Quadratic().on(_V_PAPER[None], None)[0]
+    res = dm.polish(_Quadratic(interrupt_at=4), None, _V_PAPER, paper, _problem(),
+                    generations=50, popsize=6, sigma0=0.1)
+    assert res["interrupted"] and res["generations"] == 2 and len(res["trace"]) == 3
+    assert res["f"] == min(res["trace"])
+
+
+def test_polish_is_a_rig_option_only(capsys):
+    from tuning import optimize, options
+    assert optimize.resolve_options(["--rig", "quanser_2dof"]).polish == "dominance"
+    assert optimize.resolve_options([]).polish == "none"
+    assert optimize.resolve_options(["--rig", "quanser_aero"]).polish == "none"
+    with pytest.raises(options.UsageError, match="--polish dominance compares"):
+        optimize.resolve_options(["--polish", "dominance"])
+    with pytest.raises(options.UsageError, match="--polish-samples"):
+        optimize.resolve_options(["--rig", "quanser_2dof", "--polish-samples", "0"])
+    assert dm.polish_key(0, "search") is not None
+    a = jax.random.key_data(dm.polish_key(0, "search"))
+    b = jax.random.key_data(dm.polish_key(0, "test"))
+    assert not np.array_equal(a, b) and not np.array_equal(a, jax.random.key_data(jax.random.key(0)))
+
+
+def test_polish_starts_from_a_point_an_ulp_outside_the_box():
+    """A start on the box's edge (a gain at its bound), rounded through float32, is clipped."""
+    from tuning import population as tpop
+    lo, _ = tpop.log_bounds(_problem())
+    v0 = _V_PAPER.copy()
+    v0[4] = lo[4] - 1e-7                                   # kappa_1 just below its floor
+    paper = _Quadratic().on(_V_PAPER[None], None)[0]
+    res = dm.polish(_Quadratic(), None, v0, paper, _problem(), generations=1, popsize=6)
+    assert res["generations"] == 1 and np.all(np.asarray(res["v"]) >= lo)
+
+
+def test_the_tuners_polish_keeps_what_beats_its_start_and_records_the_verdict(tmp_path):
+    """``tuning.run.polish`` on a tiny budget: from the paper gains (the better start when the
+    gradient steps' gains are the paper's), the verdict on its own test samples."""
+    from tuning import optimize
+    from tuning.run import polish, setup
+    opts = optimize.resolve_options(["--rig", "quanser_2dof", "--eval-horizon", "2.5",
+                                     "--polish-generations", "2", "--polish-samples", "2",
+                                     "--out", str(tmp_path), "--no-progress"])
+    ctx, state = setup(opts)
+    ctx.heldout = lambda theta: ({"cost": 0.5}, None)      # the held-out set is not drawn here
+    polish(ctx, state)
+    p = state.polish
+    assert p["done"] and not p["interrupted"] and p["generations"] == 2
+    assert p["start"] == "paper gains" and p["f_gradient"] == pytest.approx(dm.FACTOR)
+    assert p["f_search"] <= dm.FACTOR and len(p["trace"]) == 3
+    assert p["kept"] == ("polish" if p["f_search"] < dm.FACTOR else "start")
+    assert len(p["numbers"]["names"]) == len(p["numbers"]["tuned_test"]) == len(dm.NAMES)
+    f, _ = dm.worst_ratio(p["numbers"]["tuned_test"], p["numbers"]["paper_test"])
+    assert f == pytest.approx(p["f_test"]) and p["dominates_test"] == (f <= 1.0)
+    assert state.best_heldout == 0.5
+    before = state.best_theta
+    polish(ctx, state)                                     # done: a resumed run does not redo it
+    assert state.best_theta is before
+    from tuning.rig_report import polish_line
+    assert polish_line(p).startswith("dominance over the paper gains")

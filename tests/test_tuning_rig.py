@@ -171,7 +171,8 @@ def test_rig_smoke_run_writes_every_output(tmp_path):
     """The whole rig run at a tiny budget (its compiles take a minute or more on two cores)."""
     out = tmp_path / "rig"
     summary = run(optimize.resolve_options(["--rig", "quanser_2dof"] + TINY
-                                           + ["--out", str(out)]))
+                                           + ["--polish-generations", "1", "--polish-samples",
+                                              "2", "--out", str(out)]))
     for name in ("gains.json", "history.csv", "summary.json", "table.md", "trajectories.png",
                  "cost.png", "checkpoint.npz"):
         assert (out / name).stat().st_size > 0, name
@@ -194,6 +195,11 @@ def test_rig_smoke_run_writes_every_output(tmp_path):
     assert all(v > 0 for v in b["budget"]) and len(b["active"]) == len(b["tuned_train"]) == 2
     assert "chattering budget (RMS dV/dt, p / y)" in (out / "table.md").read_text()
     assert isinstance(json.loads((out / "gains.json").read_text())["at_bounds"], list)
+    # The dominance polish ran (the rig default) and its verdict is in every output.
+    assert s["polish"]["done"] and s["polish"]["generations"] == 1
+    assert json.loads((out / "gains.json").read_text())["dominance"]["f_test"] == \
+        s["polish"]["f_test"]
+    assert "dominance over the paper gains" in (out / "table.md").read_text()
     assert len(s["heldout"]["paper"]["slew_rms"]) == 2 and s["heldout"]["paper"][
         "chattering_interval"] == pytest.approx(1e-3)                 # every control period
     # The calibration through the compiled step is calibrate()'s, to rounding.

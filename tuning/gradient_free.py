@@ -13,7 +13,8 @@ fixed shapes ``(K, B)``, so new values never recompile).
 * :class:`RandomSearch` draws uniformly in the box and keeps the best
   candidate so far (its training cost on its own generation's batch).
 
-pycma is an optional dependency (``pip install -e ".[race]"``).
+pycma is a dependency of the project: the rig tune's dominance polish
+(:mod:`tuning.dominance`) runs :class:`CMAES` too.
 """
 from __future__ import annotations
 

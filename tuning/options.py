@@ -43,8 +43,10 @@ RIGS = ("paper", "quanser_2dof", "quanser_aero")  # heli_jax.model.rig.RIGS (che
 # "Tuning on a rig"): the cost's tracking term starts at 1 s, after the
 # voltage-limited climb from the stop (the issue's targets are on the error
 # after it); training sees [0, 3 s], 40 steps, and no finite-difference check
-# (a second gradient compile): about 3 minutes on two cores, mostly compiling.
-RIG_DEFAULTS = {"horizon": 3.0, "metric_start": 1.0, "iterations": 40, "fd_check": "none"}
+# (a second gradient compile); then the dominance polish (tuning.dominance: 100
+# CMA-ES generations, about a minute on two cores).
+RIG_DEFAULTS = {"horizon": 3.0, "metric_start": 1.0, "iterations": 40, "fd_check": "none",
+                "polish": "dominance"}
 # The Aero's step (aero-step): its case's 12-s horizon for the held-out and test sets,
 # training on [0, 4 s], the rise and the settling behind the rotor lag, from t = 0
 # (there is no stop to climb from), and smaller held-out and test sets (each of their
@@ -129,6 +131,16 @@ class TuneOptions:
         "gains' level on the training batch in a sampled-data loop (a rig), off otherwise "
         "(see heli_jax.evaluation.cost)", resume=True)
     tune_D: bool = _opt(False, "also tune the robust gains D_2, D_4", resume=True)
+    polish: str = _opt("none", "after the gradient steps, on a rig: dominance runs CMA-ES on "
+                       "the worst ratio f of ISE, chattering, RMS |V| and 1.5x the error from "
+                       "2 s to the paper gains' (f <= 1: they dominate; tuning.dominance), "
+                       "over all ten gains, from the better of the two, and keeps what beats "
+                       "them on f (the rig cases' default); none: the gradient steps' gains",
+                       choices=("none", "dominance"), resume=True)
+    polish_generations: int = _opt(100, "CMA-ES generations of --polish dominance (10 "
+                                   "candidates each)", resume=True)
+    polish_samples: int = _opt(32, "samples of --polish dominance's search set; its test set "
+                               "has twice as many", resume=True)
     estimator: str = _opt("clip", "gradient aggregation: clip (median-clipped mean) or mean",
                           choices=("clip", "mean"), resume=True)
     clip_factor: float = _opt(3.0, "per-sample gradients are clipped to this x the median "
@@ -426,8 +438,13 @@ def _check_rig(o: TuneOptions) -> None:
 
 def _check_ranges(o: TuneOptions) -> None:
     """Range checks; raise :class:`UsageError` naming the flag."""
-    for k in ("iterations", "batch", "heldout", "test", "eval_every", "checkpoint_every"):
+    for k in ("iterations", "batch", "heldout", "test", "eval_every", "checkpoint_every",
+              "polish_samples"):
         check_bound(flag(k), getattr(o, k), 1, strict=False)
+    check_bound(flag("polish_generations"), o.polish_generations, 0, strict=False)
+    if o.polish != "none" and o.case not in RIG_CASES:
+        raise UsageError(f"--polish {o.polish} compares with the paper gains on a rig case "
+                         f"({', '.join(RIG_CASES)}), not --case {o.case}; use --polish none")
     _check_rig(o)
     for k in ("lr", "horizon", "eval_horizon", "dt", "clip_factor", "fd_step"):
         check_bound(flag(k), getattr(o, k), 0)

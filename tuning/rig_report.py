@@ -109,7 +109,28 @@ def table_lines(s: dict) -> list[str]:
     if "at_bounds" in s:                         # a run's summary (the notes need its cost)
         from .constraints import constraint_notes
         lines += constraint_notes(s)
+    if s.get("polish"):
+        lines.append(polish_line(s["polish"]))
     return lines
+
+
+def polish_line(p: dict) -> str:
+    """The dominance polish's verdict (:func:`tuning.run.polish`) in one line."""
+    if not p.get("f_test"):
+        return "dominance polish: not run"
+    names = p["numbers"]["names"]
+    ratio = [t / q for t, q in zip(p["numbers"]["tuned_test"], p["numbers"]["paper_test"])]
+    parts = ", ".join(f"{n.split(': ')[1]} {r:.4f}" for n, r in zip(names, ratio))
+    verdict = ("they dominate the paper gains" if p["dominates_test"]
+               else f"they do not dominate the paper gains (binding: {p['binding_test']})")
+    return (f"dominance over the paper gains (worst ratio f, errors x{p['factor']:g}; f <= 1 "
+            f"meets every target): gradient steps f = {p['f_gradient']:.4f}; CMA-ES polish from "
+            f"the {p['start']}, {p['generations']} generations of {p['popsize']} in "
+            f"{p['wall_s']:.0f} s{' (interrupted)' if p['interrupted'] else ''}: "
+            f"f = {p['f_search']:.4f} on its {p['samples']} samples, "
+            f"{p['f_test']:.4f} on {p['test_samples']} others, so {verdict}"
+            f"{'' if p['kept'] == 'polish' else '; the start is kept'}. "
+            f"Ratios to the paper gains there: {parts}.")
 
 
 def _controllers(s: dict) -> tuple:
@@ -162,8 +183,12 @@ def write_table(path: Path, s: dict) -> None:
 
 def print_table(s: dict, out: Path) -> None:
     """The table on the terminal, after the run's one-line header."""
-    print(f"\n{s['case']} on {s['rig']['name']}: {s['iterations_done']} iterations in "
-          f"{s['wall_time_s']:.0f} s (best at {s['best_iteration']})")
+    p = s.get("polish") or {}
+    polished = (f" and {p['generations']} polish generations" if p.get("generations")
+                else "")
+    print(f"\n{s['case']} on {s['rig']['name']}: {s['iterations_done']} iterations"
+          f"{polished} in {s['wall_time_s']:.0f} s (gradient steps' best at "
+          f"{s['best_iteration']})")
     for line in table_lines(s):
         print(line)
     print(f"results written to {out}/")

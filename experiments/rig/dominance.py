@@ -1,30 +1,26 @@
 """Can any gains of the TSC + NSO dominate the paper's on a rig? A global search.
 
-    python -m experiments.rig.dominance                    # about 15 min on 2 cores
+    python -m experiments.rig.dominance                    # about 2 min on 2 cores
     python -m experiments.rig.dominance --generations 5 --search-n 8 --test-n 16   # a smoke run
 
 The rig targets ask the tuned gains to dominate the paper's on ``rig-tracking``
-with the encoders on: total ISE, chattering per channel and RMS |V| no higher
-than the paper gains', and an RMS error from 2 s at least ``--factor`` (1.5)
-times lower per channel. Gains meet all of them exactly when
-
-    f(g) = max(ISE / ISE_paper, chat_p / chat_p,paper, chat_y / chat_y,paper,
-               RMS|V| / RMS|V|_paper, factor e_theta / e_theta,paper,
-               factor e_alpha / e_alpha,paper)  <=  1,
-
-each number measured on the same samples by the rig study's own summary
-(:func:`experiments.rig.study.summarise`: the total variation per second of
-the voltage from 2 s, the RMS error from 2 s). This command minimises ``f``
-with CMA-ES (pycma, :class:`tuning.gradient_free.CMAES`) over all ten
+with the encoders on: total ISE, chattering per channel (total variation per
+second and RMS dV/dt) and RMS |V| no higher than the paper gains', and an RMS
+error from 2 s at least ``--factor`` (1.5) times lower per channel. Gains meet
+all of them exactly when the worst ratio ``f`` of :mod:`tuning.dominance` is at
+most 1, each number measured on the same samples (:class:`tuning.dominance.Numbers`,
+the rig study's definitions; the table's numbers are the rig study's own
+summary). This command minimises ``f`` with CMA-ES (pycma,
+:func:`tuning.dominance.polish`, the tuner's dominance polish) over all ten
 log-gains (T, kappa, l, D) in the tuner's box, from several starts (the
 paper's gains and every gains file given with ``--start``), on a search set of
 ``--search-n`` samples drawn with a seed of its own; the best point of each
 start is then measured on the rig study's test set (seed 0, 128 samples, as
-``results/rig/quanser_2dof/report.md``). The gradient tuner minimises a
-smooth cost with a chattering budget; this search asks the minimax question
-directly, so a front that no point of it crosses is the gain family's, not the
-tuner's (within the search's reach: it is a local method with restarts, not a
-proof).
+``results/rig/quanser_2dof/report.md``). The tuner polishes one start for
+a fixed budget; this search restarts from several, for as long as asked, and
+with ``--offmodel`` asks for the targets in plants the model leaves out too,
+so a front that no point of it crosses is the gain family's, not the tuner's
+(within the search's reach: it is a local method with restarts, not a proof).
 
 Writes ``dominance.json`` and ``dominance.md`` under ``--out``
 (``results/rig/quanser_2dof``).
@@ -43,96 +39,18 @@ import numpy as np
 from heli_jax.cli.io import ArgumentParser
 
 CASE = "rig-tracking"
-NAMES = ("ISE", "chattering p", "chattering y", "RMS |V|", "error θ from 2 s",
-         "error α from 2 s")
-
-
-def numbers(summaries: dict) -> np.ndarray:
-    """The numbers of ``f`` from ``{plant: summary}`` (:func:`experiments.rig.study.summarise`):
-    on the nominal plant :data:`NAMES`' six, on each other plant its chattering and errors."""
-    out = []
-    for label, s in summaries.items():
-        nominal = label == "nominal"
-        if s["failed"]:
-            out.append(np.full(6 if nominal else 4, np.inf))
-            continue
-        head = [s["ise"], *s["chattering"], s["rms_voltage"]] if nominal else [*s["chattering"]]
-        out.append(np.array(head + list(s["rms_error"]), float))
-    return np.concatenate(out)
-
-
-def labels(plants) -> list[str]:
-    """What each entry of :func:`numbers` is, ``"<plant>: <number>"``."""
-    return [f"{p}: {n}" for p in plants
-            for n in (NAMES if p == "nominal" else NAMES[1:3] + NAMES[4:])]
-
-
-def worst_ratio(nums: np.ndarray, paper: np.ndarray, factor: float,
-                n_plants: int = 1) -> tuple[float, int]:
-    """``(f, index of the binding number)``: the ratios of :func:`numbers` to the paper's,
-    the errors (the last two of each plant's) times ``factor``."""
-    r = nums / paper
-    err = [4, 5] + [6 + 4 * k + i for k in range(n_plants - 1) for i in (2, 3)]
-    r[err] *= factor
-    r = np.where(np.isfinite(r), r, np.inf)
-    j = int(np.argmax(r))
-    return float(r[j]), j
-
-
-class Evaluator:
-    """The rig study's summaries of gains on one sample set, in the nominal plant and, with
-    ``lags``, in the off-model plants of :func:`experiments.rig.offmodel.plants` (one compiled
-    program per plant)."""
-
-    def __init__(self, rig, n: int, seed: int, t_final: float, lags: tuple = ()):
-        import heli_jax as hj
-        from .offmodel import plants
-        from .study import test_set
-        self.rig = rig
-        self.cfg = rig.config(hj.SimConfig(t_final=t_final, save_every=1), encoders=True)
-        self.x0, self.dist, self.xh0 = test_set(CASE, n, seed, self.cfg)
-        self.plants = plants(rig, lags) if lags else {"nominal": rig.params}
-
-    def summaries(self, gains) -> dict:
-        from .offmodel import summarise_in
-        return {label: summarise_in(plant, gains, None, CASE, self.x0, self.dist, self.xh0,
-                                    self.rig, self.cfg)
-                for label, plant in self.plants.items()}
-
-
-def search(ev: Evaluator, v0: np.ndarray, paper: np.ndarray, problem, factor: float,
-           generations: int, popsize: int, sigma0: float, seed: int, bar) -> dict:
-    """CMA-ES on ``f`` from the log-gains ``v0`` (10,): the best point it evaluated."""
-    from heli_jax.evaluation import cost
-    from tuning import population as tpop
-    from tuning.gradient_free import CMAES
-    es = CMAES(v0, problem, popsize=popsize, sigma0=sigma0, seed=seed)
-    gains_of = lambda v: cost.from_log(tpop.unflatten(np.asarray(v, np.float32)))
-    n_plants = len(ev.plants)
-    best = {"f": worst_ratio(numbers(ev.summaries(gains_of(v0))), paper, factor, n_plants)[0],
-            "v": v0}
-    trace = [best["f"]]
-    for _ in range(generations):
-        cands = es.ask()
-        fs = np.array([worst_ratio(numbers(ev.summaries(gains_of(v))), paper, factor,
-                                   n_plants)[0] for v in cands])
-        es.tell(fs)
-        j = int(np.argmin(fs))
-        if fs[j] < best["f"]:
-            best = {"f": float(fs[j]), "v": cands[j]}
-        trace.append(best["f"])
-        bar.update(1)
-        bar.set_postfix(f=f"{best['f']:.4f}")
-    return dict(best, trace=trace)
 
 
 def main(args) -> dict:
+    import jax
     from tqdm.auto import tqdm
     import heli_jax as hj
     from heli_jax.cli.io import prepare_output_dir, write_json, atomic_write_bytes
     from heli_jax.evaluation import cost
-    from tuning import optimize, population as tpop
+    from tuning import dominance as dm, optimize, population as tpop
     from tuning.problem import Problem
+    from .offmodel import plants, summarise_in
+    from .study import test_set
     out = prepare_output_dir(args.out, writes=("dominance.json", "dominance.md", "dominance_gains.json"),
                              reads=args.start)
     t0 = time.perf_counter()
@@ -140,25 +58,35 @@ def main(args) -> dict:
     problem = Problem.from_options(optimize.resolve_options(
         ["--rig", args.rig, "--case", CASE, "--tune-D"]))
     lags = tuple(args.offmodel)
-    search_set = Evaluator(rig, args.search_n, args.seed, args.t_final, lags)
-    test = Evaluator(rig, args.test_n, 0, args.t_final, lags)
-    n_plants, names = len(test.plants), labels(test.plants)
+    cfg = rig.config(hj.SimConfig(t_final=args.t_final, save_every=1), encoders=True)
+    numbers = dm.Numbers(rig, CASE, cfg, plants(rig, lags) if lags else None)
+    search_set = [numbers.sample_set(args.search_n, jax.random.key(args.seed))]
+    x0, dist, xh0 = test_set(CASE, args.test_n, 0, cfg)
+
+    def test_summaries(gains):          # the rig study's own summaries, for the table
+        return {label: summarise_in(plant, gains, None, CASE, x0, dist, xh0, rig, cfg)
+                for label, plant in numbers.plants.items()}
+
+    flat = lambda g: np.asarray(tpop.flatten(cost.to_log(g, problem.box)), float)
     starts = {"paper": hj.paper_gains()}
     for path in args.start:
         starts[str(path)] = hj.io.load_gains(path)
-    paper_search = numbers(search_set.summaries(hj.paper_gains()))
-    paper_test_summary = test.summaries(hj.paper_gains())
-    paper_test = numbers(paper_test_summary)
+    paper_search = numbers.on(np.repeat(flat(hj.paper_gains())[None], args.popsize, axis=0),
+                              search_set)[0]
+    paper_test_summary = test_summaries(hj.paper_gains())
+    paper_test = dm.numbers_of_summaries(paper_test_summary)
+    names, n_plants = dm.labels(numbers.plants), len(numbers.plants)
     rows = []
     bar = tqdm(total=args.generations * len(starts), desc="dominance search",
                disable=not args.progress, unit="gen")
     for k, (label, g) in enumerate(starts.items()):
-        v0 = np.asarray(tpop.flatten(cost.to_log(g, problem.box)), float)
-        res = search(search_set, v0, paper_search, problem, args.factor, args.generations,
-                     args.popsize, args.sigma0, args.seed + k, bar)
+        res = dm.polish(numbers, search_set, flat(g), paper_search, problem, args.generations,
+                        args.popsize, args.sigma0, args.seed + k, args.factor, bar)
+        if res["interrupted"]:
+            raise KeyboardInterrupt
         gains = cost.from_log(tpop.unflatten(np.asarray(res["v"], np.float32)))
-        s = test.summaries(gains)
-        f_test, j = worst_ratio(numbers(s), paper_test, args.factor, n_plants)
+        s = test_summaries(gains)
+        f_test, j = dm.worst_ratio(dm.numbers_of_summaries(s), paper_test, args.factor, n_plants)
         rows.append({"start": label, "f_search": res["f"], "f_test": f_test,
                      "binding_test": names[j], "trace": res["trace"],
                      "gains": {k2: np.asarray(v).tolist() for k2, v in gains._asdict().items()},
@@ -186,8 +114,9 @@ def table(res: dict) -> list[str]:
 
     def row(name, ss, f="", binding=""):
         s = ss["nominal"]
-        cells = [name, f, binding, f"{s['ise']:.4f}",
+        cells = [name, f, binding.replace("|", "\\|"), f"{s['ise']:.4f}",
                  f"{s['chattering'][0]:.3g} / {s['chattering'][1]:.3g}",
+                 f"{s['slew_rms'][0]:.3g} / {s['slew_rms'][1]:.3g}",
                  f"{s['rms_voltage']:.2f}",
                  f"{1e3 * s['rms_error'][0]:.2f} / {1e3 * s['rms_error'][1]:.2f}"]
         cells += [f"{1e3 * ss[p]['rms_error'][0]:.2f} / {1e3 * ss[p]['rms_error'][1]:.2f}, "
@@ -204,9 +133,10 @@ def table(res: dict) -> list[str]:
              f"`{res['command']}` ({res['wall_s'] / 60:.1f} min).",
              "",
              "| gains | f (search / test) | binding on the test set | ISE [rad² s] | "
-             "chattering p / y [V/s] | RMS \\|V\\| [V] | RMS error θ / α from 2 s [mrad] |"
+             "chattering p / y [V/s] | RMS dV/dt p / y [V/s] | RMS \\|V\\| [V] | "
+             "RMS error θ / α from 2 s [mrad] |"
              + "".join(f" {p}: error θ / α [mrad], chattering p / y [V/s] |" for p in others),
-             "|---|---|---|---:|---:|---:|---:|" + "---:|" * len(others),
+             "|---|---|---|---:|---:|---:|---:|---:|" + "---:|" * len(others),
              row("paper", res["paper_test"])]
     for r in res["runs"]:
         lines.append(row(f"best from {r['start']}", r["test"],

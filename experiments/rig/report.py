@@ -116,6 +116,12 @@ def targets(res: dict) -> dict:
                 t["rms_voltage_tuned_vs_paper"] = [tuned["rms_voltage"], paper["rms_voltage"]]
                 t["no_more_voltage_than_paper"] = _met(
                     ratio(paper["rms_voltage"], tuned["rms_voltage"], paper, tuned), 1.0)
+            if paper is not None and not (tuned["failed"] or paper["failed"]):
+                from tuning import dominance as dm
+                f, j = dm.worst_ratio(dm.numbers_of_summaries({"nominal": tuned}),
+                                      dm.numbers_of_summaries({"nominal": paper}))
+                t["dominance_f"], t["dominance_binding"] = f, dm.NAMES[j]
+                t["dominates_paper"] = f <= 1.0
             if "ss_counts_max" in tuned:
                 t["ss_counts_tuned_mean_worst"] = [tuned["ss_counts_max"],
                                                    tuned["ss_counts_worst"]]
@@ -263,6 +269,11 @@ def report(res: dict) -> str:
                      f"{_verdict(t['no_more_voltage_than_paper'])} (tuned "
                      f"{_f(t['rms_voltage_tuned_vs_paper'][0], '{:.2f}')} V, paper "
                      f"{_f(t['rms_voltage_tuned_vs_paper'][1], '{:.2f}')} V).")
+        if "dominance_f" in t:
+            L.append(f"- Dominance over the paper gains (ISE, chattering per channel and RMS |V| "
+                     f"no higher, RMS error from 2 s 1.5× below per channel): worst ratio f = "
+                     f"{t['dominance_f']:.4f}, binding: {t['dominance_binding']} "
+                     f"({'met' if t['dominates_paper'] else 'not met'}; `tuning.dominance`).")
         if "ss_counts_tuned_mean_worst" in t:
             m, w = t["ss_counts_tuned_mean_worst"]
             L.append(f"- Tuned steady-state error, worse channel: {_f(m, '{:.2f}')} counts on "

@@ -64,15 +64,10 @@ def windows(t_final: float) -> tuple[float, float]:
 
 
 def test_set(case: str, n: int, seed: int, config):
-    """``(x0 (n, 4), disturbance, x_hat0 (n, 4))`` of the test set of ``case``."""
+    """``(x0 (n, 4), disturbance, x_hat0 (n, 4))`` of the test set of ``case`` (seed ``seed``)."""
     import jax
-    import jax.numpy as jnp
     import heli_jax as hj
-    sc = hj.scenarios.get(case)
-    k_dist, k_ic, _ = hj.scenarios.sample_keys(jax.random.key(seed), jnp.arange(n))
-    x0 = hj.scenarios.initial_states(k_ic, sc.ic_low, sc.ic_high)
-    dist = hj.disturbances.bounded_random(k_dist, sc.dist_bound, sc.dist_hold)
-    return x0, dist, sc.observer_start(x0, config)
+    return hj.scenarios.sample_set(case, n, jax.random.key(seed), config)
 
 
 def controllers(rig, tuned_dir, notes: list) -> dict:

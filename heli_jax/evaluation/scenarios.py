@@ -245,6 +245,22 @@ def initial_states(keys: Any, low: Any, high: Any, dtype: Any = None):
     return lo + (hi - lo) * uniform(keys, 4, dtype)
 
 
+def sample_set(name: str, n: int, key: Any, config: Any) -> tuple:
+    """``(x0 (n, 4), disturbance, x_hat0 (n, 4))``: ``n`` samples of scenario ``name`` under ``key``.
+
+    Sample ``i`` comes from ``fold_in(key, i)`` (:func:`sample_keys`): a set of ``n``
+    is the first ``n`` of any larger set under the same key. The disturbance is the
+    scenario's bounded random one, one key per sample; the observer starts as the
+    scenario says (on a rig, from the first encoder reading).
+    """
+    from ..sim import disturbances
+    sc = get(name)
+    k_dist, k_ic, _ = sample_keys(key, jnp.arange(n))
+    x0 = initial_states(k_ic, sc.ic_low, sc.ic_high)
+    dist = disturbances.bounded_random(k_dist, sc.dist_bound, sc.dist_hold)
+    return x0, dist, sc.observer_start(x0, config)
+
+
 def initial_estimates(x0: Any, config: Any) -> jnp.ndarray:
     """The observer's start on a rig: the first encoder reading, zero rates.
 
