@@ -1,7 +1,6 @@
 """Dominance over the paper gains: the minimax ratio ``f`` (``tuning.dominance``), its batched
 numbers against the rig study's summary, the CMA-ES polish, and ``experiments.rig.dominance``."""
 import json
-from types import SimpleNamespace
 
 import jax
 import numpy as np
@@ -202,10 +201,11 @@ def test_polish_starts_from_a_point_an_ulp_outside_the_box():
 
 
 def test_the_tuners_polish_keeps_what_beats_its_start_and_records_the_verdict(tmp_path):
-    """``tuning.run.polish`` on a tiny budget: from the paper gains (the better start when the
+    """``tuning.dominance.polish_stage`` on a tiny budget: from the paper gains (the better start when the
     gradient steps' gains are the paper's), the verdict on its own test samples."""
     from tuning import optimize
-    from tuning.run import polish, setup
+    from tuning.dominance import polish_stage as polish
+    from tuning.run import setup
     opts = optimize.resolve_options(["--rig", "quanser_2dof", "--eval-horizon", "2.5",
                                      "--polish-generations", "2", "--polish-samples", "2",
                                      "--out", str(tmp_path), "--no-progress"])

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["NAMES", "OFF_MODEL", "FACTOR", "T_START", "labels", "worst_ratio", "numbers_of_summaries",
-           "POPSIZE", "Numbers", "polish", "polish_key"]
+           "POPSIZE", "Numbers", "polish", "polish_key", "polish_stage"]
 
 NAMES = ("ISE", "chattering p", "chattering y", "RMS dV/dt p", "RMS dV/dt y", "RMS |V|",
          "error θ from 2 s", "error α from 2 s")           # the nominal plant's numbers
@@ -224,3 +224,69 @@ def polish_key(seed: int, stream: str):
     """The key of the polish's ``stream`` (search or test) sets for base ``seed``: a fold of
     ``key(seed)``, so no seed names the same samples as the rig study's test set (``key(0)``)."""
     return jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), 0x9D0), _STREAMS[stream])
+
+
+def polish_stage(ctx: Any, state: Any) -> None:
+    """The tuning run's stage after its gradient steps (:func:`tuning.run.run`;
+    ``ctx``, ``state``: its ``Context`` and ``State``). ``--polish dominance``: CMA-ES on the worst ratio ``f`` to the paper gains
+    (:mod:`tuning.dominance`) from the better on ``f`` of the paper gains and the gradient
+    steps' best; its best, if it beats that start, becomes the run's gains. The verdict on
+    the polish's own test set (twice its search set, never searched) goes to the summary."""
+    opts = ctx.opts
+    if opts.polish == "none" or state.polish.get("done"):
+        return
+    import dataclasses
+    from tqdm.auto import tqdm
+    import heli_jax as hj
+    from heli_jax.evaluation import cost
+    from . import population as tpop
+    problem = ctx.problem
+    # Every saved step, from t = 0: the rig study's loop and numbers.
+    numbers = Numbers(problem.rig_spec, problem.case,
+                         problem.eval_config.replace(save_every=1, metric_start=0.0))
+    n = opts.polish_samples
+    search = [numbers.sample_set(n, polish_key(opts.seed, "search"))]
+    test_key = polish_key(opts.seed, "test")
+    test = [numbers.sample_set(n, jax.random.fold_in(test_key, i)) for i in (0, 1)]
+    flat = lambda theta: np.asarray(tpop.flatten(theta), float)
+    v_paper = flat(cost.to_log(hj.paper_gains(), problem.box))
+    v_grad = flat(state.best_theta)
+    rows = np.stack([v_paper, v_grad] + [v_paper] * (POPSIZE - 2))
+    paper, grad = numbers.on(rows, search)[:2]
+    f_grad = worst_ratio(grad, paper)[0]
+    from_grad = f_grad < FACTOR                      # the paper gains' own f is FACTOR
+    v0, f0 = (v_grad, f_grad) if from_grad else (v_paper, FACTOR)
+    theta_of = lambda v: tpop.unflatten(np.asarray(v, np.float32))
+
+    def keep(v, f):            # Ctrl-C from here on still leaves the best so far
+        state.best_theta = theta_of(v)
+
+    bar = tqdm(total=opts.polish_generations, desc="dominance polish",
+               disable=not opts.progress, unit="gen")
+    try:
+        res = polish(numbers, search, v0, paper, dataclasses.replace(problem, tune_D=True),
+                        opts.polish_generations,
+                        seed=opts.seed, bar=bar, on_best=keep)
+    finally:
+        bar.close()
+    kept = res["f"] < f0
+    best = res["v"] if kept else v0
+    state.best_theta = theta_of(best)
+    state.best_heldout = ctx.heldout(state.best_theta)[0]["cost"]
+    both = np.stack([v_paper, best] + [v_paper] * (POPSIZE - 2))
+    t_paper, t_best = numbers.on(both, test)[:2]
+    f_test, j = worst_ratio(t_best, t_paper)
+    names = labels(numbers.plants)
+    state.polish = {
+        "done": not res["interrupted"], "interrupted": res["interrupted"],
+        "method": "CMA-ES (pycma) on f, all ten log-gains in the box",
+        "generations": res["generations"], "popsize": POPSIZE, "samples": n,
+        "test_samples": 2 * n, "factor": FACTOR,
+        "start": "gradient steps" if from_grad else "paper gains",
+        "f_gradient": f_grad, "f_search": res["f"], "binding_search": res["binding"],
+        "f_test": f_test, "binding_test": names[j], "dominates_test": bool(f_test <= 1.0),
+        "kept": "polish" if kept else "start",
+        "numbers": {"names": names, "paper_test": t_paper.tolist(), "tuned_test": t_best.tolist()},
+        "trace": res["trace"], "wall_s": res["wall_s"]}
+    if res["interrupted"]:
+        raise KeyboardInterrupt

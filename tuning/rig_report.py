@@ -115,7 +115,7 @@ def table_lines(s: dict) -> list[str]:
 
 
 def polish_line(p: dict) -> str:
-    """The dominance polish's verdict (:func:`tuning.run.polish`) in one line."""
+    """The dominance polish's verdict (:func:`tuning.dominance.polish_stage`) in one line."""
     if not p.get("f_test"):
         return "dominance polish: not run"
     names = p["numbers"]["names"]

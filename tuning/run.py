@@ -38,6 +38,7 @@ import numpy as np
 from heli_jax.cli.io import atomic_write_bytes, prepare_output_dir, write_csv, write_json
 
 from . import constraints, methods
+from .dominance import polish_stage
 from .evaluations import Evaluations
 from .options import TuneOptions, UsageError, flag
 from .reporting import print_summary
@@ -136,7 +137,7 @@ def run(opts: TuneOptions) -> dict:
     try:
         start(ctx, state)
         loop(ctx, state)
-        polish(ctx, state)
+        polish_stage(ctx, state)
     except KeyboardInterrupt:
         interrupted = True
         print("interrupted: saving the best gains so far in checkpoint.npz "
@@ -279,70 +280,6 @@ def loop(ctx: Context, state: State) -> None:
                 save_checkpoint(ctx.out / "checkpoint.npz", state, opts)
     finally:
         bar.close()
-
-
-def polish(ctx: Context, state: State) -> None:
-    """``--polish dominance``: CMA-ES on the worst ratio ``f`` to the paper gains
-    (:mod:`tuning.dominance`) from the better on ``f`` of the paper gains and the gradient
-    steps' best; its best, if it beats that start, becomes the run's gains. The verdict on
-    the polish's own test set (twice its search set, never searched) goes to the summary."""
-    opts = ctx.opts
-    if opts.polish == "none" or state.polish.get("done"):
-        return
-    from tqdm.auto import tqdm
-    import heli_jax as hj
-    from heli_jax.evaluation import cost
-    from . import dominance as dm, population as tpop
-    problem = ctx.problem
-    # Every saved step, from t = 0: the rig study's loop and numbers.
-    numbers = dm.Numbers(problem.rig_spec, problem.case,
-                         problem.eval_config.replace(save_every=1, metric_start=0.0))
-    n = opts.polish_samples
-    search = [numbers.sample_set(n, dm.polish_key(opts.seed, "search"))]
-    test_key = dm.polish_key(opts.seed, "test")
-    test = [numbers.sample_set(n, jax.random.fold_in(test_key, i)) for i in (0, 1)]
-    flat = lambda theta: np.asarray(tpop.flatten(theta), float)
-    v_paper = flat(cost.to_log(hj.paper_gains(), problem.box))
-    v_grad = flat(state.best_theta)
-    rows = np.stack([v_paper, v_grad] + [v_paper] * (dm.POPSIZE - 2))
-    paper, grad = numbers.on(rows, search)[:2]
-    f_grad = dm.worst_ratio(grad, paper)[0]
-    from_grad = f_grad < dm.FACTOR                      # the paper gains' own f is FACTOR
-    v0, f0 = (v_grad, f_grad) if from_grad else (v_paper, dm.FACTOR)
-    theta_of = lambda v: tpop.unflatten(np.asarray(v, np.float32))
-
-    def keep(v, f):            # Ctrl-C from here on still leaves the best so far
-        state.best_theta = theta_of(v)
-
-    bar = tqdm(total=opts.polish_generations, desc="dominance polish",
-               disable=not opts.progress, unit="gen")
-    try:
-        res = dm.polish(numbers, search, v0, paper, dataclasses.replace(problem, tune_D=True),
-                        opts.polish_generations,
-                        seed=opts.seed, bar=bar, on_best=keep)
-    finally:
-        bar.close()
-    kept = res["f"] < f0
-    best = res["v"] if kept else v0
-    state.best_theta = theta_of(best)
-    state.best_heldout = ctx.heldout(state.best_theta)[0]["cost"]
-    both = np.stack([v_paper, best] + [v_paper] * (dm.POPSIZE - 2))
-    t_paper, t_best = numbers.on(both, test)[:2]
-    f_test, j = dm.worst_ratio(t_best, t_paper)
-    names = dm.labels(numbers.plants)
-    state.polish = {
-        "done": not res["interrupted"], "interrupted": res["interrupted"],
-        "method": "CMA-ES (pycma) on f, all ten log-gains in the box",
-        "generations": res["generations"], "popsize": dm.POPSIZE, "samples": n,
-        "test_samples": 2 * n, "factor": dm.FACTOR,
-        "start": "gradient steps" if from_grad else "paper gains",
-        "f_gradient": f_grad, "f_search": res["f"], "binding_search": res["binding"],
-        "f_test": f_test, "binding_test": names[j], "dominates_test": bool(f_test <= 1.0),
-        "kept": "polish" if kept else "start",
-        "numbers": {"names": names, "paper_test": t_paper.tolist(), "tuned_test": t_best.tolist()},
-        "trace": res["trace"], "wall_s": res["wall_s"]}
-    if res["interrupted"]:
-        raise KeyboardInterrupt
 
 
 def save(ctx: Context, state: State) -> None:
