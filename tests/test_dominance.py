@@ -45,7 +45,7 @@ def test_off_model_plants_add_their_chattering_and_errors():
     assert np.all(dm.numbers_of_summaries({"nominal": s, "lag": {"failed": 2}})[8:] == np.inf)
 
 
-def test_a_tiny_search_improves_on_its_start_and_reports_the_test_set(tmp_path, capsys):
+def test_a_tiny_search_improves_on_its_start_and_reports_the_test_set(tmp_path):
     import heli_jax as hj
     start = tmp_path / "start.json"
     start.write_text(json.dumps(hj.paper_gains()._replace(l=(30.0, 30.0)).to_dict()))
@@ -174,7 +174,7 @@ def test_polish_ctrl_c_returns_the_best_so_far():
     assert res["f"] == min(res["trace"])
 
 
-def test_polish_is_a_rig_option_only(capsys):
+def test_polish_is_a_rig_option_only():
     from tuning import optimize, options
     assert optimize.resolve_options(["--rig", "quanser_2dof"]).polish == "dominance"
     assert optimize.resolve_options([]).polish == "none"
@@ -183,7 +183,6 @@ def test_polish_is_a_rig_option_only(capsys):
         optimize.resolve_options(["--polish", "dominance"])
     with pytest.raises(options.UsageError, match="--polish-samples"):
         optimize.resolve_options(["--rig", "quanser_2dof", "--polish-samples", "0"])
-    assert dm.polish_key(0, "search") is not None
     a = jax.random.key_data(dm.polish_key(0, "search"))
     b = jax.random.key_data(dm.polish_key(0, "test"))
     assert not np.array_equal(a, b) and not np.array_equal(a, jax.random.key_data(jax.random.key(0)))

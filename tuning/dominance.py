@@ -189,11 +189,10 @@ def polish(numbers: Numbers, chunks: list, v0: np.ndarray, paper: np.ndarray, pr
     v0 = np.clip(np.asarray(v0, float), *tpop.log_bounds(problem))
     n_plants = len(numbers.plants)
     score = lambda nums: [worst_ratio(r, paper, factor, n_plants) for r in nums]
-    f0, j0 = score(numbers.on(np.repeat(np.asarray(v0)[None], popsize, axis=0)[:popsize],
-                              chunks)[:1])[0]
-    best = {"v": np.asarray(v0, float), "f": f0, "binding": j0}
+    f0, j0 = score(numbers.on(np.repeat(v0[None], popsize, axis=0), chunks)[:1])[0]
+    best = {"v": v0, "f": f0, "binding": j0}
     trace, done, interrupted = [f0], 0, False
-    es = CMAES(np.asarray(v0, float), problem, popsize=popsize, sigma0=sigma0, seed=seed)
+    es = CMAES(v0, problem, popsize=popsize, sigma0=sigma0, seed=seed)
     try:
         for _ in range(generations):
             cands = es.ask()

@@ -59,7 +59,7 @@ import numpy as np
 
 from ..model.params import concrete
 from ..sim import actuators
-from ..sim.config import SimConfig
+from ..sim.config import SimConfig, require_sampled
 from .controller import control
 
 __all__ = ["LagCompensated", "LagState", "lag_compensated", "discrete_poles"]
@@ -96,9 +96,7 @@ class LagCompensated(NamedTuple):
     def init(self, y: Any, ref: Any, params: Any, config: SimConfig) -> LagState:
         """Rotors at rest: ``z = w_hat = 0`` (2, ...) like the reading ``y``."""
         del ref, params
-        if config.control != "sampled":
-            raise ValueError("the lag compensation runs only in the sampled loop "
-                             f"(SimConfig(control='sampled')), got control={config.control!r}")
+        require_sampled(config, "the lag compensation")
         zero = jnp.zeros_like(jnp.asarray(y))
         return LagState(zero, zero)
 

@@ -78,7 +78,7 @@ import numpy as np
 
 from .baselines import _feedforward, care, linearize
 from ..model.params import PlantParams, concrete
-from ..sim.config import SimConfig
+from ..sim.config import SimConfig, require_sampled
 
 __all__ = ["LQRI", "LQRIState", "lqr_i", "lqr_i_gain", "augment", "filter_matrix",
            "rate_update", "QUANSER_QI", "QUANSER_Q", "QUANSER_R"]
@@ -238,9 +238,7 @@ class LQRI(NamedTuple):
           so the first step sees a zero difference.
         """
         del ref, params
-        if config.control != "sampled":
-            raise ValueError("the LQR+I law runs only in the sampled loop "
-                             f"(SimConfig(control='sampled')), got control={config.control!r}")
+        require_sampled(config, "the LQR+I law")
         y = jnp.asarray(y)
         zero = jnp.zeros_like(y)
         return LQRIState(y, zero, zero, zero)

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .lqr_i import rate_update
-from ..sim.config import SimConfig
+from ..sim.config import SimConfig, require_sampled
 
 __all__ = ["LabPID", "LabPIDState", "lab_pid"]
 
@@ -61,9 +61,7 @@ class LabPID(NamedTuple):
     def init(self, y: Any, ref: Any, params: Any, config: SimConfig) -> LabPIDState:
         """The state before the first control instant: the filter at rest on ``y``."""
         del ref, params
-        if config.control != "sampled":
-            raise ValueError("the lab PID law runs only in the sampled loop "
-                             f"(SimConfig(control='sampled')), got control={config.control!r}")
+        require_sampled(config, "the lab PID law")
         y = jnp.asarray(y)
         zero = jnp.zeros_like(y)
         return LabPIDState(y, zero, zero, zero, jnp.zeros(y.shape[1:], y.dtype))

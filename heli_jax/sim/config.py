@@ -17,7 +17,7 @@ import numpy as np
 from ..model.params import show
 from . import actuators, integrators, loop
 
-__all__ = ["SimConfig", "INTEGRATORS", "ANGLES", "CONTROL_MODES", "ADJOINTS"]
+__all__ = ["SimConfig", "INTEGRATORS", "ANGLES", "CONTROL_MODES", "ADJOINTS", "require_sampled"]
 
 
 INTEGRATORS = ("rk4", "euler")
@@ -239,3 +239,15 @@ class SimConfig:
         if unknown:
             raise ValueError(f"unknown SimConfig field(s): {unknown}")
         return dataclasses.replace(self, **changes)
+
+
+def require_sampled(config: SimConfig, law: str) -> None:
+    """Refuse a law with a state of its own (``law`` names it) outside the sampled loop,
+    the only loop that carries such a state from one control instant to the next.
+
+    Raises:
+      ValueError: naming ``law`` and the config's ``control``.
+    """
+    if config.control != "sampled":
+        raise ValueError(f"{law} runs only in the sampled loop "
+                         f"(SimConfig(control='sampled')), got control={config.control!r}")
