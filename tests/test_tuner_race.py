@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import json
 import math
+import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,7 +43,8 @@ def test_tables_fixed_budget_and_fixed_target():
     ft = c["fixed_target"]
     assert ft["lm"]["0.02"]["time_s"]["median"] == 2.0 and ft["lm"]["0.02"]["reached"] == 2
     assert ft["cmaes"]["0.02"]["time_s"]["median"] == 4.0
-    assert c["lm_over_cmaes_time_to_target"] == pytest.approx(0.5)
+    assert c["lm_over_cmaes"]["shared"]["time_to_target"] == pytest.approx(0.5)
+    assert c["warm_over_cold"] == {}
     assert c["fixed_budget"]["cmaes"]["cost_at_1"]["max"] == 0.5
     assert c["fixed_budget"]["cmaes"]["cost_at_0.25"]["median"] == pytest.approx(0.505)
     text = race_report.tables(rep)
@@ -57,6 +60,70 @@ def test_tables_fixed_budget_and_fixed_target():
     text = race_report.tables(race_report.build(runs, {"budget_s": 10.0, "seeds": 3,
                                                        "command": "x"}))
     assert "| 161 / 278 | 222 / 350 | 0.05 / 1 |" in text
+
+
+def test_cold_and_warm_passes_are_rows_of_their_own_against_one_target():
+    runs = []
+    for cache, t_lm, t_es in (("cold", 8.0, 4.0), ("warm", 2.0, 4.0)):
+        for s in range(3):
+            for method, t in (("lm", t_lm), ("cmaes", t_es)):
+                r = _run(method, s, [(t, 10, 0.5 if cache == "warm" or method == "lm" else 0.6)])
+                runs.append({**r, "cache": cache, "setup_s": t / 2,
+                             "programs_read": 0 if cache == "cold" else 7})
+    c = race_report.build(runs, {"budget_s": 10.0, "seeds": 3, "command": "x"})["cases"]["tracking"]
+    assert list(c["fixed_budget"]) == ["lm, cold", "cmaes, cold", "lm, warm", "cmaes, warm"]
+    assert c["best_heldout_cost"] == 0.5          # one target for both passes
+    # Cold, CMA-ES's 0.6 never gets within 2 % of 0.5: no ratio; warm, LM is 2x faster.
+    assert c["lm_over_cmaes"]["cold"]["time_to_target"] is None
+    assert c["lm_over_cmaes"]["warm"]["time_to_target"] == pytest.approx(0.5)
+    assert c["warm_over_cold"]["lm"] == {"time_to_target": pytest.approx(0.25),
+                                         "setup": pytest.approx(0.25), "programs_read": [0, 7]}
+    text = race_report.tables({"budget_s": 10.0, "seeds": 3, "command": "x",
+                               "cases": {"tracking": c}})
+    assert "| lm, warm |" in text
+    assert "LM / CMA-ES (warm compilation cache), median whole-process time to within 2 % " \
+           "of the best: 0.50" in text
+    assert "lm, warm / cold: setup 0.25" in text and "cold / warm: 0 / 7" in text
+
+
+def test_a_cold_pass_and_its_warm_pass_share_a_fresh_cache_folder(tmp_path, monkeypatch):
+    """The driver runs a cell's passes in order, in one new folder, and reuses a pair only
+    when both are saved (a warm pass alone would have lost its cache)."""
+    from experiments.race import driver
+    from heli_jax.cli.io import write_json
+    monkeypatch.setenv("HELI_JAX_COMPILE_CACHE", "0")     # the user's setting: not the pass's
+    calls = []
+
+    def fake(spec, path, env=None):
+        folder = Path(env["XDG_CACHE_HOME"])
+        calls.append((spec["cache"], path.name, folder, sorted(folder.iterdir()),
+                      env.get("HELI_JAX_COMPILE_CACHE")))
+        (folder / spec["cache"]).touch()                    # what a pass leaves behind
+        write_json(path, {"runs": [{"seed": 0, "cache": spec["cache"]}], "spec": spec},
+                          staged=False)
+        return [{"seed": 0, "cache": spec["cache"]}]
+
+    class Study:
+        desc, kept = "race", "runs"
+        cells = lambda self: [("tracking", "lm")]
+        label = lambda self, cell: {}
+        file = lambda self, cell: "tracking_lm"
+        spec = lambda self, cell, interval, calibration: {"method": "lm"}
+
+    monkeypatch.setattr(driver, "run_process", fake)
+    a = types.SimpleNamespace(cache="cold-warm", seeds=1, resume=True, no_progress=True)
+    runs, interrupted = driver._run_cells(Study(), a, tmp_path, 1.0)
+    assert not interrupted and [r["cache"] for r in runs] == ["cold", "warm"]
+    (cold, f1, d1, seen1, off1), (warm, f2, d2, seen2, off2) = calls
+    assert (cold, f1) == ("cold", "tracking_lm.cold.json")
+    assert (warm, f2) == ("warm", "tracking_lm.warm.json")
+    assert d1 == d2 and seen1 == [] and [p.name for p in seen2] == ["cold"]
+    assert off1 is None and off2 is None and not d1.exists()   # on, and gone after the pair
+    driver._run_cells(Study(), a, tmp_path, 1.0)                    # both saved: reused
+    assert len(calls) == 2
+    (tmp_path / "tracking_lm.cold.json").unlink()
+    driver._run_cells(Study(), a, tmp_path, 1.0)                    # one lost: the pair again
+    assert [c[0] for c in calls[2:]] == ["cold", "warm"]
 
 
 def test_every_method_and_seed_gets_the_same_heldout_set():
@@ -86,11 +153,11 @@ def test_bad_input_is_one_line_exit_2(argv, message, capsys, tmp_path):
     assert err.count("\n") == 1 and message in err and "Traceback" not in err
 
 
-def _check_race(out, methods):
+def _check_race(out, entries):
     rep = json.loads((out / "race.json").read_text())
     c = rep["cases"]["tracking"]
     assert len(c["heldout_fingerprints"]) == 1            # one held-out set for all runs
-    assert set(c["fixed_budget"]) == set(methods)
+    assert set(c["fixed_budget"]) == set(entries)
     for r in c["runs"]:
         assert r["trace"] and r["compile_s"] > 0 and r["eval_s"] > 0
         assert r["wall_s"] >= r["setup_s"] >= r["compile_s"] and r["load_before"]
@@ -103,24 +170,29 @@ def _check_race(out, methods):
 def test_race_end_to_end_gradient_free(tmp_path):
     """The race's whole path on a tiny budget: calibration, a worker process, the report.
 
-    One method (CMA-ES, two seeds): each further method is one more worker process
-    of the same kind (about 10 s here). The report's tables across methods and
-    every method's held-out set are tested above, and all the methods end to end
-    in the slow test that follows.
+    One method (CMA-ES, two seeds), cold then warm: each further method is one
+    more pair of worker processes of the same kind (about 10 s here). The
+    report's tables across methods and every method's held-out set are tested
+    above, and all the methods end to end in the slow test that follows.
     """
     out = tmp_path / "race"
     argv = TINY + ["--cases", "tracking", "--methods", "cmaes", "--out", str(out)]
     assert tuner_race.main(argv) == 0
-    _check_race(out, ["cmaes"])
+    rep = _check_race(out, ["cmaes, cold", "cmaes, warm"])
+    runs = {r["cache"]: r for r in rep["cases"]["tracking"]["runs"] if r["seed"] == 0}
+    # The cold pass starts from an empty cache; the warm one reads what it wrote.
+    assert runs["cold"]["programs_read"] == 0 and runs["cold"]["programs_compiled"] > 0
+    assert runs["warm"]["programs_read"] > 0
     # --resume reuses the finished runs (no new process: the same bytes).
-    before = (out / "runs" / "tracking_cmaes.json").read_bytes()
+    before = {p: (out / "runs" / f"tracking_cmaes.{p}.json").read_bytes() for p in runs}
     assert tuner_race.main(argv + ["--resume"]) == 0
-    assert (out / "runs" / "tracking_cmaes.json").read_bytes() == before
+    assert {p: (out / "runs" / f"tracking_cmaes.{p}.json").read_bytes() for p in runs} == before
 
 
 @pytest.mark.slow
 def test_race_end_to_end_every_method(tmp_path):
     out = tmp_path / "race"
-    assert tuner_race.main(TINY + ["--cases", "tracking", "--out", str(out)]) == 0
+    assert tuner_race.main(TINY + ["--cases", "tracking", "--cache", "shared",
+                                   "--out", str(out)]) == 0
     rep = _check_race(out, list(tuner_race.METHODS))
     assert np.isfinite(rep["cases"]["tracking"]["best_heldout_cost"])

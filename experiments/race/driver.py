@@ -19,6 +19,16 @@ A study is a class with this call signature (:class:`experiments.race.study.Race
 Each cell runs in its own process (:mod:`experiments.race.worker`), whose
 spec and result are ``runs/<file>.spec.json`` and ``runs/<file>.json``; the
 load average is recorded before and after each process.
+
+The compilation cache (``--cache``, :data:`CACHE_MODES`) is part of what a
+whole-process time means, so every process of a study runs under the same
+setting. ``cold-warm`` (the race's default) runs each cell twice in a
+compilation cache of its own: first empty (``cold``, ``runs/<file>.cold.json``),
+then the same command again on what that pass compiled (``warm``,
+``runs/<file>.warm.json``); the folder is deleted after the pair. ``cold`` runs
+the first pass only; ``shared`` runs the process under the user's own cache
+setting, as any command line (its times then depend on what that cache
+already holds).
 """
 from __future__ import annotations
 
@@ -28,15 +38,26 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 RIGS = {"tracking": None, "rig-tracking": "quanser_2dof"}   # case -> rig
+# --cache: the passes each cell runs, in order (module docstring)
+CACHE_MODES = {"cold-warm": ("cold", "warm"), "cold": ("cold",), "shared": ("shared",)}
 
 
 def add_flags(p: argparse.ArgumentParser, *, methods: tuple, per: str, budget: float,
-              interval_parts: int, out: str, kept: str, rebuilds: str) -> None:
-    """The flags both studies take, after their own (the help names ``per`` and ``kept``)."""
+              interval_parts: int, out: str, kept: str, rebuilds: str,
+              cache: str | None = None) -> None:
+    """The flags both studies take, after their own (the help names ``per`` and ``kept``;
+    ``cache``: the default of a ``--cache`` flag, None for a study without one, whose
+    processes run ``shared``)."""
+    if cache is not None:
+        p.add_argument("--cache", choices=tuple(CACHE_MODES), default=cache,
+                       help="compilation cache of each process: cold-warm (a cache of its own, "
+                            "empty, then the same command again on it), cold (the empty pass "
+                            "only) or shared (the user's, as any command)")
     p.add_argument("--methods", default=",".join(methods),
                    help=f"comma-separated methods of {', '.join(methods)}")
     p.add_argument("--seeds", type=int, default=3, help=f"seeds per {per} (0 .. N-1)")
@@ -131,14 +152,27 @@ def _run_cells(study, a, runs_dir: Path, interval: float) -> tuple[list[dict], b
     from tqdm.auto import tqdm
     cells = study.cells()
     calibration = functools.cache(lambda case: calibrate(case, settings(a)))
-    bar = tqdm(total=len(cells) * a.seeds, desc=study.desc, unit="run", disable=a.no_progress)
+    passes = CACHE_MODES[getattr(a, "cache", "shared")]
+    bar = tqdm(total=len(cells) * len(passes) * a.seeds, desc=study.desc, unit="run",
+               disable=a.no_progress)
     runs = []
     try:
         for cell in cells:
             bar.set_postfix(**study.label(cell))
-            runs += run_process(study.spec(cell, interval, calibration),
-                                runs_dir / f"{study.file(cell)}.json", a.resume)
-            bar.update(a.seeds)
+            specs = {p: {**study.spec(cell, interval, calibration),
+                         **({} if p == "shared" else {"cache": p})} for p in passes}
+            paths = {p: runs_dir / (f"{study.file(cell)}.json" if p == "shared"
+                                    else f"{study.file(cell)}.{p}.json") for p in passes}
+            saved = {p: _saved(paths[p], specs[p]) if a.resume else None for p in passes}
+            if all(v is not None for v in saved.values()):
+                runs += [r for p in passes for r in saved[p]]
+                bar.update(len(passes) * a.seeds)
+                continue
+            # A warm pass needs its cold pass's cache, which lives only as long as the pair.
+            with tempfile.TemporaryDirectory(prefix="heli-jax-race-cache-") as cache:
+                for p in passes:
+                    runs += run_process(specs[p], paths[p], _environment(p, cache))
+                    bar.update(a.seeds)
     except KeyboardInterrupt:
         print(f"interrupted (exit 130): the finished {study.kept} are kept in runs/; --resume "
               "continues, --report-only reports them", file=sys.stderr)
@@ -148,28 +182,45 @@ def _run_cells(study, a, runs_dir: Path, interval: float) -> tuple[list[dict], b
     return runs, False
 
 
-def run_process(spec: dict, path: Path, resume: bool) -> list[dict]:
-    """One worker process, one cell's seeds (or the saved ones with ``--resume``).
+def _saved(path: Path, spec: dict) -> list[dict] | None:
+    """The runs of ``path`` if it was made from ``spec`` (compared as the file stores it:
+    strict JSON, a NaN saved as null), else None."""
+    from heli_jax.cli.io import to_jsonable
+    if not path.exists():
+        return None
+    saved = json.loads(path.read_text())
+    same = lambda x: json.dumps(to_jsonable(x), sort_keys=True)   # noqa: E731
+    return saved["runs"] if same(saved.get("spec")) == same(spec) else None
 
-    The result file keeps the spec (``--resume`` compares it as the file stores
-    it: strict JSON, a NaN saved as null), the process's wall time and the load
-    average after it; each run gets the load average before it (``load_before``).
+
+def _environment(cache_pass: str, folder: str) -> dict | None:
+    """The worker's environment for a pass: the user's for ``shared``, else the cache on,
+    in ``folder`` (as ``XDG_CACHE_HOME``: the commands' own layout inside it)."""
+    if cache_pass == "shared":
+        return None
+    from heli_jax.cli import compile_cache
+    env = {k: v for k, v in os.environ.items()
+           if k not in (compile_cache.ENV_VAR, "JAX_COMPILATION_CACHE_DIR")}
+    return {**env, "XDG_CACHE_HOME": folder}
+
+
+def run_process(spec: dict, path: Path, env: dict | None = None) -> list[dict]:
+    """One worker process, one cell's seeds, in ``env`` (None: this process's).
+
+    The result file keeps the spec (what ``--resume`` compares), the process's
+    wall time and the load average after it; each run gets the load average
+    before it (``load_before``) and the cache pass it ran in (``cache``).
     """
-    from heli_jax.cli.io import to_jsonable, write_json
-    if resume and path.exists():
-        saved = json.loads(path.read_text())
-        same = lambda x: json.dumps(to_jsonable(x), sort_keys=True)   # noqa: E731
-        if same(saved.get("spec")) == same(spec):
-            return saved["runs"]
+    from heli_jax.cli.io import write_json
     spec_path = path.with_suffix(".spec.json")
     write_json(spec_path, spec, staged=False)   # read by the worker, and resume state
     load_before = os.getloadavg()
     t = time.time()
     subprocess.run([sys.executable, "-m", "experiments.race.worker", str(spec_path),
-                    str(path)], check=True)
+                    str(path)], check=True, env=env)
     result = json.loads(path.read_text())
     for r in result["runs"]:
-        r.update(load_before=load_before)
+        r.update(load_before=load_before, cache=spec.get("cache", "shared"))
     result.update(process_s=time.time() - t, load_after=os.getloadavg(), spec=spec)
     write_json(path, result, staged=False)
     spec_path.unlink()

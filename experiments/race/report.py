@@ -10,6 +10,10 @@ fixed-target table takes, per case, the best held-out cost any run found and
 reports, per method, the wall time (and rollouts) until a run's incumbent is
 within 2 % (and 10 %) of it: the median over seeds, ``inf`` where a seed never
 got there (so a median of ``inf`` means half the seeds or more did not).
+
+Runs made in a compilation cache of their own (the driver's ``--cache``) are
+reported per method and pass, ``"lm, cold"`` and ``"lm, warm"`` (:func:`entry`),
+against the one target of their case; LM over CMA-ES is given per pass.
 """
 from __future__ import annotations
 
@@ -53,6 +57,21 @@ def reach(run: dict, target: float) -> tuple[float, float, float]:
     return math.inf, math.inf, math.inf
 
 
+def entry(run: dict) -> str:
+    """The table row a run belongs to: its method, and its cache pass where it had one."""
+    cache = run.get("cache", "shared")
+    return run["method"] if cache == "shared" else f"{run['method']}, {cache}"
+
+
+def _ratio(c: dict, gradient: str, baseline: str, key: str) -> float | None:
+    """The median time to within 2 % of ``gradient`` over ``baseline`` (None: not both)."""
+    ft = c["fixed_target"]
+    if gradient not in ft or baseline not in ft:
+        return None
+    tl, tc = (ft[m]["0.02"][key]["median"] for m in (gradient, baseline))
+    return tl / tc if math.isfinite(tc) and math.isfinite(tl) and tc > 0 else None
+
+
 def _stats(values: list[float]) -> dict:
     v = np.asarray(values, float)
     return {"median": float(np.median(v)), "min": float(np.min(v)), "max": float(np.max(v)),
@@ -64,7 +83,7 @@ def build(runs: list[dict], meta: dict) -> dict:
     out = {**meta, "cases": {}}
     for case in dict.fromkeys(r["case"] for r in runs):
         rs = [r for r in runs if r["case"] == case]
-        methods = list(dict.fromkeys(r["method"] for r in rs))
+        methods = list(dict.fromkeys(entry(r) for r in rs))
         best = min(min([row["cost"] for row in r["trace"]] + [r["paper_heldout"]["cost"]])
                    for r in rs)
         budget = max(r["budget_s"] for r in rs)
@@ -73,7 +92,7 @@ def build(runs: list[dict], meta: dict) -> dict:
              "load_avg": [r["load_before"][0] for r in rs if "load_before" in r],
              "fixed_budget": {}, "fixed_target": {}, "runs": rs}
         for m in methods:
-            mr = [r for r in rs if r["method"] == m]
+            mr = [r for r in rs if entry(r) == m]
             c["fixed_budget"][m] = {
                 # At the whole budget: the final incumbent (the last evaluation comes
                 # after the step that crossed the budget).
@@ -96,12 +115,24 @@ def build(runs: list[dict], meta: dict) -> dict:
                     "rollouts": _stats([h[1] for h in hits]),
                     "time_less_compile_s": _stats([h[2] for h in hits]),
                     "reached": sum(math.isfinite(h[0]) for h in hits)}
-        if "lm" in methods and "cmaes" in methods:
-            for key, name in (("time_s", "lm_over_cmaes_time_to_target"),
-                              ("time_less_compile_s", "lm_over_cmaes_time_to_target_less_compile")):
-                tl = c["fixed_target"]["lm"]["0.02"][key]["median"]
-                tc = c["fixed_target"]["cmaes"]["0.02"][key]["median"]
-                c[name] = tl / tc if math.isfinite(tc) and math.isfinite(tl) and tc > 0 else None
+        # LM over CMA-ES, per cache pass ("shared", "cold", "warm"); and each method warm
+        # over cold, where both passes ran.
+        c["lm_over_cmaes"] = {}
+        for p in dict.fromkeys(r.get("cache", "shared") for r in rs):
+            lm, es = (entry({"method": m, "cache": p}) for m in ("lm", "cmaes"))
+            if lm in c["fixed_target"] and es in c["fixed_target"]:
+                c["lm_over_cmaes"][p] = {name: _ratio(c, lm, es, key) for key, name in (
+                    ("time_s", "time_to_target"),
+                    ("time_less_compile_s", "time_to_target_less_compile"))}
+        fb = c["fixed_budget"]
+        c["warm_over_cold"] = {
+            m: {"time_to_target": _ratio(c, f"{m}, warm", f"{m}, cold", "time_s"),
+                "setup": fb[f"{m}, warm"]["setup_s"]["median"]
+                / fb[f"{m}, cold"]["setup_s"]["median"],
+                "programs_read": [next(r.get("programs_read") for r in rs if entry(r) == e)
+                                  for e in (f"{m}, cold", f"{m}, warm")]}
+            for m in dict.fromkeys(r["method"] for r in rs)
+            if f"{m}, warm" in fb and f"{m}, cold" in fb}
         out["cases"][case] = c
     return out
 
@@ -155,11 +186,19 @@ def tables(report: dict) -> str:
                 f"{_fmt(v['time_s'], '.1f')} | {_fmt(v['time_less_compile_s'], '.1f')} | "
                 f"{_fmt(v['rollouts'], '.0f')} | {v['reached']}/{v['time_s']['n']}"
                 for v in ft.values()) + " |")
-        for key, what in (("lm_over_cmaes_time_to_target", "wall time"),
-                          ("lm_over_cmaes_time_to_target_less_compile", "wall time less compiles")):
-            if c.get(key) is not None:
-                lines += ["", f"LM / CMA-ES, median {what} to within 2 % of the best: "
-                          f"{c[key]:.2f}"]
+        for p, ratios in c.get("lm_over_cmaes", {}).items():
+            where = "" if p == "shared" else f" ({p} compilation cache)"
+            for key, what in (("time_to_target", "whole-process time"),
+                              ("time_to_target_less_compile", "whole-process time less compiles")):
+                v = "– (a median is inf)" if ratios[key] is None else f"{ratios[key]:.2f}"
+                lines += ["", f"LM / CMA-ES{where}, median {what} to within 2 % of the "
+                          f"best: {v}"]
+        for m, r in c.get("warm_over_cold", {}).items():
+            t = "–" if r["time_to_target"] is None else f"{r['time_to_target']:.2f}"
+            read = " / ".join("–" if n is None else str(n) for n in r["programs_read"])
+            lines += ["", f"{m}, warm / cold: setup {r['setup']:.2f}, median whole-process "
+                      f"time to within 2 % of the best {t} (programs read from the "
+                      f"compilation cache, cold / warm: {read})"]
         lines.append("")
     return "\n".join(lines)
 
@@ -183,16 +222,19 @@ def plot(path: Path, case: str, c: dict, budget: float) -> None:
     import matplotlib.pyplot as plt
     from heli_jax.cli.io import save_figure
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    methods = list(c["fixed_budget"])
-    for m in methods:
-        mr = [r for r in c["runs"] if r["method"] == m]
+    colors = {}
+    for m in c["fixed_budget"]:
+        mr = [r for r in c["runs"] if entry(r) == m]
+        # One colour per method; a warm pass dashed, without its band.
+        color = colors.setdefault(mr[0]["method"], f"C{len(colors)}")
+        warm = mr[0].get("cache") == "warm"
         for ax, axis, end in ((axes[0], "t", max(r["wall_s"] for r in mr)),
                               (axes[1], "rollouts", max(r["rollouts"] for r in mr))):
             grid = np.linspace(0, end, 200)
             v = np.array([[incumbent_at(r, x, axis=axis) for x in grid] for r in mr])
-            line, = ax.plot(grid, np.median(v, axis=0), label=m)
-            ax.fill_between(grid, v.min(axis=0), v.max(axis=0), alpha=0.2,
-                            color=line.get_color())
+            ax.plot(grid, np.median(v, axis=0), label=m, color=color, ls="--" if warm else "-")
+            if not warm:
+                ax.fill_between(grid, v.min(axis=0), v.max(axis=0), alpha=0.2, color=color)
     for ax, label in zip(axes, ("whole-process time [s] (setup, compiles, held-out evaluations)",
                                 "closed-loop rollouts")):
         ax.set_xlabel(label)

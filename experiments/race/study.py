@@ -46,7 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
                         f"--rig quanser_2dof)")
     driver.add_flags(p, methods=METHODS, per="method", budget=60.0, interval_parts=12,
                      out="results/race", kept="runs",
-                     rebuilds="race.json, table.md and the figures")
+                     rebuilds="race.json, table.md and the figures",
+                     cache="cold-warm")
     return p
 
 

@@ -287,7 +287,15 @@ def main(argv: list[str] | None = None) -> int:
     if spec["settings"].get("precision") == "float64":
         import jax
         jax.config.update("jax_enable_x64", True)
+    # Backend compiles and reads from the persistent compilation cache (JAX's monitoring
+    # events): what tells a cold pass from a warm one in the results.
+    from heli_jax.cli.compile_profile import CompileProfile
+    profile = CompileProfile().listen()
     out = run(spec, t0)
+    rows = list(profile.programs.values())
+    for r in out:
+        r.update(programs_compiled=sum(n for n, _, _ in rows),
+                 programs_read=sum(h for _, h, _ in rows))
     from heli_jax.cli.io import write_json
     write_json(argv[1], {"runs": out})
     return 0
