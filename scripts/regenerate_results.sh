@@ -4,7 +4,7 @@
 # Set SKIP_BENCHMARK=1 to leave results/benchmark.json as it is (the benchmark alone takes ~10 min),
 # SKIP_MILLION=1 to leave results/monte_carlo/n1000000 as it is (~18 min of two cores alone),
 # SKIP_IDENTIFY=1 to leave results/identify as it is (three tuning runs, ~6 min),
-# SKIP_RACE=1 to leave results/race as it is (~65 min with the dimension study; its wall times mean something only on an idle machine).
+# SKIP_RACE=1 to leave results/race as it is (~75 min with the dimension study; its wall times mean something only on an idle machine).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 log=results/regenerate.log
@@ -110,7 +110,8 @@ run python -m experiments.rig.aero_lag --plain --gains hand "aero-step hand" --n
   $aero/tuned_gains.json $aero/front/budget_900.json --no-progress
 # The tuners against each other at equal compute: LM, Adam, CMA-ES, random search.
 if [ -z "${SKIP_RACE:-}" ]; then
-  run python -m experiments.race --budget 30 --eval-interval 6
+  # Every method's process cold, then warm, in a compilation cache of its own (~31 min).
+  run python -m experiments.race --budget 30 --eval-interval 6 --no-progress
   # The same race as the tuned dimension grows: T scheduled over pitch on K knots (~25 min).
   run nice -n 5 python -m experiments.race.dimension --knots 1,4,16 --seeds 3 --budget 60 \
     --out results/race/dimension --no-progress

@@ -63,13 +63,22 @@ def entry(run: dict) -> str:
     return run["method"] if cache == "shared" else f"{run['method']}, {cache}"
 
 
-def _ratio(c: dict, gradient: str, baseline: str, key: str) -> float | None:
-    """The median time to within 2 % of ``gradient`` over ``baseline`` (None: not both)."""
+def _ratio(c: dict, gradient: str, baseline: str, key: str, tol: str = "0.02") -> float | None:
+    """The median time to within ``tol`` of ``gradient`` over ``baseline``: ``inf`` where only
+    ``baseline``'s median is finite, 0 where only ``gradient``'s is, None where neither is."""
     ft = c["fixed_target"]
-    if gradient not in ft or baseline not in ft:
+    tl, tc = (ft[m][tol][key]["median"] for m in (gradient, baseline))
+    if not (math.isfinite(tl) or math.isfinite(tc)):
         return None
-    tl, tc = (ft[m]["0.02"][key]["median"] for m in (gradient, baseline))
-    return tl / tc if math.isfinite(tc) and math.isfinite(tl) and tc > 0 else None
+    return math.inf if not math.isfinite(tl) else 0.0 if not math.isfinite(tc) else tl / tc
+
+
+def _show_ratio(v: float | None, gradient: str, baseline: str) -> str:
+    if v is None:
+        return "– (neither median is finite)"
+    if v == 0.0:
+        return f"{gradient} only (the median of {baseline} is inf)"
+    return f"{baseline} only (the median of {gradient} is inf)" if math.isinf(v) else f"{v:.2f}"
 
 
 def _stats(values: list[float]) -> dict:
@@ -121,12 +130,14 @@ def build(runs: list[dict], meta: dict) -> dict:
         for p in dict.fromkeys(r.get("cache", "shared") for r in rs):
             lm, es = (entry({"method": m, "cache": p}) for m in ("lm", "cmaes"))
             if lm in c["fixed_target"] and es in c["fixed_target"]:
-                c["lm_over_cmaes"][p] = {name: _ratio(c, lm, es, key) for key, name in (
-                    ("time_s", "time_to_target"),
-                    ("time_less_compile_s", "time_to_target_less_compile"))}
+                c["lm_over_cmaes"][p] = {
+                    f"{name}_{tol}": _ratio(c, lm, es, key, tol) for tol in map(str, TOLERANCES)
+                    for key, name in (("time_s", "time_to_target"),
+                                      ("time_less_compile_s", "time_to_target_less_compile"))}
         fb = c["fixed_budget"]
         c["warm_over_cold"] = {
             m: {"time_to_target": _ratio(c, f"{m}, warm", f"{m}, cold", "time_s"),
+                "time_to_target_0.1": _ratio(c, f"{m}, warm", f"{m}, cold", "time_s", "0.1"),
                 "setup": fb[f"{m}, warm"]["setup_s"]["median"]
                 / fb[f"{m}, cold"]["setup_s"]["median"],
                 "programs_read": [next(r.get("programs_read") for r in rs if entry(r) == e)
@@ -188,17 +199,21 @@ def tables(report: dict) -> str:
                 for v in ft.values()) + " |")
         for p, ratios in c.get("lm_over_cmaes", {}).items():
             where = "" if p == "shared" else f" ({p} compilation cache)"
-            for key, what in (("time_to_target", "whole-process time"),
-                              ("time_to_target_less_compile", "whole-process time less compiles")):
-                v = "– (a median is inf)" if ratios[key] is None else f"{ratios[key]:.2f}"
-                lines += ["", f"LM / CMA-ES{where}, median {what} to within 2 % of the "
-                          f"best: {v}"]
+            lines += ["", f"LM / CMA-ES{where}, median whole-process time to within 2 % "
+                      f"of the best: {_show_ratio(ratios['time_to_target_0.02'], 'LM', 'CMA-ES')}"
+                      f" (less compiles: "
+                      f"{_show_ratio(ratios['time_to_target_less_compile_0.02'], 'LM', 'CMA-ES')});"
+                      f" to within 10 %: "
+                      f"{_show_ratio(ratios['time_to_target_0.1'], 'LM', 'CMA-ES')} (less "
+                      f"compiles: "
+                      f"{_show_ratio(ratios['time_to_target_less_compile_0.1'], 'LM', 'CMA-ES')})"]
         for m, r in c.get("warm_over_cold", {}).items():
-            t = "–" if r["time_to_target"] is None else f"{r['time_to_target']:.2f}"
             read = " / ".join("–" if n is None else str(n) for n in r["programs_read"])
-            lines += ["", f"{m}, warm / cold: setup {r['setup']:.2f}, median whole-process "
-                      f"time to within 2 % of the best {t} (programs read from the "
-                      f"compilation cache, cold / warm: {read})"]
+            lines += ["", f"{m}, warm / cold: setup {r['setup']:.2f}; median whole-process "
+                      f"time to within 2 % of the best "
+                      f"{_show_ratio(r['time_to_target'], 'warm', 'cold')}, to within 10 % "
+                      f"{_show_ratio(r['time_to_target_0.1'], 'warm', 'cold')} (programs read "
+                      f"from the compilation cache, cold / warm: {read})"]
         lines.append("")
     return "\n".join(lines)
 
@@ -243,6 +258,7 @@ def plot(path: Path, case: str, c: dict, budget: float) -> None:
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[1].set_xscale("symlog", linthresh=100)
+    axes[1].set_xlim(left=0)        # no negative rollouts on the symmetric log axis
     axes[0].legend()
     fig.suptitle(f"tuner race, {case}: median and range over seeds (dashed: best found + 2 %)")
     fig.tight_layout()
