@@ -55,6 +55,24 @@ def test_outputs_move_into_place_only_when_the_command_succeeds(tmp_path):
     assert not (tmp_path / "new").exists()
 
 
+def test_a_file_read_back_from_staging_is_recorded_where_it_lands(tmp_path, monkeypatch):
+    out = tmp_path / "study"
+    monkeypatch.chdir(tmp_path)
+    elsewhere = "/data/rig.toml"                          # a user's file: as given
+    with hio.output_session("t") as s:
+        d = hio.prepare_output_dir(out)
+        hio.atomic_write_bytes(d / "log.csv", b"t,theta\n")
+        staged = hio.staged_path(d / "log.csv")
+        assert staged.read_bytes() == b"t,theta\n" and hio.STAGING in str(staged)
+        assert hio.as_recorded(str(staged)) == str(Path("study") / "log.csv")
+        assert hio.as_recorded(f"from {staged} + {elsewhere}") == \
+            f"from {Path('study') / 'log.csv'} + {elsewhere}"
+        assert hio.as_recorded(None) is None
+        s.commit = True
+    assert (out / "log.csv").exists()                     # where the record says
+    assert hio.as_recorded(str(staged)) == str(staged)    # outside a session: unchanged
+
+
 def test_resume_state_is_written_in_place_and_outlives_a_failed_run(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         with hio.output_session("t"):

@@ -26,6 +26,7 @@ input (nothing written); 130 -- interrupted (nothing written).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -86,7 +87,8 @@ def plot_heldout(path: Path, heldout: list, n_max: int = 4) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; returns the exit code (0, 2 on bad input, 130 if interrupted)."""
-    from heli_jax.cli.io import OutputError, one_line, prepare_output_dir, write_json
+    from heli_jax.cli.io import (OutputError, as_recorded, one_line, prepare_output_dir,
+                                 write_json)
     args = build_parser().parse_args(argv)
     from heli_jax.cli.runtime import configure
     configure()  # before JAX starts: CPU settings, compile cache (heli_jax/cli/runtime.py)
@@ -113,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
                          ignore_rates=args.ignore_rates)
         idf.make_windows(join_logs(runs), options)  # too short a log fails here, before output
         log = join_logs(check_logs(runs, rig, allow_from_args(args)))
+        log = dataclasses.replace(log, source=as_recorded(log.source))
         inputs = [f for spec in args.data for f in spec.split(",")] + list(args.mapping or [])
         out = prepare_output_dir(f"results/identify/{rig.name}" if args.out is None else args.out,
                                  writes=OUTPUTS, reads=(args.rig_file, *inputs))

@@ -281,8 +281,11 @@ class TuneOptions:
         return {k: getattr(self, k) for k in RESUME_KEYS}
 
     def to_dict(self) -> dict:
-        """All settings as plain values, with ``out`` resolved (a run's ``summary.json``)."""
-        return dict(dataclasses.asdict(self), out=self.out_dir)
+        """All settings as plain values, with ``out`` resolved and a rig file that this
+        command wrote itself named where it lands (a run's ``summary.json``)."""
+        from heli_jax.cli.io import as_recorded
+        return dict(dataclasses.asdict(self), out=self.out_dir,
+                    rig_file=as_recorded(self.rig_file))
 
 
 RESUME_KEYS = tuple(f.name for f in dataclasses.fields(TuneOptions) if f.metadata["resume"])

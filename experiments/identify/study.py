@@ -306,9 +306,11 @@ def _tune_and_evaluate(out: Path, args, rig) -> dict:
                          ("identified", {"rig_file": str(identified_file)}),
                          ("true", {"rig_file": str(staged_path(out / "true_rig.toml"))})):
         t0 = time.time()
+        # The gradient steps' own answer on each model (no dominance polish): what the
+        # identification's error costs the tuner, not the paper gains' dominance.
         opts = TuneOptions.create(case="rig-tracking", out=str(out / f"tune_{name}"),
                                   iterations=args.iterations, heldout=16, test=16,
-                                  seed=args.seed, **source)
+                                  seed=args.seed, polish="none", **source)
         tuned[name], wall = tuned_gains(opts, run)
         t_tune[name] = {"this_invocation_s": time.time() - t0, "tuning_run_s": wall}
     runs = {"paper gains, published model": (hj.paper_gains(), models["published"]),

@@ -288,6 +288,19 @@ def staged_path(path: str | os.PathLike) -> Path:
     return root / (STAGING + _session.roots[root]) / path.resolve().relative_to(root)
 
 
+def as_recorded(text: str | None) -> str | None:
+    """``text`` (a path, or a message naming paths) with every staged path of this session
+    written as where the file lands once the outputs move in place (relative to the
+    working folder where it lies below it): what a results file records of a file that
+    the same run wrote and read back (:func:`staged_path`)."""
+    if text is None or _session is None:
+        return text
+    for root, part in _session.roots.items():
+        final = os.path.relpath(root) if Path.cwd() in (root, *root.parents) else str(root)
+        text = text.replace(str(root / (STAGING + part)), final)
+    return text
+
+
 @contextlib.contextmanager
 def output_session(prog: str) -> Iterator[_Session | None]:
     """Run a command's body with staged, locked outputs (see the module docstring).
