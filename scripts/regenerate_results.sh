@@ -112,12 +112,13 @@ run python -m experiments.rig.aero_lag --plain --gains hand "aero-step hand" --n
 if [ -z "${SKIP_RACE:-}" ]; then
   # Every method's process cold, then warm, in a compilation cache of its own (~31 min).
   run python -m experiments.race --budget 30 --eval-interval 6 --no-progress
-  # The same race as the tuned dimension grows: T scheduled over pitch on K knots (~25 min).
-  run nice -n 5 python -m experiments.race.dimension --knots 1,4,16 --seeds 3 --budget 60 \
-    --out results/race/dimension --no-progress
+  # The same race as the tuned dimension grows: T scheduled over pitch on K knots (~25 min),
+  # each command in a compilation cache that starts empty, as the race's cold pass.
+  XDG_CACHE_HOME="$(mktemp -d)" run nice -n 5 python -m experiments.race.dimension --knots 1,4,16 \
+    --seeds 3 --budget 60 --out results/race/dimension --no-progress
   # n = 68 again with 2.5x the budget (~20 min).
-  run nice -n 5 python -m experiments.race.dimension --knots 16 --seeds 3 --budget 150 \
-    --out results/race/dimension_long --no-progress
+  XDG_CACHE_HOME="$(mktemp -d)" run nice -n 5 python -m experiments.race.dimension --knots 16 \
+    --seeds 3 --budget 150 --out results/race/dimension_long --no-progress
 fi
 if [ -z "${SKIP_BENCHMARK:-}" ]; then
   run python -m experiments.benchmark
