@@ -78,10 +78,10 @@ def test_cold_and_warm_passes_are_rows_of_their_own_against_one_target():
     assert c["lm_over_cmaes"]["cold"]["time_to_target_0.02"] == 0.0
     assert c["lm_over_cmaes"]["cold"]["time_to_target_0.1"] == 0.0
     assert c["lm_over_cmaes"]["warm"]["time_to_target_0.02"] == pytest.approx(0.5)
-    assert c["warm_over_cold"]["lm"] == {"time_to_target": pytest.approx(0.25),
+    assert c["warm_over_cold"]["lm"] == {"time_to_target_0.02": pytest.approx(0.25),
                                          "time_to_target_0.1": pytest.approx(0.25),
                                          "setup": pytest.approx(0.25), "programs_read": [0, 7]}
-    assert c["warm_over_cold"]["cmaes"]["time_to_target"] == 0.0   # warm only
+    assert c["warm_over_cold"]["cmaes"]["time_to_target_0.02"] == 0.0   # warm only
     text = race_report.tables({"budget_s": 10.0, "seeds": 3, "command": "x",
                                "cases": {"tracking": c}})
     assert "| lm, warm |" in text

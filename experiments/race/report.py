@@ -70,7 +70,9 @@ def _ratio(c: dict, gradient: str, baseline: str, key: str, tol: str = "0.02") -
     tl, tc = (ft[m][tol][key]["median"] for m in (gradient, baseline))
     if not (math.isfinite(tl) or math.isfinite(tc)):
         return None
-    return math.inf if not math.isfinite(tl) else 0.0 if not math.isfinite(tc) else tl / tc
+    if not math.isfinite(tl):
+        return math.inf
+    return 0.0 if not math.isfinite(tc) else tl / tc if tc > 0 else math.inf
 
 
 def _show_ratio(v: float | None, gradient: str, baseline: str) -> str:
@@ -136,8 +138,8 @@ def build(runs: list[dict], meta: dict) -> dict:
                                       ("time_less_compile_s", "time_to_target_less_compile"))}
         fb = c["fixed_budget"]
         c["warm_over_cold"] = {
-            m: {"time_to_target": _ratio(c, f"{m}, warm", f"{m}, cold", "time_s"),
-                "time_to_target_0.1": _ratio(c, f"{m}, warm", f"{m}, cold", "time_s", "0.1"),
+            m: {**{f"time_to_target_{tol}": _ratio(c, f"{m}, warm", f"{m}, cold", "time_s", tol)
+                   for tol in map(str, TOLERANCES)},
                 "setup": fb[f"{m}, warm"]["setup_s"]["median"]
                 / fb[f"{m}, cold"]["setup_s"]["median"],
                 "programs_read": [next(r.get("programs_read") for r in rs if entry(r) == e)
@@ -211,7 +213,7 @@ def tables(report: dict) -> str:
             read = " / ".join("–" if n is None else str(n) for n in r["programs_read"])
             lines += ["", f"{m}, warm / cold: setup {r['setup']:.2f}; median whole-process "
                       f"time to within 2 % of the best "
-                      f"{_show_ratio(r['time_to_target'], 'warm', 'cold')}, to within 10 % "
+                      f"{_show_ratio(r['time_to_target_0.02'], 'warm', 'cold')}, to within 10 % "
                       f"{_show_ratio(r['time_to_target_0.1'], 'warm', 'cold')} (programs read "
                       f"from the compilation cache, cold / warm: {read})"]
         lines.append("")
