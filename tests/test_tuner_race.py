@@ -159,6 +159,14 @@ def test_bad_input_is_one_line_exit_2(argv, message, capsys, tmp_path):
     assert err.count("\n") == 1 and message in err and "Traceback" not in err
 
 
+def test_an_unknown_cache_setting_is_one_line_exit_2(capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:           # argparse's own check, before any work
+        tuner_race.main(["--cache", "hot", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1
+    assert "argument --cache: invalid choice: 'hot'" in err and "Traceback" not in err
+
+
 def _check_race(out, entries):
     rep = json.loads((out / "race.json").read_text())
     c = rep["cases"]["tracking"]
