@@ -43,7 +43,8 @@ def test_tables_fixed_budget_and_fixed_target():
     ft = c["fixed_target"]
     assert ft["lm"]["0.02"]["time_s"]["median"] == 2.0 and ft["lm"]["0.02"]["reached"] == 2
     assert ft["cmaes"]["0.02"]["time_s"]["median"] == 4.0
-    assert c["lm_over_cmaes"]["shared"]["time_to_target_0.02"] == pytest.approx(0.5)
+    assert c["lm_over_cmaes"]["shared"]["time_to_target_0.02"] == {
+        "ratio": pytest.approx(0.5), "reached": [True, True]}
     assert c["warm_over_cold"] == {}
     assert c["fixed_budget"]["cmaes"]["cost_at_1"]["max"] == 0.5
     assert c["fixed_budget"]["cmaes"]["cost_at_0.25"]["median"] == pytest.approx(0.505)
@@ -75,13 +76,15 @@ def test_cold_and_warm_passes_are_rows_of_their_own_against_one_target():
     assert c["best_heldout_cost"] == 0.5          # one target for both passes
     # Cold, CMA-ES's 0.6 never gets within 2 % of 0.5 (LM only), but within 10 %
     # (0.6 > 0.55: no, so LM only again); warm, LM is 2x faster.
-    assert c["lm_over_cmaes"]["cold"]["time_to_target_0.02"] == 0.0
-    assert c["lm_over_cmaes"]["cold"]["time_to_target_0.1"] == 0.0
-    assert c["lm_over_cmaes"]["warm"]["time_to_target_0.02"] == pytest.approx(0.5)
-    assert c["warm_over_cold"]["lm"] == {"time_to_target_0.02": pytest.approx(0.25),
-                                         "time_to_target_0.1": pytest.approx(0.25),
+    lm_only = {"ratio": None, "reached": [True, False]}
+    assert c["lm_over_cmaes"]["cold"]["time_to_target_0.02"] == lm_only
+    assert c["lm_over_cmaes"]["cold"]["time_to_target_0.1"] == lm_only
+    assert c["lm_over_cmaes"]["warm"]["time_to_target_0.02"]["ratio"] == pytest.approx(0.5)
+    quarter = {"ratio": pytest.approx(0.25), "reached": [True, True]}
+    assert c["warm_over_cold"]["lm"] == {"time_to_target_0.02": quarter,
+                                         "time_to_target_0.1": quarter,
                                          "setup": pytest.approx(0.25), "programs_read": [0, 7]}
-    assert c["warm_over_cold"]["cmaes"]["time_to_target_0.02"] == 0.0   # warm only
+    assert c["warm_over_cold"]["cmaes"]["time_to_target_0.02"] == lm_only   # warm only
     text = race_report.tables({"budget_s": 10.0, "seeds": 3, "command": "x",
                                "cases": {"tracking": c}})
     assert "| lm, warm |" in text

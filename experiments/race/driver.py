@@ -33,6 +33,7 @@ already holds).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import os
@@ -169,7 +170,8 @@ def _run_cells(study, a, runs_dir: Path, interval: float) -> tuple[list[dict], b
                 bar.update(len(passes) * a.seeds)
                 continue
             # A warm pass needs its cold pass's cache, which lives only as long as the pair.
-            with tempfile.TemporaryDirectory(prefix="heli-jax-race-cache-") as cache:
+            with (contextlib.nullcontext(None) if passes == ("shared",) else
+                  tempfile.TemporaryDirectory(prefix="heli-jax-race-cache-")) as cache:
                 for p in passes:
                     runs += run_process(specs[p], paths[p], _environment(p, cache))
                     bar.update(a.seeds)
@@ -193,7 +195,7 @@ def _saved(path: Path, spec: dict) -> list[dict] | None:
     return saved["runs"] if same(saved.get("spec")) == same(spec) else None
 
 
-def _environment(cache_pass: str, folder: str) -> dict | None:
+def _environment(cache_pass: str, folder: str | None) -> dict | None:
     """The worker's environment for a pass: the user's for ``shared``, else the cache on,
     in ``folder`` (as ``XDG_CACHE_HOME``: the commands' own layout inside it)."""
     if cache_pass == "shared":

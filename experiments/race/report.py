@@ -63,24 +63,23 @@ def entry(run: dict) -> str:
     return run["method"] if cache == "shared" else f"{run['method']}, {cache}"
 
 
-def _ratio(c: dict, gradient: str, baseline: str, key: str, tol: str = "0.02") -> float | None:
-    """The median time to within ``tol`` of ``gradient`` over ``baseline``: ``inf`` where only
-    ``baseline``'s median is finite, 0 where only ``gradient``'s is, None where neither is."""
+def _ratio(c: dict, first: str, second: str, key: str, tol: str = "0.02") -> dict:
+    """``first``'s median time to within ``tol`` over ``second``'s: ``{"ratio", "reached"}``,
+    the ratio None unless both medians are finite, ``reached`` whether each median is."""
     ft = c["fixed_target"]
-    tl, tc = (ft[m][tol][key]["median"] for m in (gradient, baseline))
-    if not (math.isfinite(tl) or math.isfinite(tc)):
-        return None
-    if not math.isfinite(tl):
-        return math.inf
-    return 0.0 if not math.isfinite(tc) else tl / tc if tc > 0 else math.inf
+    t = [ft[m][tol][key]["median"] for m in (first, second)]
+    reached = [math.isfinite(v) for v in t]
+    return {"ratio": t[0] / t[1] if all(reached) and t[1] > 0 else None, "reached": reached}
 
 
-def _show_ratio(v: float | None, gradient: str, baseline: str) -> str:
-    if v is None:
+def _show_ratio(r: dict, first: str, second: str) -> str:
+    """The ratio of :func:`_ratio`, or which side's median never got there."""
+    if r["ratio"] is not None:
+        return f"{r['ratio']:.2f}"
+    if not any(r["reached"]):
         return "– (neither median is finite)"
-    if v == 0.0:
-        return f"{gradient} only (the median of {baseline} is inf)"
-    return f"{baseline} only (the median of {gradient} is inf)" if math.isinf(v) else f"{v:.2f}"
+    only, other = (first, second) if r["reached"][0] else (second, first)
+    return f"{only} only (the median of {other} is inf)"
 
 
 def _stats(values: list[float]) -> dict:
