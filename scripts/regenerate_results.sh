@@ -69,6 +69,13 @@ run python -m experiments.rig.offmodel --gains "minimax=$R/dominance/offmodel/do
 run python -m experiments.rig.dominance --start "$R/dominance/offmodel/dominance_gains.json" \
   --offmodel 0.05 0.1 --sigma0 0.1 --search-n 16 --generations 150 \
   --out "$R/dominance/offmodel_long" --no-progress
+# The family widened by a voltage filter of the TSC (a lead-lag per channel, searched with the
+# gains), from that point and the paper's; its best beside the paper's off the model.
+run python -m experiments.rig.dominance --start "$R/dominance/offmodel_long/dominance_gains.json" \
+  --offmodel 0.05 0.1 --filter --sigma0 0.2 --search-n 16 --generations 300 \
+  --out "$R/dominance/filter" --no-progress
+run python -m experiments.rig.offmodel --gains "filtered=$R/dominance/filter/dominance_gains.json" \
+  --lags 0.05,0.1,0.15,0.2 --out "$R/dominance/filter"
 # Identify a rig from closed-loop logs, tune on it, validate on the true rig.
 if [ -z "${SKIP_IDENTIFY:-}" ]; then
   run python -m experiments.identify

@@ -65,11 +65,36 @@ def test_a_tiny_search_improves_on_its_start_and_reports_the_test_set(tmp_path):
     assert "| paper |" in (tmp_path / "dominance.md").read_text()
 
 
+@pytest.mark.slow
+def test_a_filtered_search_keeps_its_filter_in_the_gains_file(tmp_path):
+    import heli_jax as hj
+    from heli_jax.laws import lag
+    assert dom.cli(["--filter", "--offmodel", "0.1", "--generations", "1", "--popsize", "3",
+                    "--search-n", "2", "--test-n", "2", "--t-final", "2.5", "--out", str(tmp_path),
+                    "--no-progress"]) == 0
+    doc = json.loads((tmp_path / "dominance_gains.json").read_text())
+    law = lag.from_record(doc)
+    assert law is not None and np.all(np.asarray(law.tau_f) > 0)
+    hj.io.load_gains(tmp_path / "dominance_gains.json")
+    md = (tmp_path / "dominance.md").read_text()
+    assert "filter τ, τ_f p / y [ms]" in md and "| paper |  |  | none |" in md
+    run = json.loads((tmp_path / "dominance.json").read_text())["runs"][0]
+    assert run[lag.RECORD_KEY] == doc[lag.RECORD_KEY]
+
+
 def test_bad_input_is_one_line(tmp_path, capsys):
+    import heli_jax as hj
     assert dom.cli(["--factor", "0", "--out", str(tmp_path)]) == 2
     assert dom.cli(["--start", str(tmp_path / "missing.json"), "--out", str(tmp_path)]) == 2
+    filtered = tmp_path / "filtered.json"
+    filtered.write_text(json.dumps(dict(hj.paper_gains().to_dict(),
+                                        lag_compensation={"tau": 0.001, "tau_f": 0.01})))
+    assert dom.cli(["--start", str(filtered), "--out", str(tmp_path)]) == 2     # no --filter
+    filtered.write_text(json.dumps(dict(hj.paper_gains().to_dict(), lag_compensation=[1])))
+    assert dom.cli(["--filter", "--start", str(filtered), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(line.startswith("error: ") for line in err)
+    assert len(err) == 4 and all(line.startswith("error: ") for line in err)
+    assert "--filter" in err[2] and "lag_compensation must be" in err[3]
 
 
 def test_batched_numbers_are_the_rig_studys_on_the_same_samples():
@@ -100,25 +125,60 @@ def test_batched_numbers_are_the_rig_studys_on_the_same_samples():
     assert dm.worst_ratio(got[1], got[0])[0] != pytest.approx(dm.FACTOR)
 
 
-def test_batched_numbers_in_off_model_plants_keep_the_plants_order():
+def test_filtered_numbers_in_off_model_plants_keep_the_plants_order():
     """With a lagged, frictional plant beside the nominal one (whose label sorts after it),
-    each plant's numbers are the rig study's, in the order of ``labels``."""
+    each plant's numbers are the rig study's, in the order of ``labels``; the search's
+    voltage filter is :mod:`heli_jax.laws.lag`'s law, and ``NO_FILTER`` is the TSC alone."""
     import heli_jax as hj
     from experiments.rig.offmodel import plants, summarise_in
     rig = hj.get_rig("quanser_2dof")
     cfg = rig.config(hj.SimConfig(t_final=2.5, save_every=1), encoders=True)
     pl = plants(rig, (0.1,))
     assert sorted(pl) != list(pl)                          # "lag ..." sorts before "nominal"
-    numbers = dm.Numbers(rig, "rig-tracking", cfg, pl)
+    numbers = dm.Numbers(rig, "rig-tracking", cfg, pl, filtered=True)
     chunk = numbers.sample_set(2, jax.random.key(3))
     from heli_jax.evaluation import cost
     from tuning import population as tpop
     v = np.asarray(tpop.flatten(cost.to_log(hj.paper_gains())), float)
-    got = numbers.on(np.stack([v, v]), [chunk])[0]
-    want = dm.numbers_of_summaries({lab: summarise_in(p, hj.paper_gains(), None, "rig-tracking",
-                                                      *chunk, rig, cfg) for lab, p in pl.items()})
-    assert len(got) == len(dm.labels(pl)) == 14
-    np.testing.assert_allclose(got, want, rtol=2e-4)
+    lead = dm.filter_coords((0.02, 0.005), (0.01, 0.02))   # a lead in pitch, a low-pass in yaw
+    got = numbers.on(np.stack([np.r_[v, dm.NO_FILTER], np.r_[v, lead]]), [chunk])
+    for row, law in zip(got, (None, dm.filter_law(lead))):
+        want = dm.numbers_of_summaries({lab: summarise_in(p, hj.paper_gains(), law, "rig-tracking",
+                                                          *chunk, rig, cfg)
+                                        for lab, p in pl.items()})
+        np.testing.assert_allclose(row, want, rtol=2e-4)
+    assert len(got[0]) == len(dm.labels(pl)) == 14
+    assert not np.allclose(got[0], got[1], rtol=1e-2)      # the filter changes every plant's
+    lo, hi = numbers.bounds(_problem())
+    assert lo.shape == hi.shape == (14,) and np.all(lo[10:] < lead) and np.all(lead < hi[10:])
+
+
+def test_filter_coordinates_and_the_gains_files_record():
+    from heli_jax.laws import lag
+    c = dm.filter_coords((0.02, 0.005), (0.01, 0.02))
+    np.testing.assert_allclose(c, np.log([2.0, 0.25, 0.01, 0.02]))
+    law = dm.filter_law(c)
+    np.testing.assert_allclose(law.tau, [0.02, 0.005], rtol=1e-6)
+    np.testing.assert_allclose(law.tau_f, [0.01, 0.02], rtol=1e-6)
+    off = dm.filter_law(dm.NO_FILTER)
+    assert np.all(np.asarray(off.tau) == 0) and np.all(np.asarray(off.tau_f) == 0)
+    rec = lag.to_record(law)
+    back = lag.from_record({"T": [1.0] * 4, lag.RECORD_KEY: rec})
+    np.testing.assert_allclose(back.tau, law.tau) and np.testing.assert_allclose(back.tau_f, law.tau_f)
+    assert lag.from_record({"T": [1.0] * 4}) is None
+    with pytest.raises(ValueError, match="lag_compensation must be"):
+        lag.from_record({lag.RECORD_KEY: {"tau": 0.1}})
+    with pytest.raises(ValueError, match=">= 0"):
+        lag.from_record({lag.RECORD_KEY: {"tau": -0.1, "tau_f": 0.01}})
+
+
+def test_cma_es_steps_each_coordinate_by_its_own_scale():
+    from tuning.gradient_free import CMAES
+    v0 = np.zeros(4)
+    es = CMAES(v0, None, popsize=200, sigma0=0.1, seed=3, bounds=(np.full(4, -50.0), np.full(4, 50.0)),
+               stds=[1.0, 1.0, 6.0, 6.0])
+    spread = es.ask().std(axis=0)
+    np.testing.assert_allclose(spread, [0.1, 0.1, 0.6, 0.6], rtol=0.2)
 
 
 class _Quadratic:
@@ -126,6 +186,7 @@ class _Quadratic:
     minimum (the paper gains' log-gains + 0.3) beats the paper gains' on every one."""
 
     plants = {"nominal": None}
+    filtered = False
 
     def __init__(self, interrupt_at=None):
         self.calls, self.interrupt_at = 0, interrupt_at

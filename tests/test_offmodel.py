@@ -2,6 +2,9 @@
 rotors' start, the summaries."""
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pytest
 
 import heli_jax as hj
@@ -34,10 +37,39 @@ def test_cli_writes_its_files_and_refuses_bad_input(tmp_path, capsys):
     assert "no tuned gains at" in md                      # the missing tuned column is said
     assert (tmp_path / "offmodel.json").is_file()
     capsys.readouterr()
-    for bad in (["--lags", "0,0.1"], ["--gains", "nopath"], ["--mc-n", "-1"]):
+    badfilter = tmp_path / "badfilter.json"
+    badfilter.write_text(json.dumps(dict(hj.paper_gains().to_dict(),
+                                         lag_compensation={"tau": -1.0, "tau_f": 0.01})))
+    for bad in (["--lags", "0,0.1"], ["--gains", "nopath"], ["--mc-n", "-1"],
+                ["--gains", f"f={badfilter}"]):
         assert offmodel.cli(bad + ["--out", str(tmp_path)]) == 2
         err = capsys.readouterr().err
         assert err.startswith("error:") and err.count("\n") == 1
+
+
+def test_a_gains_files_voltage_filter_is_its_law(tmp_path, monkeypatch):
+    """``--gains NAME=PATH`` runs a file's ``lag_compensation`` (experiments.rig.dominance
+    --filter) as the law of those gains, and a file without one as the TSC."""
+    from heli_jax.laws.lag import LagCompensated
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def evaluate(laws, *a, **k):
+        seen.update(laws)
+        raise Stop
+    monkeypatch.setattr(offmodel, "evaluate", evaluate)
+    g = hj.paper_gains().to_dict()
+    (tmp_path / "f.json").write_text(json.dumps(dict(g, lag_compensation={
+        "tau": [0.001, 0.002], "tau_f": [0.01, 0.02]})))
+    (tmp_path / "p.json").write_text(json.dumps(g))
+    with pytest.raises(Stop):
+        offmodel.cli(["--gains", f"f={tmp_path / 'f.json'}", "--gains", f"p={tmp_path / 'p.json'}",
+                      "--tuned-dir", str(tmp_path / "none"), "--out", str(tmp_path)])
+    law = seen["f"][1]
+    assert isinstance(law, LagCompensated) and seen["p"][1] is None
+    np.testing.assert_allclose(law.tau, [0.001, 0.002]) and np.testing.assert_allclose(law.tau_f, [0.01, 0.02])
 
 
 def test_monte_carlo_rows_in_mrad():

@@ -28,6 +28,16 @@ arguments: new gains or new sample sets never recompile.
 
 The samples are the rig study's sampler (:func:`heli_jax.evaluation.scenarios.sample_set`)
 under a key of the polish's own, so the rig study's test set (seed 0) stays unseen.
+
+**A voltage filter in the search** (``Numbers(..., filtered=True)``). The law can also
+be the TSC followed by the lead-lag of :mod:`heli_jax.laws.lag`, per channel
+``(tau s + 1) / (tau_f s + 1)`` discretised exactly at the control period; here
+``tau`` is a constant of the filter, searched, not a measured rotor lag.
+Its four coordinates follow the ten log-gains: ``log(tau / tau_f)`` per channel, then
+``log tau_f`` per channel (:data:`FILTER_BOUNDS`). A low-pass (``tau < tau_f``) smooths
+the encoders' steps out of the voltage, which is most of its chattering; a lead
+(``tau > tau_f``) answers a rotor lag sooner and multiplies those steps by ``tau / tau_f``.
+``-inf`` in all four is the TSC alone, bit for bit (:data:`NO_FILTER`).
 """
 from __future__ import annotations
 
@@ -39,7 +49,8 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["NAMES", "OFF_MODEL", "FACTOR", "T_START", "labels", "worst_ratio", "numbers_of_summaries",
-           "POPSIZE", "Numbers", "polish", "polish_key", "polish_stage"]
+           "POPSIZE", "FILTER_BOUNDS", "FILTER_START", "FILTER_STD", "NO_FILTER", "filter_law",
+           "filter_coords", "Numbers", "polish", "polish_key", "polish_stage"]
 
 NAMES = ("ISE", "chattering p", "chattering y", "RMS dV/dt p", "RMS dV/dt y", "RMS |V|",
          "error θ from 2 s", "error α from 2 s")           # the nominal plant's numbers
@@ -47,6 +58,13 @@ OFF_MODEL = ("chattering p", "chattering y", "RMS dV/dt p", "RMS dV/dt y",
              "error θ from 2 s", "error α from 2 s")       # each other plant's
 FACTOR = 1.5      # how many times below the paper gains' the errors from 2 s must be
 POPSIZE = 10      # CMA-ES candidates per generation: the compiled program's K
+# The voltage filter's search box, per channel: the lead tau / tau_f and the low-pass tau_f [s].
+# Below 0.5 ms (half the 2-DOF rig's control period) tau_f filters nothing.
+FILTER_BOUNDS = ((0.05, 10.0), (5e-4, 0.2))
+FILTER_START = (0.1, 0.01)   # a 10-ms low-pass with a tenth of its lead: where searches begin
+FILTER_STD = 6.0  # CMA-ES's first step in the filter's log coordinates, in log-gain steps: they
+                  # span 5 and 6 e-folds where a log-gain's box spans about 2 to 5
+NO_FILTER = np.full(4, -np.inf)   # tau = tau_f = 0: the TSC's own voltages, bit for bit
 T_START = 2.0     # the chattering's and the errors' window starts here [s] (the rig study's;
                   # at half the horizon in one shorter than 4 s, as its windows())
 
@@ -54,6 +72,24 @@ T_START = 2.0     # the chattering's and the errors' window starts here [s] (the
 def labels(plants) -> list[str]:
     """What each entry of the numbers is, ``"<plant>: <number>"`` (nominal first)."""
     return [f"{p}: {n}" for p in plants for n in (NAMES if p == "nominal" else OFF_MODEL)]
+
+
+def filter_coords(tau: Any, tau_f: Any) -> np.ndarray:
+    """The filter's four search coordinates of ``tau`` and ``tau_f`` (each a number or a
+    pair [s]): ``log(tau / tau_f)`` per channel, then ``log tau_f`` per channel."""
+    tau, tau_f = (np.broadcast_to(np.asarray(v, float), (2,)) for v in (tau, tau_f))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.concatenate([np.log(tau / tau_f), np.log(tau_f)])
+
+
+def filter_law(c: Any):
+    """The TSC with the filter of coordinates ``c`` (..., 4): a
+    :class:`heli_jax.laws.lag.LagCompensated` whose ``tau``, ``tau_f`` are (..., 2)."""
+    from heli_jax.laws.controller import control
+    from heli_jax.laws.lag import LagCompensated
+    c = jnp.asarray(c)
+    tau_f = jnp.exp(c[..., 2:4])
+    return LagCompensated(jnp.exp(c[..., 0:2]) * tau_f, tau_f, jax.tree_util.Partial(control))
 
 
 def _columns(n_plants: int) -> tuple[list[int], list[int]]:
@@ -106,9 +142,11 @@ class Numbers:
     an RMS, so that chunks of a larger set average exactly (:meth:`on`).
     """
 
-    def __init__(self, rig: Any, case: str, config: Any, plants: dict | None = None):
+    def __init__(self, rig: Any, case: str, config: Any, plants: dict | None = None,
+                 filtered: bool = False):
         import heli_jax as hj
-        self.rig, self.case = rig, case
+        self.rig, self.case, self.filtered = rig, case, filtered
+        self.size = 14 if filtered else 10     # log-gains, then the filter's coordinates
         self.config = config
         self.plants = dict(plants) if plants else {"nominal": rig.params}
         if next(iter(self.plants)) != "nominal":
@@ -116,6 +154,17 @@ class Numbers:
         self.reference = hj.scenarios.reference(case)
         self.t_start = min(T_START, 0.5 * config.t_final)
         self._means = jax.jit(self._means_of)
+
+    def bounds(self, problem: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` of a candidate vector: the problem's log-gain box, then
+        :data:`FILTER_BOUNDS` in the filter's coordinates."""
+        from . import population as tpop
+        lo, hi = tpop.log_bounds(problem)
+        if not self.filtered:
+            return lo, hi
+        (r_lo, r_hi), (t_lo, t_hi) = FILTER_BOUNDS
+        return (np.concatenate([lo, filter_coords(r_lo * t_lo, t_lo)]),
+                np.concatenate([hi, filter_coords(r_hi * t_hi, t_hi)]))
 
     def sample_set(self, n: int, key: Any) -> tuple:
         """``(x0, disturbance, x_hat0)`` of ``n`` samples of the case under ``key``."""
@@ -128,16 +177,18 @@ class Numbers:
         from tuning import population as tpop
         from tuning.samples import start_state
         k = vs.shape[0]
-        gains = cost.from_log(tpop.unflatten(vs))                            # (K, ...) leaves
+        gains = cost.from_log(tpop.unflatten(vs[:, :10]))                   # (K, ...) leaves
+        laws = filter_law(vs[:, 10:]) if self.filtered else None             # (K, 2) leaves
         out, failed = [], jnp.zeros(k, bool)
         # A tuple in the plants' order: a dict argument would come back with sorted keys.
         for label, plant in zip(self.plants, plants):
             nominal = label == "nominal"
             start = x0 if nominal else start_state(x0, plant, hold=True)
             # Candidates on the outside, the samples inside: trajectories (K, n, ...).
-            tr = jax.vmap(lambda g: hj.simulate_batch(
+            tr = jax.vmap(lambda g, law: hj.simulate_batch(
                 g, self.reference, start, x_hat0=xh0, disturbance=dist, params=plant,
-                config=self.config, model_params=None if nominal else self.rig.params))(gains)
+                config=self.config, controller=law,
+                model_params=None if nominal else self.rig.params))(gains, laws)
             n = x0.shape[0]
             tr = jax.tree_util.tree_map(lambda a: a.reshape((k * n,) + a.shape[2:]), tr)
             per = lambda a: a.reshape((k, n) + a.shape[1:])
@@ -158,7 +209,7 @@ class Numbers:
         return jnp.concatenate(out, axis=1), failed
 
     def on(self, vs: np.ndarray, chunks: list) -> np.ndarray:
-        """``(K, m)`` numbers of ``vs`` (K, 10) over the sample ``chunks`` (each a
+        """``(K, m)`` numbers of ``vs`` (K, :attr:`size`) over the sample ``chunks`` (each a
         :meth:`sample_set` of one size); inf for a vector with a failed run."""
         means, failed = 0.0, np.zeros(len(vs), bool)
         for x0, dist, xh0 in chunks:
@@ -175,7 +226,8 @@ def polish(numbers: Numbers, chunks: list, v0: np.ndarray, paper: np.ndarray, pr
            generations: int, popsize: int = POPSIZE, sigma0: float = 0.3, seed: int = 0,
            factor: float = FACTOR, bar: Any = None, on_best: Any = None) -> dict:
     """CMA-ES on ``f`` from the flat log-gains ``v0`` (10,), in the problem's box and tuned
-    coordinates; ``paper`` the paper gains' numbers on ``chunks``.
+    coordinates, or with a filtered ``numbers`` from ``v0`` (14,) in :meth:`Numbers.bounds`;
+    ``paper`` the paper gains' numbers on ``chunks``.
 
     Returns ``{"v", "f", "binding", "trace", "generations", "interrupted", "wall_s"}``: the best
     vector it evaluated (``v0`` itself if nothing beat it). ``on_best(v, f)`` is called at every
@@ -186,13 +238,17 @@ def polish(numbers: Numbers, chunks: list, v0: np.ndarray, paper: np.ndarray, pr
     from .gradient_free import CMAES
     t0 = time.perf_counter()
     # A start on the box's edge, rounded through float32, can sit outside it by an ulp.
-    v0 = np.clip(np.asarray(v0, float), *tpop.log_bounds(problem))
+    filtered = numbers.filtered
+    lo, hi = numbers.bounds(problem) if filtered else tpop.log_bounds(problem)
+    v0 = np.clip(np.asarray(v0, float), lo, hi)
     n_plants = len(numbers.plants)
     score = lambda nums: [worst_ratio(r, paper, factor, n_plants) for r in nums]
     f0, j0 = score(numbers.on(np.repeat(v0[None], popsize, axis=0), chunks)[:1])[0]
     best = {"v": v0, "f": f0, "binding": j0}
     trace, done, interrupted = [f0], 0, False
-    es = CMAES(v0, problem, popsize=popsize, sigma0=sigma0, seed=seed)
+    es = (CMAES(v0, problem, popsize=popsize, sigma0=sigma0, seed=seed, bounds=(lo, hi),
+                stds=np.r_[np.ones(10), np.full(4, FILTER_STD)]) if filtered else
+          CMAES(v0, problem, popsize=popsize, sigma0=sigma0, seed=seed))
     try:
         for _ in range(generations):
             cands = es.ask()

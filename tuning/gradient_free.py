@@ -53,9 +53,11 @@ class CMAES:
     """pycma's CMA-ES on the tuned log-gains, inside the box."""
 
     def __init__(self, v0: np.ndarray, problem: Problem, popsize: int | None = 8,
-                 sigma0: float = 0.5, seed: int = 0, bounds: Any = None):
+                 sigma0: float = 0.5, seed: int = 0, bounds: Any = None, stds: Any = None):
         """``bounds``: ``(lower, upper)`` of every entry of ``v0`` (all tuned), instead of the
-        problem's 10-vector box; ``popsize=None``: pycma's default for the dimension."""
+        problem's 10-vector box; ``stds``: with ``bounds``, each entry's initial step in units
+        of ``sigma0`` (pycma's ``CMA_stds``; 1 for all by default); ``popsize=None``: pycma's
+        default for the dimension."""
         import cma
         self.v0 = np.asarray(v0, float)
         if bounds is None:
@@ -68,6 +70,9 @@ class CMAES:
                 "seed": int(seed) + 1, "verbose": -9}   # pycma: seed 0 means "from the clock"
         if popsize is not None:
             opts["popsize"] = popsize
+        if stds is not None:
+            opts["CMA_stds"] = np.broadcast_to(np.asarray(stds, float),
+                                               self.v0.shape)[self.idx].tolist()
         self.es = cma.CMAEvolutionStrategy(self.v0[self.idx].tolist(), sigma0, opts)
         self.popsize = self.es.popsize
         self._asked = None

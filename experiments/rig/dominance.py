@@ -21,9 +21,15 @@ a fixed budget; this search restarts from several, for as long as asked, and
 with ``--offmodel`` asks for the targets in plants the model leaves out too,
 so a front that no point of it crosses is the gain family's, not the tuner's
 (within the search's reach: it is a local method with restarts, not a proof).
+``--filter`` widens the family: the TSC's voltages pass through a lead-lag per
+channel whose two time constants are searched with the gains
+(:mod:`tuning.dominance`, "a voltage filter"; :mod:`heli_jax.laws.lag`); a start
+without a filter of its own begins at :data:`tuning.dominance.FILTER_START`, and
+``dominance_gains.json`` keeps the filter under ``lag_compensation``, which
+``experiments.rig.offmodel --gains`` reads.
 
-Writes ``dominance.json`` and ``dominance.md`` under ``--out``
-(``results/rig/quanser_2dof``).
+Writes ``dominance.json``, ``dominance.md`` and ``dominance_gains.json`` (the best point
+by the search set) under ``--out`` (``results/rig/quanser_2dof``).
 """
 from __future__ import annotations
 
@@ -49,6 +55,7 @@ def main(args) -> dict:
     from heli_jax.evaluation import cost
     from tuning import dominance as dm, optimize, population as tpop
     from tuning.problem import Problem
+    from heli_jax.laws import lag
     from .offmodel import plants, summarise_in
     from .study import test_set
     out = prepare_output_dir(args.out, writes=("dominance.json", "dominance.md", "dominance_gains.json"),
@@ -59,37 +66,48 @@ def main(args) -> dict:
         ["--rig", args.rig, "--case", CASE, "--tune-D"]))
     lags = tuple(args.offmodel)
     cfg = rig.config(hj.SimConfig(t_final=args.t_final, save_every=1), encoders=True)
-    numbers = dm.Numbers(rig, CASE, cfg, plants(rig, lags) if lags else None)
+    numbers = dm.Numbers(rig, CASE, cfg, plants(rig, lags) if lags else None, args.filter)
     search_set = [numbers.sample_set(args.search_n, jax.random.key(args.seed))]
     x0, dist, xh0 = test_set(CASE, args.test_n, 0, cfg)
 
-    def test_summaries(gains):          # the rig study's own summaries, for the table
-        return {label: summarise_in(plant, gains, None, CASE, x0, dist, xh0, rig, cfg)
+    def test_summaries(gains, law=None):  # the rig study's own summaries, for the table
+        return {label: summarise_in(plant, gains, law, CASE, x0, dist, xh0, rig, cfg)
                 for label, plant in numbers.plants.items()}
 
-    flat = lambda g: np.asarray(tpop.flatten(cost.to_log(g, problem.box)), float)
-    starts = {"paper": hj.paper_gains()}
+    def vector(g, law, default):        # a candidate: log-gains, then the filter's coordinates
+        v = np.asarray(tpop.flatten(cost.to_log(g, problem.box)), float)
+        if not args.filter:
+            return v
+        c = default if law is None else dm.filter_coords(law.tau, law.tau_f)
+        return np.concatenate([v, c])
+
+    start_filter = dm.filter_coords(dm.FILTER_START[0] * dm.FILTER_START[1], dm.FILTER_START[1])
+    starts = {"paper": vector(hj.paper_gains(), None, start_filter)}
     for path in args.start:
-        starts[str(path)] = hj.io.load_gains(path)
-    paper_search = numbers.on(np.repeat(flat(hj.paper_gains())[None], args.popsize, axis=0),
-                              search_set)[0]
+        starts[str(path)] = vector(hj.io.load_gains(path), lag.from_record(_read(path)),
+                                   start_filter)
+    v_paper = vector(hj.paper_gains(), None, dm.NO_FILTER)     # the paper's TSC, unfiltered
+    paper_search = numbers.on(np.repeat(v_paper[None], args.popsize, axis=0), search_set)[0]
     paper_test_summary = test_summaries(hj.paper_gains())
     paper_test = dm.numbers_of_summaries(paper_test_summary)
     names, n_plants = dm.labels(numbers.plants), len(numbers.plants)
     rows = []
     bar = tqdm(total=args.generations * len(starts), desc="dominance search",
                disable=not args.progress, unit="gen")
-    for k, (label, g) in enumerate(starts.items()):
-        res = dm.polish(numbers, search_set, flat(g), paper_search, problem, args.generations,
+    for k, (label, v0) in enumerate(starts.items()):
+        res = dm.polish(numbers, search_set, v0, paper_search, problem, args.generations,
                         args.popsize, args.sigma0, args.seed + k, args.factor, bar)
         if res["interrupted"]:
             raise KeyboardInterrupt
-        gains = cost.from_log(tpop.unflatten(np.asarray(res["v"], np.float32)))
-        s = test_summaries(gains)
+        v = np.asarray(res["v"], np.float32)
+        gains = cost.from_log(tpop.unflatten(v[:10]))
+        law = dm.filter_law(v[10:]) if args.filter else None
+        s = test_summaries(gains, law)
         f_test, j = dm.worst_ratio(dm.numbers_of_summaries(s), paper_test, args.factor, n_plants)
         rows.append({"start": label, "f_search": res["f"], "f_test": f_test,
                      "binding_test": names[j], "trace": res["trace"],
                      "gains": {k2: np.asarray(v).tolist() for k2, v in gains._asdict().items()},
+                     **({lag.RECORD_KEY: lag.to_record(law)} if law is not None else {}),
                      "test": s})
     bar.close()
     res = {"case": CASE, "rig": args.rig, "factor": args.factor,
@@ -99,12 +117,19 @@ def main(args) -> dict:
            "command": " ".join(["python -m experiments.rig.dominance", *sys.argv[1:]])}
     write_json(out / "dominance.json", res)
     best = min(rows, key=lambda r: r["f_search"])       # chosen on the search set, not the test
+    extra = {lag.RECORD_KEY: best[lag.RECORD_KEY]} if lag.RECORD_KEY in best else {}
     write_json(out / "dominance_gains.json",
-               dict(best["gains"], source="experiments.rig.dominance", case=CASE, rig=args.rig,
-                    start=best["start"], f_search=best["f_search"], f_test=best["f_test"]))
+               dict(best["gains"], **extra, source="experiments.rig.dominance", case=CASE,
+                    rig=args.rig, start=best["start"], f_search=best["f_search"],
+                    f_test=best["f_test"]))
     atomic_write_bytes(out / "dominance.md", "\n".join(table(res)).encode())
     print("\n".join(table(res)))
     return res
+
+
+def _read(path) -> dict:
+    """A gains file's JSON object (for its ``lag_compensation``; already checked readable)."""
+    return json.loads(Path(path).read_text())
 
 
 def table(res: dict) -> list[str]:
@@ -112,9 +137,15 @@ def table(res: dict) -> list[str]:
     plants = list(res["paper_test"])
     others = [p for p in plants if p != "nominal"]
 
-    def row(name, ss, f="", binding=""):
+    filtered = bool(res["settings"].get("filter"))
+
+    def row(name, ss, f="", binding="", rec=None):
         s = ss["nominal"]
-        cells = [name, f, binding.replace("|", "\\|"), f"{s['ise']:.4f}",
+        cells = [name, f, binding.replace("|", "\\|")]
+        if filtered:
+            cells.append("none" if rec is None else " / ".join(
+                f"{1e3 * a:.3g}, {1e3 * b:.3g}" for a, b in zip(rec["tau"], rec["tau_f"])))
+        cells += [f"{s['ise']:.4f}",
                  f"{s['chattering'][0]:.3g} / {s['chattering'][1]:.3g}",
                  f"{s['slew_rms'][0]:.3g} / {s['slew_rms'][1]:.3g}",
                  f"{s['rms_voltage']:.2f}",
@@ -132,15 +163,18 @@ def table(res: dict) -> list[str]:
              f"rig study's test set ({st['test_n']} samples, seed 0). Command: "
              f"`{res['command']}` ({res['wall_s'] / 60:.1f} min).",
              "",
-             "| gains | f (search / test) | binding on the test set | ISE [rad² s] | "
+             "| gains | f (search / test) | binding on the test set | "
+             + ("filter τ, τ_f p / y [ms] | " if filtered else "") + "ISE [rad² s] | "
              "chattering p / y [V/s] | RMS dV/dt p / y [V/s] | RMS \\|V\\| [V] | "
              "RMS error θ / α from 2 s [mrad] |"
              + "".join(f" {p}: error θ / α [mrad], chattering p / y [V/s] |" for p in others),
-             "|---|---|---|---:|---:|---:|---:|---:|" + "---:|" * len(others),
+             "|---|---|---|" + ("---|" if filtered else "") + "---:|---:|---:|---:|---:|"
+             + "---:|" * len(others),
              row("paper", res["paper_test"])]
     for r in res["runs"]:
         lines.append(row(f"best from {r['start']}", r["test"],
-                         f"{r['f_search']:.4f} / {r['f_test']:.4f}", r["binding_test"]))
+                         f"{r['f_search']:.4f} / {r['f_test']:.4f}", r["binding_test"],
+                         r.get("lag_compensation")))
     best = min(r["f_test"] for r in res["runs"])
     lines += ["", ("Some gains meet every target on the test set (f <= 1)." if best <= 1 else
                    f"No point found meets every target: the best f on the test set is "
@@ -160,6 +194,9 @@ def _parser():
                    help="also require the targets (chattering, error from 2 s) in the rig with "
                         "these rotor lags [s] and Coulomb friction (experiments.rig.offmodel), "
                         "e.g. --offmodel 0.05 0.1")
+    p.add_argument("--filter", action="store_true",
+                   help="search a lead-lag filter of the TSC's voltages with the gains "
+                        "(tuning.dominance: a voltage filter)")
     p.add_argument("--generations", type=int, default=40)
     p.add_argument("--popsize", type=int, default=10)
     p.add_argument("--sigma0", type=float, default=0.3, help="CMA-ES's initial step (log-gains)")
@@ -186,8 +223,16 @@ def cli(argv=None) -> int:
         if not (args.factor > 0 and math.isfinite(args.factor)):
             raise ValueError(f"--factor must be a positive number, got {args.factor}")
         hj.get_rig(args.rig)
+        from heli_jax.laws import lag
         for path in args.start:
             hj.io.load_gains(path)
+            try:
+                law = lag.from_record(_read(path))
+            except ValueError as e:
+                raise ValueError(f"{path}: {e}") from None
+            if law is not None and not args.filter:
+                raise ValueError(f"{path} has a voltage filter ({lag.RECORD_KEY}): search with "
+                                 "--filter, or start from its gains in a file without it")
         hj.io.prepare_output_dir(args.out, writes=("dominance.json", "dominance.md", "dominance_gains.json"),
                                  reads=args.start)
     except (ValueError, OSError) as e:

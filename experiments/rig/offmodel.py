@@ -125,7 +125,8 @@ def _parser():
     p.add_argument("--tuned-dir", default=None,
                    help="where <case>/gains.json is (default results/rig/<rig>)")
     p.add_argument("--gains", action="append", default=[], metavar="NAME=PATH",
-                   help="more gain sets to evaluate (repeatable)")
+                   help="more gain sets to evaluate (repeatable); a file's lag_compensation "
+                        "entry (experiments.rig.dominance --filter) filters its voltages")
     p.add_argument("--lags", default=",".join(map(str, LAGS)),
                    help="rotor lags [s] of the off-model plants (default %(default)s)")
     p.add_argument("--n-test", type=int, default=128, help="test samples (default %(default)s)")
@@ -160,7 +161,9 @@ def cli(argv=None) -> int:
     args = _parser().parse_args(argv)
     from heli_jax.cli.runtime import configure
     configure()
+    import json
     import heli_jax as hj
+    from heli_jax.laws import lag
     from .report import LABELS
     from .study import controllers
     try:
@@ -173,7 +176,12 @@ def cli(argv=None) -> int:
             name, sep, path = item.partition("=")
             if not sep or not name:
                 raise ValueError(f"--gains takes NAME=PATH, got {item!r}")
-            extra[name] = (hj.io.load_gains(path), None)
+            gains = hj.io.load_gains(path)
+            try:          # a voltage filter searched with the gains (experiments.rig.dominance)
+                law = lag.from_record(json.loads(Path(path).read_text()))
+            except ValueError as e:
+                raise ValueError(f"{path}: {e}") from None
+            extra[name] = (gains, law)
         out = hj.io.prepare_output_dir(Path("results") / "rig" / rig.name if args.out is None
                                        else args.out, writes=("offmodel.md", "offmodel.json"))
     except (ValueError, OSError) as e:

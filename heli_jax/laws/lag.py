@@ -62,7 +62,10 @@ from ..sim import actuators
 from ..sim.config import SimConfig, require_sampled
 from .controller import control
 
-__all__ = ["LagCompensated", "LagState", "lag_compensated", "discrete_poles"]
+__all__ = ["LagCompensated", "LagState", "lag_compensated", "discrete_poles", "RECORD_KEY",
+           "to_record", "from_record"]
+
+RECORD_KEY = "lag_compensation"   # the entry of a gains file that holds the compensation
 
 
 class LagState(NamedTuple):
@@ -165,3 +168,25 @@ def lag_compensated(tau: Any, tau_f: Any = 0.03, law: Any = None) -> LagCompensa
         law = jax.tree_util.Partial(law)
     f = jnp.result_type(float)
     return LagCompensated(jnp.asarray(t, f), jnp.asarray(tf, f), law)
+
+
+def to_record(law: LagCompensated) -> dict:
+    """``{"tau": [pitch, yaw], "tau_f": [pitch, yaw]}`` [s]: what a gains file keeps of ``law``
+    (under :data:`RECORD_KEY`; the wrapped law is the TSC)."""
+    return {"tau": np.asarray(law.tau, float).tolist(),
+            "tau_f": np.asarray(law.tau_f, float).tolist()}
+
+
+def from_record(doc: dict) -> LagCompensated | None:
+    """The TSC with the compensation of a gains file's :data:`RECORD_KEY` entry, or ``None``
+    when ``doc`` (the file's JSON object) has none.
+
+    Raises:
+      ValueError: naming the entry if it is not ``{"tau": ..., "tau_f": ...}`` of valid values.
+    """
+    rec = doc.get(RECORD_KEY)
+    if rec is None:
+        return None
+    if not isinstance(rec, dict) or set(rec) != {"tau", "tau_f"}:
+        raise ValueError(f"{RECORD_KEY} must be {{\"tau\": ..., \"tau_f\": ...}}, got {rec!r}")
+    return lag_compensated(rec["tau"], rec["tau_f"])
