@@ -164,7 +164,8 @@ def test_filter_coordinates_and_the_gains_files_record():
     assert np.all(np.asarray(off.tau) == 0) and np.all(np.asarray(off.tau_f) == 0)
     rec = lag.to_record(law)
     back = lag.from_record({"T": [1.0] * 4, lag.RECORD_KEY: rec})
-    np.testing.assert_allclose(back.tau, law.tau) and np.testing.assert_allclose(back.tau_f, law.tau_f)
+    np.testing.assert_allclose(back.tau, law.tau)
+    np.testing.assert_allclose(back.tau_f, law.tau_f)
     assert lag.from_record({"T": [1.0] * 4}) is None
     with pytest.raises(ValueError, match="lag_compensation must be"):
         lag.from_record({lag.RECORD_KEY: {"tau": 0.1}})
@@ -175,8 +176,8 @@ def test_filter_coordinates_and_the_gains_files_record():
 def test_cma_es_steps_each_coordinate_by_its_own_scale():
     from tuning.gradient_free import CMAES
     v0 = np.zeros(4)
-    es = CMAES(v0, None, popsize=200, sigma0=0.1, seed=3, bounds=(np.full(4, -50.0), np.full(4, 50.0)),
-               stds=[1.0, 1.0, 6.0, 6.0])
+    box = (np.full(4, -50.0), np.full(4, 50.0))
+    es = CMAES(v0, None, popsize=200, sigma0=0.1, seed=3, bounds=box, stds=[1.0, 1.0, 6.0, 6.0])
     spread = es.ask().std(axis=0)
     np.testing.assert_allclose(spread, [0.1, 0.1, 0.6, 0.6], rtol=0.2)
 

@@ -69,7 +69,8 @@ def test_a_gains_files_voltage_filter_is_its_law(tmp_path, monkeypatch):
                       "--tuned-dir", str(tmp_path / "none"), "--out", str(tmp_path)])
     law = seen["f"][1]
     assert isinstance(law, LagCompensated) and seen["p"][1] is None
-    np.testing.assert_allclose(law.tau, [0.001, 0.002]) and np.testing.assert_allclose(law.tau_f, [0.01, 0.02])
+    np.testing.assert_allclose(law.tau, [0.001, 0.002])
+    np.testing.assert_allclose(law.tau_f, [0.01, 0.02])
 
 
 def test_monte_carlo_rows_in_mrad():

@@ -146,7 +146,6 @@ class Numbers:
                  filtered: bool = False):
         import heli_jax as hj
         self.rig, self.case, self.filtered = rig, case, filtered
-        self.size = 14 if filtered else 10     # log-gains, then the filter's coordinates
         self.config = config
         self.plants = dict(plants) if plants else {"nominal": rig.params}
         if next(iter(self.plants)) != "nominal":
@@ -209,8 +208,8 @@ class Numbers:
         return jnp.concatenate(out, axis=1), failed
 
     def on(self, vs: np.ndarray, chunks: list) -> np.ndarray:
-        """``(K, m)`` numbers of ``vs`` (K, :attr:`size`) over the sample ``chunks`` (each a
-        :meth:`sample_set` of one size); inf for a vector with a failed run."""
+        """``(K, m)`` numbers of ``vs`` (K, 10; filtered, K, 14) over the sample ``chunks``
+        (each a :meth:`sample_set` of one size); inf for a vector with a failed run."""
         means, failed = 0.0, np.zeros(len(vs), bool)
         for x0, dist, xh0 in chunks:
             m, f = self._means(jnp.asarray(vs, jnp.float32), x0, dist, xh0,
