@@ -1,16 +1,20 @@
-"""What the closed loop costs to compile against what it costs to run, for RK4 inline or in a loop.
+"""What the closed loop costs to compile against what it costs to run: RK4 inline or in a loop,
+and the scans unrolled.
 
     python scripts/compile_cost.py                   # 3 alternating rounds, about 4 minutes
     python scripts/compile_cost.py --rounds 1 --batch 64
 
 Every forward closed-loop program holds the vector field (TSC + plant + NSO)
 once per RK4 stage, and its gradient more; compiles are most of the test
-suite's time. This script measures the one structural alternative, RK4's
-three later stages in a ``lax.fori_loop`` (one copy of the vector field in
-place of three, the same arithmetic in the same order), beside the library's
-inline RK4. Each measurement runs in a fresh interpreter, the two variants
-alternate round by round (the machine's speed drifts), and the table gives
-the median of the rounds and the loop's ratio to the library:
+suite's time. This script measures two structural alternatives beside the
+library (inline RK4, every ``lax.scan`` rolled): ``loop``, RK4's three later
+stages in a ``lax.fori_loop`` (one copy of the vector field in place of three,
+the same arithmetic in the same order), and ``unroll2``, every ``lax.scan``
+unrolled by two (``unroll=2``: two steps per loop trip, the loop overhead halved
+and the program's loop body twice as large). Each measurement runs in a fresh
+interpreter, the variants alternate round by round (the machine's speed
+drifts), and the table gives the median of the rounds and each variant's ratio
+to the library:
 
 * ``compile``: XLA backend seconds (JAX's ``backend_compile_duration`` event)
   of the largest program of the README's forward ``simulate`` and of its
@@ -63,6 +67,12 @@ def rk4_loop(vf, dt):
 variant, batch = sys.argv[1], int(sys.argv[2])
 if variant == "loop":
     integrators.rk4 = rk4_loop          # what RK4() calls
+elif variant.startswith("unroll"):
+    _scan, _by = jax.lax.scan, int(variant[len("unroll"):])
+    def scan(f, init, xs=None, length=None, **kw):
+        kw.setdefault("unroll", _by)    # every scan: the rollout's steps and blocks, the adjoint's
+        return _scan(f, init, xs, length=length, **kw)
+    jax.lax.scan = scan                 # looked up at each call by heli_jax.sim
 gains, ref, x0 = hj.paper_gains(), hj.scenarios.reference("tracking"), jnp.array(hj.PAPER_X0)
 out = {}
 
@@ -102,8 +112,11 @@ print(json.dumps(out))
 """
 
 
+VARIANTS = {"library": "library", "loop": "RK4 in a loop", "unroll2": "scans unrolled x2"}
+
+
 def measure(variant: str, batch: int) -> dict:
-    """One fresh interpreter's numbers for ``variant`` ("library" or "loop")."""
+    """One fresh interpreter's numbers for ``variant`` (one of :data:`VARIANTS`)."""
     res = subprocess.run([sys.executable, "-c", WORKER, variant, str(batch)], env=os.environ,
                          capture_output=True, text=True, timeout=900)
     if res.returncode != 0:
@@ -118,22 +131,26 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.rounds < 1 or args.batch < 1:
         ap.error("--rounds and --batch must be positive")
-    rows: dict = {"library": [], "loop": []}
+    rows: dict = {v: [] for v in VARIANTS}
     for r in range(args.rounds):
         for variant in rows:
             rows[variant].append(measure(variant, args.batch))
             print(f"round {r + 1}/{args.rounds}: {variant} done", file=sys.stderr)
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, median of {args.rounds} round(s)")
-    print(f"| {'seconds':34} | {'RK4 inline':>10} | {'RK4 in a loop':>13} | {'loop/inline':>11} |")
-    print(f"|{'-' * 36}|{'-' * 12}|{'-' * 15}|{'-' * 13}|")
-    states = [m.pop("state") for v in rows.values() for m in v]
-    spread = max(abs(a - b) / abs(b) for a, b in zip(states, states[1:]))
+    others = [v for v in VARIANTS if v != "library"]
+    print("| seconds | " + " | ".join(VARIANTS.values()) + " | "
+          + " | ".join(f"{v} / library" for v in others) + " |")
+    print("|---|" + "---:|" * (len(VARIANTS) + len(others)))
+    states = {v: [m.pop("state") for m in ms] for v, ms in rows.items()}
     for key in rows["library"][0]:
-        a = statistics.median(m[key] for m in rows["library"])
-        b = statistics.median(m[key] for m in rows["loop"])
-        print(f"| {key:34} | {a:10.3f} | {b:13.3f} | {b / a:11.2f} |")
-    print(f"the README's mean ISE, every run and variant: {states[0]:.9g}, "
-          f"largest relative difference {spread:.1e}")
+        med = {v: statistics.median(m[key] for m in ms) for v, ms in rows.items()}
+        print(f"| {key} | " + " | ".join(f"{med[v]:.3f}" for v in VARIANTS) + " | "
+              + " | ".join(f"{med[v] / med['library']:.2f}" for v in others) + " |")
+    ref = states["library"][0]
+    for v, ss in states.items():
+        spread = max(abs(a - ref) / abs(ref) for a in ss)
+        print(f"the README's mean ISE, {v}: {ss[0]:.9g}, largest relative difference from the "
+              f"library's {spread:.1e}")
     return 0
 
 
