@@ -84,7 +84,7 @@ def main(args) -> dict:
     start_filter = dm.filter_coords(dm.FILTER_START[0] * dm.FILTER_START[1], dm.FILTER_START[1])
     starts = {"paper": vector(hj.paper_gains(), None, start_filter)}
     for path in args.start:
-        starts[str(path)] = vector(hj.io.load_gains(path), lag.from_record(_read(path)),
+        starts[str(path)] = vector(hj.io.load_gains(path), lag.from_gains_file(path),
                                    start_filter)
     v_paper = vector(hj.paper_gains(), None, dm.NO_FILTER)     # the paper's TSC, unfiltered
     paper_search = numbers.on(np.repeat(v_paper[None], args.popsize, axis=0), search_set)[0]
@@ -125,11 +125,6 @@ def main(args) -> dict:
     atomic_write_bytes(out / "dominance.md", "\n".join(table(res)).encode())
     print("\n".join(table(res)))
     return res
-
-
-def _read(path) -> dict:
-    """A gains file's JSON object (for its ``lag_compensation``; already checked readable)."""
-    return json.loads(Path(path).read_text())
 
 
 def table(res: dict) -> list[str]:
@@ -226,10 +221,7 @@ def cli(argv=None) -> int:
         from heli_jax.laws import lag
         for path in args.start:
             hj.io.load_gains(path)
-            try:
-                law = lag.from_record(_read(path))
-            except ValueError as e:
-                raise ValueError(f"{path}: {e}") from None
+            law = lag.from_gains_file(path)
             if law is not None and not args.filter:
                 raise ValueError(f"{path} has a voltage filter ({lag.RECORD_KEY}): search with "
                                  "--filter, or start from its gains in a file without it")

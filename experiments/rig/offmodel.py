@@ -161,7 +161,6 @@ def cli(argv=None) -> int:
     args = _parser().parse_args(argv)
     from heli_jax.cli.runtime import configure
     configure()
-    import json
     import heli_jax as hj
     from heli_jax.laws import lag
     from .report import LABELS
@@ -176,12 +175,8 @@ def cli(argv=None) -> int:
             name, sep, path = item.partition("=")
             if not sep or not name:
                 raise ValueError(f"--gains takes NAME=PATH, got {item!r}")
-            gains = hj.io.load_gains(path)
-            try:          # a voltage filter searched with the gains (experiments.rig.dominance)
-                law = lag.from_record(json.loads(Path(path).read_text()))
-            except ValueError as e:
-                raise ValueError(f"{path}: {e}") from None
-            extra[name] = (gains, law)
+            # with a voltage filter searched with the gains (experiments.rig.dominance)
+            extra[name] = (hj.io.load_gains(path), lag.from_gains_file(path))
         out = hj.io.prepare_output_dir(Path("results") / "rig" / rig.name if args.out is None
                                        else args.out, writes=("offmodel.md", "offmodel.json"))
     except (ValueError, OSError) as e:

@@ -63,7 +63,7 @@ from ..sim.config import SimConfig, require_sampled
 from .controller import control
 
 __all__ = ["LagCompensated", "LagState", "lag_compensated", "discrete_poles", "RECORD_KEY",
-           "to_record", "from_record"]
+           "to_record", "from_record", "from_gains_file"]
 
 RECORD_KEY = "lag_compensation"   # the entry of a gains file that holds the compensation
 
@@ -190,3 +190,18 @@ def from_record(doc: dict) -> LagCompensated | None:
     if not isinstance(rec, dict) or set(rec) != {"tau", "tau_f"}:
         raise ValueError(f"{RECORD_KEY} must be {{\"tau\": ..., \"tau_f\": ...}}, got {rec!r}")
     return lag_compensated(rec["tau"], rec["tau_f"])
+
+
+def from_gains_file(path: Any) -> LagCompensated | None:
+    """:func:`from_record` of the JSON gains file at ``path`` (already read as gains).
+
+    Raises:
+      ValueError: naming ``path`` and the entry, as :func:`from_record`.
+      OSError: if the file cannot be read.
+    """
+    import json
+    from pathlib import Path
+    try:
+        return from_record(json.loads(Path(path).read_text()))
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
